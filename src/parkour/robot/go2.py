@@ -1,0 +1,94 @@
+"""Go2 constants: joint order, nominal pose, limits, and ids looked up in the compiled model.
+
+Numbers come from ``shared/go2_facts.md`` (Unitree go2_description / MuJoCo Menagerie). The joint
+and actuator order is FL, FR, RL, RR, each (hip, thigh, calf): the same as ``qpos[7:]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+
+import mujoco
+import numpy as np
+
+LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
+JOINT_KINDS: tuple[str, ...] = ("hip", "thigh", "calf")
+JOINT_NAMES: tuple[str, ...] = tuple(f"{leg}_{k}_joint" for leg in LEGS for k in JOINT_KINDS)
+FOOT_GEOMS: tuple[str, ...] = LEGS  # foot spheres are named after their leg
+FOOT_SITES: tuple[str, ...] = tuple(f"{leg}_foot" for leg in LEGS)
+NUM_JOINTS = 12
+
+# Nominal standing pose q_nom [12]: hips 0, thigh 0.8 front / 1.0 rear, calf -1.5 (the
+# unitree_rl_gym pose without its +-0.1 rad hip splay, which under p = 20 lets the feet creep
+# outward on pyramidal cones). Under the paper's PD gains (p 20, d 0.5) the trunk settles near
+# 0.27-0.28 m; the knees sag ~0.3 rad under the weight, which the policy's actions absorb.
+Q_NOM: np.ndarray = np.array(
+    [0.0, 0.8, -1.5, 0.0, 0.8, -1.5, 0.0, 1.0, -1.5, 0.0, 1.0, -1.5], dtype=np.float32
+)
+
+# Torque limits [12] in N m: hip and thigh 23.7, calf (knee) 45.43.
+TORQUE_LIMITS: np.ndarray = np.tile(np.array([23.7, 23.7, 45.43], dtype=np.float32), 4)
+
+# Joint velocity limits [12] in rad/s (URDF): hip/thigh 30.1, calf 15.70. Used to normalize the
+# joint-velocity observation (paper, Table IV note 1) and the joint-velocity penalty.
+VELOCITY_LIMITS: np.ndarray = np.tile(np.array([30.1, 30.1, 15.70], dtype=np.float32), 4)
+
+TOTAL_MASS = 15.206  # kg, menagerie mass distribution
+NOMINAL_TRUNK_MASS = 6.921  # kg
+
+
+def model_path() -> str:
+    """Path of the packaged ``go2.xml``."""
+    return str(resources.files("parkour.robot").joinpath("go2.xml"))
+
+
+@dataclass(frozen=True)
+class Go2Ids:
+    """Indices into a compiled Go2 (+ terrain) model, looked up by name once."""
+
+    base_body: int
+    trunk_geom: int
+    lidar_geom: int
+    foot_geoms: tuple[int, ...]  # [4]
+    imu_site: int
+    lidar_site: int
+    foot_sites: tuple[int, ...]  # [4]
+    floor_geom: int  # -1 when the terrain is a heightfield
+    box_geom: int  # -1 when the terrain is a heightfield
+    hfield_geom: int  # -1 when the terrain is the box geom
+    qpos_joints: tuple[int, ...]  # [12] qpos addresses of the leg joints
+    qvel_joints: tuple[int, ...]  # [12] dof addresses of the leg joints
+    joint_range: np.ndarray  # [12, 2] rad
+
+    @property
+    def terrain_geoms(self) -> tuple[int, ...]:
+        return tuple(g for g in (self.floor_geom, self.box_geom, self.hfield_geom) if g >= 0)
+
+
+def lookup_ids(m: mujoco.MjModel) -> Go2Ids:
+    """Look every named element up; raises KeyError naming the missing element."""
+
+    def get(kind: mujoco.mjtObj, name: str, required: bool = True) -> int:
+        i = mujoco.mj_name2id(m, kind, name)
+        if i < 0 and required:
+            raise KeyError(f"the Go2 model has no {kind.name[6:].lower()} named {name!r}")
+        return int(i)
+
+    g = mujoco.mjtObj.mjOBJ_GEOM
+    joints = [get(mujoco.mjtObj.mjOBJ_JOINT, n) for n in JOINT_NAMES]
+    return Go2Ids(
+        base_body=get(mujoco.mjtObj.mjOBJ_BODY, "base"),
+        trunk_geom=get(g, "trunk"),
+        lidar_geom=get(g, "lidar"),
+        foot_geoms=tuple(get(g, n) for n in FOOT_GEOMS),
+        imu_site=get(mujoco.mjtObj.mjOBJ_SITE, "imu"),
+        lidar_site=get(mujoco.mjtObj.mjOBJ_SITE, "lidar"),
+        foot_sites=tuple(get(mujoco.mjtObj.mjOBJ_SITE, n) for n in FOOT_SITES),
+        floor_geom=get(g, "floor", required=False),
+        box_geom=get(g, "box", required=False),
+        hfield_geom=get(g, "terrain_hfield", required=False),
+        qpos_joints=tuple(int(m.jnt_qposadr[j]) for j in joints),
+        qvel_joints=tuple(int(m.jnt_dofadr[j]) for j in joints),
+        joint_range=np.asarray(m.jnt_range[joints], dtype=np.float32),
+    )

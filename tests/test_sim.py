@@ -1,0 +1,155 @@
+"""Go2 model, PD law (eq. 1) and MJX physics with per-env boxes."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from parkour.robot import go2
+from parkour.sim import PDParams, Sim, SimConfig, pd_torque
+from parkour.terrain import ORIENT_LENGTH, ORIENT_WIDTH, TerrainConfig, box_geom_fields, make_box
+
+
+@pytest.fixture(scope="module")
+def sim() -> Sim:
+    return Sim(SimConfig(), TerrainConfig())
+
+
+def test_model_mass_limits_and_ids(sim: Sim) -> None:
+    m = sim.mj_model
+    assert abs(m.body_mass.sum() - 15.2) / 15.2 < 0.01
+    assert m.nq == 19 and m.nv == 18 and m.nu == 12
+    # Actuator limits are the Go2 torque limits, in joint order.
+    np.testing.assert_allclose(m.actuator_ctrlrange[:, 1], go2.TORQUE_LIMITS, rtol=1e-6)
+    np.testing.assert_allclose(m.actuator_ctrlrange[[2, 5, 8, 11], 1], 45.43, rtol=1e-6)
+    # Table V midpoints for the joint dynamics.
+    np.testing.assert_allclose(m.dof_armature[6:], 0.01)
+    np.testing.assert_allclose(m.dof_damping[6:], 0.05)
+    np.testing.assert_allclose(m.dof_frictionloss[6:], 0.2)
+    ids = sim.ids
+    assert ids.qpos_joints == tuple(range(7, 19))
+    np.testing.assert_allclose(ids.joint_range[1], [-1.5708, 3.4907], atol=1e-6)  # FL thigh
+    np.testing.assert_allclose(ids.joint_range[7], [-0.5236, 4.5379], atol=1e-6)  # RL thigh
+    np.testing.assert_allclose(m.geom_size[list(ids.foot_geoms), 0], 0.022)
+    np.testing.assert_allclose(m.geom_size[ids.trunk_geom, :2], [0.075, 0.1])
+    # Only robot-terrain pairs can collide: robot geoms contype 0, terrain conaffinity 0.
+    robot = [ids.trunk_geom, ids.lidar_geom, *ids.foot_geoms]
+    assert (m.geom_contype[robot] == 0).all() and (m.geom_conaffinity[robot] == 1).all()
+    assert (m.geom_contype[list(ids.terrain_geoms)] == 1).all()
+    # The lidar sphere sits at the L1 position (x 0.28945 m, z -0.046825 m in the base frame).
+    np.testing.assert_allclose(m.geom_pos[ids.lidar_geom], [0.28945, 0, -0.046825], atol=1e-6)
+    assert np.all(np.isin(robot, np.arange(m.ngeom)))
+
+
+def test_pd_torque_matches_hand_computed() -> None:
+    cfg = SimConfig()  # p 20, d 0.5, s 0.3
+    q_nom = jnp.asarray(go2.Q_NOM)
+    limit = jnp.asarray(go2.TORQUE_LIMITS)
+    q = q_nom + 0.1
+    qd = jnp.full(12, 2.0)
+    a = jnp.zeros(12).at[0].set(1.0).at[1].set(-1.0).at[2].set(10.0)
+    tau = pd_torque(q, qd, a, PDParams.nominal(), cfg, q_nom, limit)
+    # joint 0: 20 * (0.3 * 1 - 0.1) - 0.5 * 2 = 3.0
+    # joint 1: 20 * (-0.3 - 0.1) - 1 = -9.0
+    # joint 2 (calf): 20 * (3.0 - 0.1) - 1 = 57 -> clipped at 45.43
+    # others: 20 * (-0.1) - 1 = -3.0
+    expected = np.full(12, -3.0)
+    expected[:3] = [3.0, -9.0, 45.43]
+    np.testing.assert_allclose(tau, expected, rtol=1e-5)
+    # Hip clipping at 23.7.
+    big = pd_torque(q_nom - 5.0, jnp.zeros(12), jnp.zeros(12), PDParams.nominal(), cfg, q_nom,
+                    limit)
+    np.testing.assert_allclose(big, go2.TORQUE_LIMITS, rtol=1e-6)
+    # DR hooks on joint 0: strength 1.5, kp x 1.2, kd x 0.8, asymmetry 1.02, offset 0.02.
+    pd = PDParams.nominal()
+    pd = pd.replace(
+        motor_strength=pd.motor_strength.at[0].set(1.5).at[1].set(0.5),
+        kp_factor=pd.kp_factor.at[0].set(1.2),
+        kd_factor=pd.kd_factor.at[0].set(0.8),
+        asymmetry=pd.asymmetry.at[0].set(1.02).at[1].set(1.02),
+        joint_offset=pd.joint_offset.at[0].set(0.02),
+    )
+    tau = pd_torque(q, qd, a, pd, cfg, q_nom, limit)
+    # joint 0: raw = 20*1.2*(0.3 + 0.02 - 0.1) - 0.5*0.8*2 = 5.28 - 0.8 = 4.48 (> 0: x 1.02)
+    #          tau = 1.5 * 1.02 * 4.48 = 6.8544
+    # joint 1: raw = -9.0 (< 0: x (2 - 1.02) = 0.98); tau = 0.5 * 0.98 * -9 = -4.41
+    assert float(tau[0]) == pytest.approx(6.8544, rel=1e-5)
+    assert float(tau[1]) == pytest.approx(-4.41, rel=1e-5)
+
+
+def test_stand_and_per_env_boxes(sim: Sim) -> None:
+    """Four envs in one batch: flat floor, and boxes of 0.05 / 0.25 / 0.45 m (the largest, at the
+    compiled size) under the robot. 5 s of PD at q_nom: the robot stands on each at the same
+    height above its support, with feet touching that env's own box."""
+    m = sim.mj_model
+    ids = sim.ids
+    base = sim.default_params()
+    heights = [0.05, 0.05, 0.25, 0.45]
+    orient = [ORIENT_WIDTH, ORIENT_WIDTH, ORIENT_LENGTH, ORIENT_LENGTH]
+    x0 = [-2.0, 0.0, 0.0, 0.0]  # env 0 stands on the floor, 2 m in front of its box
+
+    def make(h, o, x):
+        box = make_box(jnp.asarray(h), jnp.asarray(1.6), jnp.asarray(1.0), jnp.asarray(o))
+        size, pos = box_geom_fields(box, base.geom_size, base.geom_pos, ids.box_geom)
+        p = base.replace(geom_size=size, geom_pos=pos)
+        support = jnp.where(x < -1.0, 0.0, h)
+        qpos = jnp.asarray(m.qpos0).at[0].set(x).at[2].set(support + 0.3).at[7:].set(sim.q_nom)
+        return p, qpos, support
+
+    params, qpos, support = jax.vmap(make)(
+        jnp.asarray(heights), jnp.asarray(orient), jnp.asarray(x0)
+    )
+
+    def run(p, q0):
+        model = sim.model_for(p)
+        d = sim.init_data(model, q0, jnp.zeros(m.nv))
+
+        def body(d, _):
+            d, _ = sim.step(model, d, jnp.zeros(12), PDParams.nominal())
+            return d, d.qpos[2]
+
+        d, z = jax.lax.scan(body, d, None, length=250)  # 250 x 0.02 s = 5 s
+        box_touch = jnp.any((d._impl.contact.geom2 == ids.box_geom)
+                            & (d._impl.contact.dist < 1e-3)) | jnp.any(
+            (d._impl.contact.geom1 == ids.box_geom) & (d._impl.contact.dist < 1e-3))
+        return z, d.qpos, box_touch
+
+    z, qend, box_touch = jax.jit(jax.vmap(run))(params, qpos)  # z [4, 250]
+    z = np.asarray(z)
+    assert np.isfinite(z).all() and np.isfinite(np.asarray(qend)).all()
+    rel = z - np.asarray(support)[:, None]  # trunk height above each env's support
+    assert (rel[:, 25:] > 0.24).all() and (rel[:, 25:] < 0.32).all(), rel[:, ::25]
+    # Same stance on every support: heights above it agree to 1 cm at the end.
+    assert np.ptp(rel[:, -1]) < 0.01, rel[:, -1]
+    # Envs on boxes rest on their own (different) box tops; the floor env does not touch its box.
+    np.testing.assert_array_equal(np.asarray(box_touch), [False, True, True, True])
+    assert z[3, -1] - z[1, -1] == pytest.approx(0.40, abs=0.01)
+    # It really stood: the trunk settles ~5 cm back while the knees sag, then stays.
+    assert np.abs(np.asarray(qend)[:, 0] - np.asarray(x0)).max() < 0.08
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ValueError, match="integer multiple"):
+        SimConfig(ctrl_dt=0.02, sim_dt=0.003)
+    with pytest.raises(ValueError, match="backend"):
+        SimConfig(backend="cuda")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="terrain"):
+        SimConfig(terrain="mesh")  # type: ignore[arg-type]
+
+
+def test_mujoco_c_agrees_on_standing_height(sim: Sim) -> None:
+    """Plain MuJoCo (C) on the same compiled model settles at the MJX height band too."""
+    m = sim.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[0], d.qpos[2] = -2.0, 0.3
+    d.qpos[7:] = go2.Q_NOM
+    cfg = SimConfig()
+    for _ in range(250 * cfg.n_substeps):
+        tau = pd_torque(
+            jnp.asarray(d.qpos[7:]), jnp.asarray(d.qvel[6:]), jnp.zeros(12), PDParams.nominal(),
+            cfg, jnp.asarray(go2.Q_NOM), jnp.asarray(go2.TORQUE_LIMITS),
+        )
+        d.ctrl[:] = np.asarray(tau)
+        mujoco.mj_step(m, d)
+    assert 0.24 < d.qpos[2] < 0.32
