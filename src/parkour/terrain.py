@@ -132,7 +132,7 @@ def sample_box(key: jax.Array, beta: jax.Array, cfg: TerrainConfig) -> Box:
 
 
 def inside_footprint(points: jax.Array, box: Box) -> jax.Array:
-    """Whether xy points [..., 2] lie on the box's closed footprint |x - cx| <= hx, |y - cy| <= hy."""
+    """Whether xy points [..., 2] lie on the closed footprint |x - cx| <= hx, |y - cy| <= hy."""
     d = jnp.abs(points - box.center)  # [..., 2]
     return (d[..., 0] <= box.half[0]) & (d[..., 1] <= box.half[1])
 
