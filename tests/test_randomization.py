@@ -39,7 +39,8 @@ from parkour.randomization import (
 
 N = 20_000
 CFG = DRConfig()
-NOM = NominalParams()
+# A fixed test pose (hip 0, thigh 0.9, calf -1.8 on every leg), independent of the Go2 default.
+NOM = NominalParams(q_nom=(0.0, 0.9, -1.8) * 4)
 F32 = np.float32
 
 

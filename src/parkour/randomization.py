@@ -301,8 +301,10 @@ class DRConfig:
 
 
 def _go2_q_nom() -> tuple[float, ...]:
-    """Nominal standing pose (hip, thigh, calf) = (0.0, 0.9, -1.8) for FL, FR, RL, RR."""
-    return (0.0, 0.9, -1.8) * NUM_FEET
+    """The Go2 nominal standing pose q_nom [12] (``parkour.robot.go2.Q_NOM``)."""
+    from parkour.robot.go2 import Q_NOM
+
+    return tuple(float(q) for q in Q_NOM)
 
 
 def _float_tuple(owner: str, name: str, value: object, length: int) -> tuple[float, ...]:

@@ -1,0 +1,145 @@
+"""The ``parkour`` command: ``parkour train`` and ``parkour plot``.
+
+``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+
+def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
+    """Pull ``--preset NAME`` out of argv (it picks the defaults the rest override)."""
+    name, rest, i = "cpu", [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--preset" and i + 1 < len(argv):
+            name, i = argv[i + 1], i + 2
+            continue
+        if a.startswith("--preset="):
+            name = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    return name, rest
+
+
+def _shorthands(argv: list[str]) -> list[str]:
+    """``--variant X`` -> ``--env.curriculum.variant X``; ``--seed N`` -> ``--ppo.seed N``."""
+    table = {"--variant": "--env.curriculum.variant", "--seed": "--ppo.seed"}
+    out = []
+    for a in argv:
+        key, eq, val = a.partition("=")
+        out.append(table.get(key, key) + (eq + val if eq else ""))
+    return out
+
+
+def train_main(argv: list[str]) -> int:
+    """Train PPO on the box-climbing task and write a run directory."""
+    from parkour.config import PRESETS, TrainConfig, preset, to_dict
+
+    name, rest = _split_preset(argv)
+    if name not in PRESETS:
+        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
+              file=sys.stderr)
+        return 2
+
+    @dataclasses.dataclass(frozen=True)
+    class Flags:
+        resume: bool = False
+        """Continue the run from its latest checkpoint."""
+        overwrite: bool = False
+        """Delete an existing run directory of the same name first."""
+        no_progress: bool = False
+        """Hide the progress bar."""
+
+    args = _shorthands(rest)
+    cfg, flags = tyro.cli(
+        tuple[  # type: ignore[misc]
+            Annotated[TrainConfig, tyro.conf.arg(name="")],
+            Annotated[Flags, tyro.conf.arg(name="")],
+        ],
+        default=(preset(name), Flags()),
+        args=args,
+        prog="parkour train",
+        description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
+        f"({', '.join(PRESETS)}); every field below can be overridden.",
+    )
+    try:
+        from parkour.curriculum import get_variant
+
+        get_variant(cfg.env.curriculum.variant)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    from parkour.env import BoxClimbEnv
+    from parkour.plots import plot_curves
+    from parkour.ppo.train import train
+
+    run_dir = Path(cfg.runs_dir) / cfg.resolved_run_name()
+    env = BoxClimbEnv(cfg.env)
+    try:
+        result = train(
+            env, cfg.ppo, run_dir, resume=flags.resume, overwrite=flags.overwrite,
+            extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))},
+            progress=not flags.no_progress,
+        )
+    except FileExistsError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if cfg.plot:
+        png = plot_curves(run_dir)
+        print(f"curves: {png}")
+    print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
+          f"{result.policy_path})")
+    return 0
+
+
+def plot_main(argv: list[str]) -> int:
+    """Plot a run's training curves (PNG in the run directory)."""
+    from parkour.plots import plot_curves
+
+    @dataclasses.dataclass(frozen=True)
+    class Args:
+        run: tyro.conf.Positional[str]
+        """A run directory (holding metrics.jsonl)."""
+        out: str | None = None
+        """Output PNG (default RUN/curves.png)."""
+
+    a = tyro.cli(Args, args=argv, prog="parkour plot")
+    try:
+        print(plot_curves(a.run, a.out))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+COMMANDS = {"train": train_main, "plot": plot_main}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: parkour {" + ",".join(COMMANDS) + "} [options]\n")
+        print("Go2 box climbing with PPO on MuJoCo MJX and a curriculum over terrain, DR and "
+              "reward penalties.\n")
+        for name, fn in COMMANDS.items():
+            print(f"  {name:8s} {fn.__doc__}")
+        print("\nRun 'parkour COMMAND --help' for a command's options.")
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"error: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}",
+              file=sys.stderr)
+        return 2
+    return COMMANDS[cmd](rest)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

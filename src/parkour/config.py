@@ -1,0 +1,62 @@
+"""One config tree for a training run, and the presets.
+
+``TrainConfig`` = the task (:class:`parkour.env.EnvConfig`) + PPO (:class:`parkour.ppo.config.
+PPOConfig`) + run bookkeeping. Presets are small factory functions:
+
+- ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task.
+- ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning.
+
+Every field can be overridden on the command line (``parkour train --preset cpu
+--ppo.learning-rate 1e-4 --env.curriculum.variant rp``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from parkour.env import EnvConfig
+from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
+
+Preset = Literal["cpu", "paper"]
+PRESETS: tuple[str, ...] = ("cpu", "paper")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run: task, PPO and where it is written."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOConfig = field(default_factory=ppo_cpu)
+    preset: str = "cpu"
+    """Name of the preset this config started from (recorded in the run directory)."""
+    run_name: str | None = None
+    """Run directory name under ``runs_dir``; default ``<preset>-<variant>-s<seed>``."""
+    runs_dir: str = "runs"
+    """Parent folder of run directories."""
+    plot: bool = True
+    """Write ``curves.png`` into the run directory at the end."""
+
+    def resolved_run_name(self) -> str:
+        return self.run_name or f"{self.preset}-{self.env.curriculum.variant}-s{self.ppo.seed}"
+
+
+def preset(name: str) -> TrainConfig:
+    """The named preset; an unknown name is a ValueError listing the valid ones."""
+    if name == "paper":
+        return TrainConfig(env=EnvConfig(), ppo=ppo_paper(), preset="paper")
+    if name == "cpu":
+        ppo = dataclasses.replace(ppo_cpu(), num_envs=64, unroll_length=24, total_env_steps=300_000,
+                                  checkpoint_every=25)
+        return TrainConfig(env=EnvConfig(), ppo=ppo, preset="cpu")
+    raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+
+
+def to_dict(cfg: Any) -> Any:
+    """A JSON-ready dict of any (nested) dataclass config."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: to_dict(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, (tuple, list)):
+        return [to_dict(v) for v in cfg]
+    return cfg

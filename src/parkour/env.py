@@ -1,0 +1,466 @@
+"""BoxClimbEnv: the paper's box-climbing task as a pure single-env ``reset`` / ``step``.
+
+One env = one Go2 in its own 6 m x 6 m arena with one box. Everything per env (terrain, DR
+sample, commands, curriculum level, noise draws) lives in :class:`EnvState`, so it rides through
+``vmap`` / ``lax.scan`` and across auto-resets with nothing on the host. ``step`` auto-resets:
+a finished episode updates the env's curriculum level (eq. 4 / 5) and starts a fresh episode with
+new terrain, DR sample, commands and initial state drawn at the new level.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from parkour import commands as cmd
+from parkour import curriculum as cur
+from parkour import observations as ob
+from parkour import randomization as dr
+from parkour import rewards as rw
+from parkour import terrain as tr
+from parkour.robot import go2
+from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The whole task: physics, terrain, commands, noise, DR, rewards, curriculum, episodes."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    terrain: tr.TerrainConfig = field(default_factory=tr.TerrainConfig)
+    commands: cmd.CommandConfig = field(default_factory=cmd.CommandConfig)
+    noise: ob.NoiseConfig = field(default_factory=ob.NoiseConfig)
+    dr: dr.DRConfig = field(default_factory=dr.DRConfig)
+    rewards: rw.RewardConfig = field(default_factory=rw.RewardConfig)
+    curriculum: cur.CurriculumConfig = field(default_factory=cur.CurriculumConfig)
+    episode_length_s: float = 14.0
+    """Time-out (s); reaching it is a truncation."""
+    terminate_on_box_contact: bool = True
+    """End the episode when the trunk or lidar touches the box (else only penalized)."""
+    fall_tilt: float = 1.0
+    """Fall when the tilt exceeds this angle (rad)."""
+    fall_height: float = 0.12
+    """Fall when the trunk is lower than this above the terrain under it (m)."""
+    start_height: float = 0.32
+    """Initial trunk height above the floor (m)."""
+    fixed_level: int | None = None
+    """Pin every env to this curriculum level (evaluation); None = the curriculum decides."""
+
+    def __post_init__(self) -> None:
+        if self.episode_length_s <= 0:
+            raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
+        cur.get_variant(self.curriculum.variant)  # unknown names fail here, listing valid ones
+        if self.fixed_level is not None and not 0 <= self.fixed_level <= self.curriculum.top_level:
+            raise ValueError(
+                f"fixed_level must lie in [0, {self.curriculum.top_level}], got {self.fixed_level}"
+            )
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_length_s / self.sim.ctrl_dt))
+
+
+@struct.dataclass
+class Info:
+    """Per-env bookkeeping that is not physics."""
+
+    key: jax.Array  # [2] uint32
+    step: jax.Array  # [] int32 control steps in this episode
+    level: jax.Array  # [] int32 curriculum level (kept across resets)
+    last_action: jax.Array  # [12] policy output of the previous step
+    qd_prev: jax.Array  # [12]
+    air_time: jax.Array  # [4] s
+    foot_pos_prev: jax.Array  # [4, 3]
+    contacts: jax.Array  # [4] float
+    dr_scale: jax.Array  # []
+    penalty_scale: jax.Array  # []
+    delay_prob: jax.Array  # []
+    push_scale: jax.Array  # []
+    episode_noise: ob.EpisodeNoise
+    episode_return: jax.Array  # []
+    # last finished episode (for evaluation): waypoints, success, fell, timed out
+    last_waypoints: jax.Array  # [] int32
+    last_success: jax.Array  # [] float
+    last_height: jax.Array  # [] box height (m)
+    last_orientation: jax.Array  # [] int32
+    episodes: jax.Array  # [] int32 finished episodes
+
+
+@struct.dataclass
+class EnvState:
+    data: object  # mjx.Data
+    params: PhysicsParams
+    pd: PDParams
+    box: tr.Box
+    commands: cmd.Commands
+    info: Info
+    obs: dict[str, jax.Array]
+    final_obs: dict[str, jax.Array]
+    reward: jax.Array
+    done: jax.Array
+    truncation: jax.Array
+    metrics: dict[str, jax.Array]
+
+
+class BoxClimbEnv:
+    """The box-climbing environment (protocol of :mod:`parkour.ppo.protocol`)."""
+
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg or EnvConfig()
+        self.sim = Sim(self.cfg.sim, self.cfg.terrain)
+        self.ids = self.sim.ids
+        self.variant = cur.get_variant(self.cfg.curriculum.variant)
+        m = self.sim.mj_model
+        self._base_params = self.sim.default_params()
+        self._nominal = dr.NominalParams(
+            foot_friction=tuple(float(v) for v in m.geom_friction[self.ids.foot_geoms[0]]),
+            solref=tuple(float(v) for v in m.geom_solref[self.ids.foot_geoms[0]]),
+            impratio=float(m.opt.impratio),
+            gravity=tuple(float(v) for v in m.opt.gravity),
+            lidar_radius=float(m.geom_size[self.ids.lidar_geom, 0]),
+            trunk_mass=float(m.body_mass[self.ids.base_body]),
+            q_nom=tuple(float(v) for v in go2.Q_NOM),
+            dt=self.cfg.sim.ctrl_dt,
+        )
+        self._offsets = jnp.asarray(tr.map_offsets(self.cfg.terrain))
+        self._hgrid = jnp.asarray(tr.hfield_grid(self.cfg.terrain))
+        self._vel_limit = jnp.asarray(go2.VELOCITY_LIMITS)
+        self._q_nom = jnp.asarray(go2.Q_NOM)
+        self._jrange = jnp.asarray(self.ids.joint_range)
+        self._collide = np.array([*self.ids.foot_geoms, self.ids.trunk_geom, self.ids.lidar_geom])
+        n = self.cfg.terrain.num_map_points
+        self._layout = {"actor": (ob.ACTOR_PROPRIO, n), "critic": (ob.CRITIC_PROPRIO, n)}
+
+    # --- protocol ------------------------------------------------------------------------
+    @property
+    def action_size(self) -> int:
+        return go2.NUM_JOINTS
+
+    @property
+    def obs_layout(self) -> dict[str, tuple[int, int]]:
+        return dict(self._layout)
+
+    @property
+    def dt(self) -> float:
+        return self.cfg.sim.ctrl_dt
+
+    def reset(self, key: jax.Array, level: jax.Array | int | None = None) -> EnvState:
+        """A new episode at curriculum ``level`` (default: the fixed level, or 0)."""
+        if level is None:
+            level = self.cfg.fixed_level or 0
+        return self._new_episode(key, jnp.asarray(level, jnp.int32), episodes=jnp.asarray(0))
+
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        after = self._physics_step(state, action)
+        fresh = self._new_episode(
+            after.info.key, after.info.level, episodes=after.info.episodes, prev=after
+        )
+        done = after.done > 0
+        out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, after)
+        return out.replace(
+            reward=after.reward,
+            done=after.done,
+            truncation=after.truncation,
+            final_obs=after.obs,
+            metrics=after.metrics,
+        )
+
+    # --- episode start -------------------------------------------------------------------
+    def _new_episode(
+        self, key: jax.Array, level: jax.Array, episodes: jax.Array, prev: EnvState | None = None
+    ) -> EnvState:
+        cfg = self.cfg
+        (k_next, k_box, k_dr, k_init, k_cmd, k_noise, k_obs) = jax.random.split(key, 7)
+        ccfg = cfg.curriculum
+        if cfg.fixed_level is not None:
+            level = jnp.asarray(cfg.fixed_level, jnp.int32)
+        beta = cur.beta_of(level, ccfg)
+        s_dr = cur.dr_scale(beta, self.variant)
+        s_rp = cur.penalty_scale(beta, self.variant)
+        box = tr.sample_box(k_box, beta, cfg.terrain)
+        sample = dr.sample_dr(k_dr, cfg.dr, self._nominal, s_dr)
+        init = dr.sample_initial_state(k_init, cfg.dr, self._nominal, s_dr)
+        commands = cmd.sample_commands(k_cmd, box, cfg.commands)
+        params = self._apply_dr(self._write_box(self._base_params, box), sample)
+        pd = PDParams(
+            motor_strength=sample.motor_strength,
+            kp_factor=sample.kp_factor,
+            kd_factor=sample.kd_factor,
+            asymmetry=sample.asymmetry,
+            joint_offset=sample.joint_offset,
+        )
+        # Initial pose: face the first waypoint, plus the Table V yaw / roll / pitch noise.
+        to_goal = commands.waypoints[0] - commands.start
+        yaw0 = jnp.arctan2(to_goal[1], to_goal[0]) + init.yaw
+        quat = ob.euler_to_quat(init.roll, init.pitch, yaw0)
+        qpos = jnp.concatenate([
+            jnp.stack([commands.start[0], commands.start[1], jnp.asarray(cfg.start_height)]),
+            quat, init.joint_pos,
+        ])
+        # qvel[:3] of a free joint is the world-frame linear velocity, qvel[3:6] the body-frame
+        # angular velocity.
+        qvel = jnp.concatenate([init.lin_vel, init.ang_vel, init.joint_vel])
+        data = self._fresh_data(prev, qpos, qvel)
+        noise = ob.sample_episode_noise(k_noise, cfg.noise)
+        zeros4 = jnp.zeros(4)
+        info = Info(
+            key=k_next,
+            step=jnp.asarray(0, jnp.int32),
+            level=level,
+            last_action=jnp.zeros(12),
+            qd_prev=init.joint_vel,
+            air_time=zeros4,
+            foot_pos_prev=jnp.zeros((4, 3)),
+            contacts=zeros4,
+            dr_scale=jnp.asarray(s_dr, jnp.float32),
+            penalty_scale=jnp.asarray(s_rp, jnp.float32),
+            delay_prob=sample.delay_prob,
+            push_scale=sample.push_scale,
+            episode_noise=noise,
+            episode_return=jnp.zeros((), jnp.float32),
+            last_waypoints=jnp.asarray(0, jnp.int32),
+            last_success=jnp.zeros((), jnp.float32),
+            last_height=box.height,
+            last_orientation=box.orientation,
+            episodes=jnp.asarray(episodes, jnp.int32),
+        )
+        if prev is not None:  # keep the last finished episode's record
+            info = info.replace(
+                last_waypoints=prev.info.last_waypoints,
+                last_success=prev.info.last_success,
+                last_height=prev.info.last_height,
+                last_orientation=prev.info.last_orientation,
+            )
+        obs = self._observe(k_obs, qpos, qvel, box, commands, info, zeros4)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = prev.metrics if prev is not None else self._zero_metrics()
+        return EnvState(
+            data=data, params=params, pd=pd, box=box, commands=commands, info=info, obs=obs,
+            final_obs=obs, reward=zero, done=zero, truncation=zero, metrics=metrics,
+        )
+
+    def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array):
+        """Data for a new episode: positions and velocities set, solver warm start cleared.
+
+        Derived quantities (xpos, contacts) are recomputed by the first ``mjx.step``, so no
+        ``mjx.forward`` is needed here; observations at reset are computed from qpos directly.
+        """
+        d = prev.data if prev is not None else self.sim.make_data()
+        return d.replace(
+            qpos=qpos, qvel=qvel, time=jnp.zeros_like(d.time),
+            qacc_warmstart=jnp.zeros_like(d.qacc_warmstart), ctrl=jnp.zeros_like(d.ctrl),
+        )
+
+    def _write_box(self, p: PhysicsParams, box: tr.Box) -> PhysicsParams:
+        if self.cfg.sim.terrain == "hfield":
+            return p.replace(hfield_data=tr.render_hfield(box, self._hgrid, self.cfg.terrain))
+        size, pos = tr.box_geom_fields(box, p.geom_size, p.geom_pos, self.ids.box_geom)
+        return p.replace(geom_size=size, geom_pos=pos)
+
+    def _apply_dr(self, p: PhysicsParams, s: dr.DRSample) -> PhysicsParams:
+        """Write one DR sample into the per-env model fields (Table V, model randomization)."""
+        ids = self.ids
+        feet = np.asarray(ids.foot_geoms)
+        b = ids.base_body
+        size = p.geom_size.at[feet, 0].set(s.foot_radius)
+        size = size.at[ids.trunk_geom, 0].set(s.trunk_radius)
+        size = size.at[ids.trunk_geom, 1].set(s.trunk_half_length)
+        size = size.at[ids.lidar_geom, 0].set(s.lidar_radius)
+        dofs = np.asarray(ids.qvel_joints)
+        return p.replace(
+            geom_size=size,
+            geom_friction=p.geom_friction.at[feet].set(s.foot_friction),
+            geom_solref=jnp.broadcast_to(s.solref, p.geom_solref.shape),
+            body_mass=p.body_mass.at[b].set(self._nominal.trunk_mass + s.trunk_mass_delta),
+            body_ipos=p.body_ipos.at[b].add(s.com_offset),
+            dof_damping=p.dof_damping.at[dofs].set(s.joint_damping),
+            dof_armature=p.dof_armature.at[dofs].set(s.joint_armature),
+            dof_frictionloss=p.dof_frictionloss.at[dofs].set(s.joint_frictionloss),
+            gravity=s.gravity,
+            impratio=s.impratio,
+        )
+
+    # --- observations --------------------------------------------------------------------
+    def _proprio(self, qpos, qvel, box, commands, info, contacts) -> ob.Proprio:
+        quat = qpos[3:7]
+        rot = ob.quat_to_mat(quat)
+        yaw = ob.yaw_of(quat)
+        h_world = cmd.target_heading(commands, qpos[:2])
+        ground = tr.height_at(qpos[:2], box)
+        return ob.Proprio(
+            joint_pos=qpos[7:] - self._q_nom,
+            joint_vel=qvel[6:],
+            last_action=info.last_action,
+            ang_vel=qvel[3:6],
+            gravity=ob.projected_gravity(quat),
+            heading=ob.to_yaw_frame(h_world, yaw),
+            v_target=commands.v_target,
+            lin_vel=rot.T @ qvel[:3],
+            height=qpos[2] - ground,
+            contacts=contacts,
+        )
+
+    def _observe(self, key, qpos, qvel, box, commands, info, contacts) -> dict[str, jax.Array]:
+        k_p, k_m = jax.random.split(key)
+        p = self._proprio(qpos, qvel, box, commands, info, contacts)
+        quat = qpos[3:7]
+        yaw = ob.yaw_of(quat)
+        lidar = qpos[:3] + ob.quat_to_mat(quat) @ jnp.asarray(
+            self.sim.mj_model.site_pos[self.ids.lidar_site], jnp.float32
+        )
+        tcfg = self.cfg.terrain
+        clean_map = tr.height_map(box, lidar[:2], yaw, qpos[2], tcfg)
+        # The actor's grid is shifted by the episode's XY offset (in the yaw frame).
+        off = self._offsets + info.episode_noise.map_xy_offset
+        pts = tr.map_points(lidar[:2], yaw, off)
+        shifted = tr.height_at(pts, box) - (qpos[2] if tcfg.map_relative_to_trunk else 0.0)
+        actor_map = ob.noisy_height_map(k_m, shifted, self._offsets, info.episode_noise,
+                                        self.cfg.noise)
+        noisy = ob.noisy_proprio(k_p, p, self.cfg.noise)
+        return {
+            "actor": jnp.concatenate([ob.actor_vector(noisy, self._vel_limit), actor_map]),
+            "critic": jnp.concatenate([ob.critic_vector(p, self._vel_limit), clean_map]),
+        }
+
+    # --- one control step ----------------------------------------------------------------
+    def _contacts(self, data, box: tr.Box) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Foot contact flags [4], trunk/lidar-box contact [], trunk/lidar-ground contact []."""
+        con = data._impl.contact
+        touching = con.dist < 0.0
+        g1, g2 = con.geom1, con.geom2
+        ids = self.ids
+        terrain = jnp.asarray(ids.terrain_geoms)
+
+        def pair(a: int, others) -> jax.Array:
+            hit = ((g1 == a)[:, None] & (g2[:, None] == others)) | (
+                (g2 == a)[:, None] & (g1[:, None] == others)
+            )
+            return jnp.any(hit.any(-1) & touching)
+
+        feet = jnp.stack([pair(g, terrain) for g in ids.foot_geoms]).astype(jnp.float32)
+        body = (ids.trunk_geom, ids.lidar_geom)
+        if self.cfg.sim.terrain == "hfield":
+            # One heightfield: the box is wherever the terrain is raised.
+            hit = jnp.any(jnp.stack([pair(g, terrain) for g in body]))
+            ground_hit = hit & (tr.height_at(data.qpos[:2], box) <= 0)
+            return feet, hit & ~ground_hit, ground_hit
+        box_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.box_geom])) for g in body]))
+        floor_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.floor_geom])) for g in body]))
+        return feet, box_hit, floor_hit
+
+    def _physics_step(self, state: EnvState, action: jax.Array) -> EnvState:
+        cfg = self.cfg
+        info = state.info
+        key, k_delay, k_push, k_obs = jax.random.split(info.key, 4)
+        action = jnp.clip(action, -1.0, 1.0)
+        applied = dr.delay_action(k_delay, action, info.last_action, info.delay_prob)
+        model = self.sim.model_for(state.params)
+        data, tau = self.sim.step(model, state.data, applied, state.pd)
+        new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, info.push_scale, self.dt)
+        data = data.replace(qvel=data.qvel.at[:3].set(new_v))
+        qpos, qvel = data.qpos, data.qvel
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
+        # Replace non-finite physics by the previous state's values so every later number is
+        # finite; the env is then ended and reset (counted in metrics["env/nan_resets"]).
+        qpos = jnp.where(finite, qpos, state.data.qpos)
+        qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
+        tau = jnp.where(finite, tau, 0.0)
+        feet_contact, box_hit, floor_hit = self._contacts(data, state.box)
+        box = state.box
+        commands, reached = cmd.advance(state.commands, qpos[:2], cfg.commands)
+
+        quat = qpos[3:7]
+        rot = ob.quat_to_mat(quat)
+        gravity = ob.projected_gravity(quat)
+        foot_pos = jnp.where(finite, data.site_xpos[np.asarray(self.ids.foot_sites)],
+                             info.foot_pos_prev)  # [4, 3]
+        foot_r = state.params.geom_size[np.asarray(self.ids.foot_geoms), 0]
+        foot_ground = tr.height_at(foot_pos[:, :2], box)
+        clearance = foot_pos[:, 2] - foot_r - foot_ground
+        foot_speed = jnp.linalg.norm(foot_pos[:, :2] - info.foot_pos_prev[:, :2], axis=-1) / self.dt
+        foot_speed = jnp.where(info.step == 0, 0.0, foot_speed)
+        air = jnp.where(feet_contact > 0, 0.0, info.air_time + self.dt)
+        # Penetration of every collision geom below the terrain under its centre.
+        gpos = jnp.where(finite, data.geom_xpos[self._collide], 0.0)  # [6, 3]
+        grad = state.params.geom_size[self._collide, 0]
+        depth = jnp.maximum(tr.height_at(gpos[:, :2], box) - (gpos[:, 2] - grad), 0.0)
+        ground = tr.height_at(qpos[:2], box)
+        height = qpos[2] - ground
+        fwd = rot[:2, 0] / jnp.maximum(jnp.linalg.norm(rot[:2, 0]), 1e-6)
+        h_t = cmd.target_heading(state.commands, qpos[:2])
+        inputs = rw.RewardInputs(
+            lin_vel_world=qvel[:3], ang_vel_body=qvel[3:6], gravity_body=gravity,
+            forward_xy=fwd, heading_target=h_t, v_target=commands.v_target, q=qpos[7:],
+            qd=qvel[6:], qd_prev=info.qd_prev, joint_range=self._jrange,
+            vel_limit=self._vel_limit, torque=tau, action=action, last_action=info.last_action,
+            air_time=air, contacts=feet_contact, foot_clearance=clearance,
+            foot_speed_xy=foot_speed, base_height=height, penetration=depth,
+            body_box_contact=box_hit.astype(jnp.float32),
+            goal_reached=reached.astype(jnp.float32), dt=self.dt,
+        )
+        reward, terms = rw.compute_rewards(inputs, cfg.rewards, info.penalty_scale)
+
+        step = info.step + 1
+        success = commands.index >= cmd.NUM_WAYPOINTS
+        tilt = jnp.arccos(jnp.clip(-gravity[2], -1.0, 1.0))
+        fell = (tilt > cfg.fall_tilt) | (height < cfg.fall_height) | floor_hit
+        box_fail = box_hit & cfg.terminate_on_box_contact
+        terminated = fell | box_fail | ~finite
+        timeout = (step >= cfg.episode_steps) & ~terminated & ~success
+        done = terminated | timeout | success
+        reward = jnp.where(finite, reward, 0.0)
+
+        # Curriculum (eq. 4 / 5) on the finished episode; pinned levels never move.
+        new_level, promoted, demoted = cur.update_level(
+            info.level, commands.index, commands.progress, commands.path_length, timeout,
+            commands.v_target, box.at_max_height, cfg.curriculum,
+        )
+        if cfg.fixed_level is not None:
+            new_level = info.level
+        level = jnp.where(done, new_level, info.level)
+        promoted = promoted & done
+        demoted = demoted & done
+        ok_success = success & ~terminated
+        info = info.replace(
+            key=key, step=step, level=level, last_action=action, qd_prev=qvel[6:],
+            air_time=air, foot_pos_prev=foot_pos, contacts=feet_contact,
+            episode_return=info.episode_return + reward,
+            last_waypoints=jnp.where(done, commands.index, info.last_waypoints),
+            last_success=jnp.where(done, ok_success.astype(jnp.float32), info.last_success),
+            last_height=jnp.where(done, box.height, info.last_height),
+            last_orientation=jnp.where(done, box.orientation, info.last_orientation),
+            episodes=info.episodes + done.astype(jnp.int32),
+        )
+        obs = self._observe(k_obs, qpos, qvel, box, commands, info, feet_contact)
+        f = lambda x: jnp.asarray(x, jnp.float32)
+        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        metrics.update({
+            "curriculum/beta": cur.beta_of(info.level, cfg.curriculum),
+            "curriculum/promoted": f(promoted),
+            "curriculum/demoted": f(demoted),
+            "episode/done": f(done),
+            "episode/success": f(ok_success & done),
+            "episode/fall": f(fell & done),
+            "episode/box_contact": f(box_fail & done),
+            "episode/timeout": f(timeout),
+            "episode/waypoints": f(commands.index) * f(done),
+            "env/nan_resets": f(~finite),
+            "env/dr_scale": info.dr_scale,
+            "env/penalty_scale": info.penalty_scale,
+        })
+        return state.replace(
+            data=data.replace(qpos=qpos, qvel=qvel), commands=commands, info=info, obs=obs,
+            reward=reward, done=f(done), truncation=f(timeout), metrics=metrics,
+        )
+
+    def _zero_metrics(self) -> dict[str, jax.Array]:
+        names = [f"reward/{k}" for k in rw.TERMS] + [
+            "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
+            "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
+            "episode/waypoints", "env/nan_resets", "env/dr_scale", "env/penalty_scale",
+        ]
+        return {n: jnp.zeros((), jnp.float32) for n in names}

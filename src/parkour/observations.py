@@ -1,0 +1,183 @@
+"""Actor and critic observations (paper section III.C) and the Table IV observation noise.
+
+Actor proprio [45] = joint positions q - q_nom (12) + joint velocities qd / qd_max (12) + last
+action (12) + trunk angular velocity in the body frame (3) + projected gravity (3) + command
+(h_t in the robot's yaw frame (2), v_t (1)). Critic proprio [53] = the actor's 45 without noise +
+trunk linear velocity in the body frame (3) + trunk height above the terrain (1) + foot contacts
+(4). Each is followed by the flattened 28 x 28 height map [784]: noisy for the actor, ground
+truth for the critic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+ACTOR_PROPRIO = 45
+CRITIC_PROPRIO = 53
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Table IV observation noise (uniform half ranges unless stated), plus the two noises the
+    paper names without numbers (XY offset, outliers)."""
+
+    enabled: bool = True
+    """Master switch for all observation noise."""
+    joint_pos: float = 0.01
+    """Uniform joint position noise (rad), every step."""
+    joint_vel: float = 0.5
+    """Uniform joint velocity noise (rad/s) added before the qd / qd_max normalization."""
+    ang_vel: float = 0.2
+    """Uniform trunk angular velocity noise (rad/s), every step."""
+    gravity: float = 0.05
+    """Uniform projected-gravity noise, per component, every step."""
+    map_z_offset: float = 0.005
+    """Uniform height-map z offset (m), drawn once per episode, added to every point."""
+    map_tilt_roll: float = 0.005
+    """Uniform height-map roll tilt (rad), every step."""
+    map_tilt_pitch: float = 0.005
+    """Uniform height-map pitch tilt (rad), every step."""
+    map_z_std: float = 0.005
+    """Gaussian height-map z noise std (m), every point, every step."""
+    map_xy_offset: float = 0.02
+    """Uniform height-map XY offset (m) of the whole grid, drawn once per episode."""
+    outlier_prob: float = 0.01
+    """Probability, per point and step, that a height-map value is an outlier."""
+    outlier_range: float = 0.2
+    """An outlier adds a uniform value in [-outlier_range, outlier_range] (m)."""
+
+
+@struct.dataclass
+class EpisodeNoise:
+    """Per-episode observation noise draws."""
+
+    map_xy_offset: jax.Array  # [2] (m), in the yaw frame
+    map_z_offset: jax.Array  # [] (m)
+
+
+def sample_episode_noise(key: jax.Array, cfg: NoiseConfig) -> EpisodeNoise:
+    k1, k2 = jax.random.split(key)
+    on = float(cfg.enabled)
+    return EpisodeNoise(
+        map_xy_offset=on * cfg.map_xy_offset * jax.random.uniform(k1, (2,), minval=-1, maxval=1),
+        map_z_offset=on * cfg.map_z_offset * jax.random.uniform(k2, minval=-1, maxval=1),
+    )
+
+
+# --- rotations ------------------------------------------------------------------------------
+
+
+def quat_to_mat(q: jax.Array) -> jax.Array:
+    """Rotation matrix [3, 3] (body -> world) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def euler_to_quat(roll: jax.Array, pitch: jax.Array, yaw: jax.Array) -> jax.Array:
+    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = jnp.cos(roll / 2), jnp.sin(roll / 2)
+    cp, sp = jnp.cos(pitch / 2), jnp.sin(pitch / 2)
+    cy, sy = jnp.cos(yaw / 2), jnp.sin(yaw / 2)
+    return jnp.stack([
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ])
+
+
+def yaw_of(q: jax.Array) -> jax.Array:
+    """Heading angle of the body x axis in the world xy plane."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def projected_gravity(q: jax.Array) -> jax.Array:
+    """Unit gravity direction in the body frame: g_b = R^T [0, 0, -1]  [3]."""
+    return quat_to_mat(q).T @ jnp.array([0.0, 0.0, -1.0])
+
+
+def to_yaw_frame(v_xy: jax.Array, yaw: jax.Array) -> jax.Array:
+    """World xy vector [2] expressed in the robot's yaw frame: R(-yaw) v."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.stack([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]])
+
+
+# --- observation vectors --------------------------------------------------------------------
+
+
+@struct.dataclass
+class Proprio:
+    """Clean proprioceptive signals of one env (inputs to both observation vectors)."""
+
+    joint_pos: jax.Array  # [12] q - q_nom (rad)
+    joint_vel: jax.Array  # [12] qd (rad/s)
+    last_action: jax.Array  # [12]
+    ang_vel: jax.Array  # [3] body frame (rad/s)
+    gravity: jax.Array  # [3] body frame, unit
+    heading: jax.Array  # [2] h_t in the yaw frame
+    v_target: jax.Array  # []
+    lin_vel: jax.Array  # [3] body frame (m/s)
+    height: jax.Array  # [] trunk height above the terrain (m)
+    contacts: jax.Array  # [4] foot contact flags
+
+
+def actor_vector(p: Proprio, vel_limit: jax.Array) -> jax.Array:
+    """[45]: joint pos, qd / qd_max, last action, angular velocity, gravity, h_t, v_t."""
+    return jnp.concatenate([
+        p.joint_pos, p.joint_vel / vel_limit, p.last_action, p.ang_vel, p.gravity, p.heading,
+        p.v_target[None],
+    ])
+
+
+def critic_vector(p: Proprio, vel_limit: jax.Array) -> jax.Array:
+    """[53]: the clean actor vector + body linear velocity, height above terrain, contacts."""
+    return jnp.concatenate([actor_vector(p, vel_limit), p.lin_vel, p.height[None], p.contacts])
+
+
+def noisy_proprio(key: jax.Array, p: Proprio, cfg: NoiseConfig) -> Proprio:
+    """Table IV proprioceptive noise, drawn every step: x + U(-n, n)."""
+    if not cfg.enabled:
+        return p
+    k = jax.random.split(key, 4)
+    u = lambda key, n, shape: n * jax.random.uniform(key, shape, minval=-1.0, maxval=1.0)
+    return p.replace(
+        joint_pos=p.joint_pos + u(k[0], cfg.joint_pos, (12,)),
+        joint_vel=p.joint_vel + u(k[1], cfg.joint_vel, (12,)),
+        ang_vel=p.ang_vel + u(k[2], cfg.ang_vel, (3,)),
+        gravity=p.gravity + u(k[3], cfg.gravity, (3,)),
+    )
+
+
+def noisy_height_map(
+    key: jax.Array,
+    clean: jax.Array,
+    offsets: jax.Array,
+    episode: EpisodeNoise,
+    cfg: NoiseConfig,
+) -> jax.Array:
+    """Actor height map [784] from the clean values at the (already XY-offset) points.
+
+    z_k = h_k + z_off + tan(pitch) * x_k - tan(roll) * y_k + N(0, std^2) + outlier_k
+    (x_k, y_k: the point's offsets in the yaw frame; a pitched-down map sees the front higher).
+    """
+    if not cfg.enabled:
+        return clean
+    k_r, k_p, k_n, k_o, k_v = jax.random.split(key, 5)
+    roll = cfg.map_tilt_roll * jax.random.uniform(k_r, minval=-1, maxval=1)
+    pitch = cfg.map_tilt_pitch * jax.random.uniform(k_p, minval=-1, maxval=1)
+    tilt = jnp.tan(pitch) * offsets[:, 0] - jnp.tan(roll) * offsets[:, 1]
+    gauss = cfg.map_z_std * jax.random.normal(k_n, clean.shape)
+    is_out = jax.random.uniform(k_o, clean.shape) < cfg.outlier_prob
+    outlier = jnp.where(
+        is_out, cfg.outlier_range * jax.random.uniform(k_v, clean.shape, minval=-1, maxval=1), 0.0
+    )
+    return clean + episode.map_z_offset + tilt + gauss + outlier

@@ -1,0 +1,228 @@
+"""Training checkpoints (orbax) and the final policy file (plain npz, no pickle).
+
+Layout under ``<run_dir>/checkpoints``::
+
+    step_000000100/          one complete checkpoint (iteration 100)
+        state/               orbax StandardCheckpointHandler output (the full TrainState)
+        meta.json            iteration, env steps, policy spec; written LAST
+    .tmp-step_000000200-*/   a checkpoint being written (ignored)
+
+Atomicity: a checkpoint is written into a ``.tmp-*`` directory (orbax itself also writes to a
+temporary name and renames on finalize), ``meta.json`` is written and fsynced after the arrays,
+and only then is the directory renamed to ``step_XXXXXXXXX`` with ``os.replace`` (atomic on POSIX
+filesystems). :func:`list_checkpoints` accepts only ``step_*`` directories that hold both
+``meta.json`` and orbax's ``_CHECKPOINT_METADATA``, so a crash at any point leaves either the old
+set of checkpoints or the old set plus the complete new one.
+
+Multi-host note: orbax saves are collective (every process must call ``save_checkpoint``); this
+module's rename/meta step assumes a filesystem shared by all processes and is only exercised
+single-process here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+from flax import traverse_util
+
+META_FILE = "meta.json"
+STATE_DIR = "state"
+POLICY_FILE = "policy.npz"
+POLICY_SPEC_FILE = "policy.json"
+_STEP_RE = re.compile(r"^step_(\d{9})$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, incomplete, corrupt or does not match the current setup."""
+
+
+def checkpoint_path(root: Path, iteration: int) -> Path:
+    return Path(root) / f"step_{iteration:09d}"
+
+
+def _is_complete(path: Path) -> bool:
+    return (path / META_FILE).is_file() and (path / STATE_DIR / "_CHECKPOINT_METADATA").is_file()
+
+
+def list_checkpoints(root: Path) -> list[tuple[int, Path]]:
+    """Complete checkpoints under ``root`` as (iteration, path), oldest first."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    found = []
+    for child in root.iterdir():
+        m = _STEP_RE.match(child.name)
+        if m and child.is_dir() and _is_complete(child):
+            found.append((int(m.group(1)), child))
+    return sorted(found)
+
+
+def latest_checkpoint(root: Path) -> Path | None:
+    """The newest complete checkpoint under ``root``, or None."""
+    ckpts = list_checkpoints(root)
+    return ckpts[-1][1] if ckpts else None
+
+
+def read_meta(path: Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        return json.loads((path / META_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise CheckpointError(f"checkpoint {path} has no readable {META_FILE}: {err}") from err
+
+
+# --- typed PRNG keys <-> raw key data (orbax stores plain arrays) -------------------------------
+def _is_typed_key(x: Any) -> bool:
+    return hasattr(x, "dtype") and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _to_savable(tree: Any) -> Any:
+    """Typed keys -> raw key data; zero-size arrays (e.g. MJX's empty ``act``), which orbax
+    cannot write, -> a scalar placeholder restored from the template's shape."""
+
+    def out(x):
+        if _is_typed_key(x):
+            return jax.random.key_data(x)
+        if getattr(x, "size", 1) == 0:
+            return np.zeros((), np.int8)
+        return x
+
+    return jax.tree.map(out, tree)
+
+
+def _from_savable(restored: Any, like: Any) -> Any:
+    def back(r, t):
+        if _is_typed_key(t):
+            return jax.random.wrap_key_data(r, impl=jax.random.key_impl(t))
+        if getattr(t, "size", 1) == 0:
+            return jnp.zeros(t.shape, t.dtype)
+        return r
+
+    return jax.tree.map(back, restored, like)
+
+
+def _fsync_write(path: Path, text: str) -> None:
+    with open(path, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def save_checkpoint(
+    root: Path, iteration: int, state: Any, meta: dict[str, Any], keep: int = 0
+) -> Path:
+    """Atomically save ``state`` (any pytree of jax arrays) as checkpoint ``iteration``.
+
+    ``keep > 0`` deletes all but the ``keep`` newest complete checkpoints afterwards.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    final = checkpoint_path(root, iteration)
+    tmp = root / f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
+        checkpointer.save(tmp / STATE_DIR, _to_savable(state))
+        _fsync_write(tmp / META_FILE, json.dumps({**meta, "iteration": int(iteration)}, indent=1))
+        if final.exists():  # a stale, incomplete directory of the same name
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if keep > 0:
+        for _, old in list_checkpoints(root)[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def restore_checkpoint(path: Path, like: Any) -> Any:
+    """Restore the full state saved at ``path`` into the structure, dtypes and shardings of
+    ``like`` (a state of the same setup, e.g. a freshly initialized one)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    if not _is_complete(path):
+        raise CheckpointError(
+            f"checkpoint {path} is incomplete (no {META_FILE} or orbax metadata); it was "
+            "probably interrupted while being written"
+        )
+    savable = _to_savable(like)
+    abstract = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), savable
+    )
+    try:
+        checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
+        restored = checkpointer.restore(path / STATE_DIR, abstract)
+    except Exception as err:  # orbax/tensorstore raise many types
+        raise CheckpointError(
+            f"could not restore checkpoint {path}: {type(err).__name__}: {err}\n"
+            "It is corrupt or was written by a different config/env (shapes or tree structure "
+            "differ). Delete that directory to resume from the previous checkpoint."
+        ) from err
+    return _from_savable(restored, like)
+
+
+def restore_raw(path: Path) -> dict[str, Any]:
+    """Restore a checkpoint's state as nested dicts of numpy arrays (no target needed)."""
+    path = Path(path)
+    if not _is_complete(path):
+        raise CheckpointError(f"checkpoint {path} is missing or incomplete")
+    try:
+        checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
+        restored = checkpointer.restore(path / STATE_DIR)
+    except Exception as err:
+        raise CheckpointError(f"could not read checkpoint {path}: {err}") from err
+    return jax.tree.map(np.asarray, restored)
+
+
+# --- final policy as plain data ----------------------------------------------------------------
+def save_policy(
+    run_dir: Path, params: Any, normalizer: dict[str, Any], spec: dict[str, Any]
+) -> Path:
+    """Write ``policy.npz`` (actor+critic params and normalizer stats, flat "a/b/c" keys) and
+    ``policy.json`` (the spec needed to rebuild the networks) into ``run_dir`` atomically."""
+    run_dir = Path(run_dir)
+    flat: dict[str, np.ndarray] = {}
+    for k, v in traverse_util.flatten_dict(params, sep="/").items():
+        flat[f"params/{k}"] = np.asarray(v)
+    for name, stats in normalizer.items():
+        for field in ("mean", "var", "count"):
+            flat[f"normalizer/{name}/{field}"] = np.asarray(getattr(stats, field))
+    tmp = run_dir / f".{POLICY_FILE}.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, **flat)
+    os.replace(tmp, run_dir / POLICY_FILE)
+    _fsync_write(run_dir / f".{POLICY_SPEC_FILE}.tmp", json.dumps(spec, indent=1))
+    os.replace(run_dir / f".{POLICY_SPEC_FILE}.tmp", run_dir / POLICY_SPEC_FILE)
+    return run_dir / POLICY_FILE
+
+
+def read_policy_file(run_dir: Path) -> tuple[dict, dict[str, dict[str, np.ndarray]], dict]:
+    """Inverse of :func:`save_policy`: (params, {"actor": {mean, var, count}, ...}, spec)."""
+    run_dir = Path(run_dir)
+    try:
+        with np.load(run_dir / POLICY_FILE, allow_pickle=False) as data:
+            flat = {k: data[k] for k in data.files}
+        spec = json.loads((run_dir / POLICY_SPEC_FILE).read_text())
+    except (OSError, ValueError) as err:
+        raise CheckpointError(f"could not read the policy in {run_dir}: {err}") from err
+    params = traverse_util.unflatten_dict(
+        {k[len("params/") :]: v for k, v in flat.items() if k.startswith("params/")}, sep="/"
+    )
+    norm: dict[str, dict[str, np.ndarray]] = {}
+    for k, v in flat.items():
+        if k.startswith("normalizer/"):
+            _, name, field = k.split("/")
+            norm.setdefault(name, {})[field] = v
+    return params, norm, spec

@@ -1,0 +1,233 @@
+"""PPO and network configuration (frozen dataclasses; field docstrings are read by tyro).
+
+``ppo_paper()`` is Table II of the paper; ``ppo_cpu()`` is a small setting for a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Actor/critic sizes (defaults = Table I)."""
+
+    encoder_hidden: tuple[int, ...] = (256, 128)
+    """Hidden widths of each height-map encoder (Dense + ELU each)."""
+    encoder_latent: int = 150
+    """Output width of the height encoder (last Dense, no activation)."""
+    actor_hidden: tuple[int, ...] = (512, 256, 128)
+    """Hidden widths of the actor MLP after the concat (Dense + ELU each)."""
+    critic_hidden: tuple[int, ...] = (512, 256, 128)
+    """Hidden widths of the critic MLP after the concat (Dense + ELU each)."""
+    actor_layernorm: bool = True
+    """LayerNorm between the first actor Dense and its ELU (Table I: actor only)."""
+    critic_layernorm: bool = False
+    """LayerNorm between the first critic Dense and its ELU (Table I: no)."""
+    min_scale: float = 1e-3
+    """Pre-tanh std = softplus(x) + min_scale."""
+    init_std: float = 1.0
+    """Pre-tanh std at initialization (sets the bias of the scale half of the actor head)."""
+    policy_head_init_scale: float = 0.01
+    """Multiplier of the actor head's kernel init, so initial means are near 0."""
+
+    def validate(self) -> None:
+        for name in ("encoder_hidden", "actor_hidden", "critic_hidden"):
+            widths = getattr(self, name)
+            if any(int(w) <= 0 for w in widths):
+                raise ValueError(f"network.{name} must hold positive widths, got {widths}")
+        if len(self.actor_hidden) == 0 or len(self.critic_hidden) == 0:
+            raise ValueError("network.actor_hidden and network.critic_hidden must be non-empty")
+        if self.encoder_latent <= 0:
+            raise ValueError(f"network.encoder_latent must be > 0, got {self.encoder_latent}")
+        if self.min_scale <= 0:
+            raise ValueError(f"network.min_scale must be > 0, got {self.min_scale}")
+        if self.init_std <= self.min_scale:
+            raise ValueError(
+                f"network.init_std ({self.init_std}) must exceed min_scale ({self.min_scale})"
+            )
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyper-parameters (defaults = Table II of the paper)."""
+
+    num_envs: int = 8000
+    """Parallel environments (split evenly over the local devices)."""
+    unroll_length: int = 60
+    """Env steps per env per iteration; batch_size = num_envs * unroll_length."""
+    num_minibatches: int = 10
+    """Minibatches per epoch; minibatch_size = batch_size / num_minibatches."""
+    num_updates_per_batch: int = 10
+    """Epochs (passes over the batch) per iteration."""
+    learning_rate: float = 4e-4
+    """Adam step size (constant)."""
+    adam_eps: float = 1e-8
+    """Adam epsilon."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.8
+    """GAE lambda."""
+    entropy_cost: float = 7e-4
+    """Weight of the entropy bonus (subtracted from the loss)."""
+    clip_eps: float = 0.2
+    """PPO ratio clipping epsilon."""
+    vf_coef: float = 0.5
+    """Value loss weight: loss_value = 0.5 * vf_coef * mean((V - R)^2)."""
+    max_grad_norm: float = 1.0
+    """Global gradient-norm clip (<= 0 disables it)."""
+    normalize_advantages: bool = True
+    """Normalize advantages to zero mean / unit std per minibatch (stats over all devices)."""
+    total_env_steps: int = 3_000_000_000
+    """Training budget in env steps; iterations = ceil(total_env_steps / batch_size)."""
+    normalize_observations: bool = True
+    """Running (Welford) normalization of the proprio part of the observations."""
+    normalizer_std_eps: float = 1e-2
+    """Normalized proprio = (x - mean) / (std + normalizer_std_eps)."""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    """Actor/critic sizes."""
+    checkpoint_every: int = 100
+    """Save a full training checkpoint every this many iterations (and at the end); 0: only
+    at the end."""
+    keep_checkpoints: int = 3
+    """Keep this many most recent checkpoints (0 keeps all)."""
+    eval_every: int = 0
+    """Call the ``eval_fn`` given to ``train`` every this many iterations (0: never)."""
+    seed: int = 0
+    """Seed for network init, env resets and all sampling."""
+
+    # --- derived sizes -------------------------------------------------------------------------
+    @property
+    def batch_size(self) -> int:
+        """Transitions per iteration (all devices)."""
+        return self.num_envs * self.unroll_length
+
+    @property
+    def minibatch_size(self) -> int:
+        """Transitions per gradient step (all devices)."""
+        return self.batch_size // self.num_minibatches
+
+    @property
+    def num_iterations(self) -> int:
+        """Iterations needed to reach ``total_env_steps`` (rounded up)."""
+        return -(-self.total_env_steps // self.batch_size)
+
+    def validate(self, num_devices: int = 1) -> PPOConfig:
+        """Raise ``ValueError`` with a clear message if the config cannot run on
+        ``num_devices`` devices; returns self."""
+        positive = (
+            "num_envs",
+            "unroll_length",
+            "num_minibatches",
+            "num_updates_per_batch",
+            "total_env_steps",
+        )
+        for name in positive:
+            if int(getattr(self, name)) <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        if not self.clip_eps > 0:
+            raise ValueError(f"clip_eps must be > 0, got {self.clip_eps}")
+        if self.vf_coef < 0 or self.entropy_cost < 0:
+            raise ValueError("vf_coef and entropy_cost must be >= 0")
+        if self.normalizer_std_eps < 0:
+            raise ValueError(f"normalizer_std_eps must be >= 0, got {self.normalizer_std_eps}")
+        if self.checkpoint_every < 0 or self.keep_checkpoints < 0 or self.eval_every < 0:
+            raise ValueError("checkpoint_every, keep_checkpoints and eval_every must be >= 0")
+        if self.batch_size % self.num_minibatches:
+            raise ValueError(
+                f"batch_size = num_envs * unroll_length = {self.num_envs} * "
+                f"{self.unroll_length} = {self.batch_size} is not divisible by "
+                f"num_minibatches = {self.num_minibatches}"
+            )
+        if num_devices <= 0:
+            raise ValueError(f"num_devices must be >= 1, got {num_devices}")
+        if self.num_envs % num_devices:
+            raise ValueError(
+                f"num_envs = {self.num_envs} is not divisible by the number of devices "
+                f"({num_devices}); the env batch is split evenly over devices"
+            )
+        local_batch = self.num_envs // num_devices * self.unroll_length
+        if local_batch % self.num_minibatches:
+            raise ValueError(
+                f"the per-device batch (num_envs / devices * unroll_length = {local_batch}) is not "
+                f"divisible by num_minibatches = {self.num_minibatches}"
+            )
+        self.network.validate()
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (tuples become lists) plus the derived sizes."""
+        d = dataclasses.asdict(self)
+        d["derived"] = {
+            "batch_size": self.batch_size,
+            "minibatch_size": self.minibatch_size,
+            "num_iterations": self.num_iterations,
+        }
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PPOConfig:
+        """Inverse of :meth:`to_dict` (ignores ``derived`` and unknown keys raise)."""
+        d = dict(d)
+        d.pop("derived", None)
+        net = d.pop("network", {})
+        net = {k: tuple(v) if isinstance(v, list) else v for k, v in net.items()}
+        return cls(network=NetworkConfig(**net), **d)
+
+
+# Fields that may differ between a run and its resumption (they do not change the math of an
+# iteration).
+RESUMABLE_FIELDS = frozenset(
+    {"total_env_steps", "checkpoint_every", "keep_checkpoints", "eval_every"}
+)
+
+
+def ppo_paper() -> PPOConfig:
+    """Table II: 8000 envs x 60 steps = 480,000 per batch, 10 minibatches of 48,000,
+    10 epochs, Adam 4e-4, gamma 0.99, lambda 0.8, entropy 7e-4, clip 0.2, 3e9 env steps."""
+    return PPOConfig(
+        num_envs=8000,
+        unroll_length=60,
+        num_minibatches=10,
+        num_updates_per_batch=10,
+        learning_rate=4e-4,
+        gamma=0.99,
+        gae_lambda=0.8,
+        entropy_cost=7e-4,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        max_grad_norm=1.0,
+        total_env_steps=3_000_000_000,
+        network=NetworkConfig(),
+    )
+
+
+def ppo_cpu() -> PPOConfig:
+    """A 2-core-CPU setting with the Table I network: 128 envs x 24 steps = 3,072 per batch,
+    2 minibatches of 1,536, 4 epochs (8 Adam steps per iteration), 600 iterations (1.84M steps).
+
+    Measured on the shared 2-core dev machine (``benchmarks/train_throughput.py``, toy point
+    mass with a 784-entry height map so the encoders have Table I inputs): 0.95-1.8 s per
+    iteration depending on load, 88-94% of it in the update (one Adam step of the Table I nets
+    on 1,536 samples: 0.10-0.21 s). 600 iterations are ~10 min of update time on an idle
+    machine; the toy env reaches its learning threshold after ~10 iterations with this config.
+    A real MJX env on CPU adds its own stepping cost (``env_only_sps`` in the benchmark).
+    """
+    return PPOConfig(
+        num_envs=128,
+        unroll_length=24,
+        num_minibatches=2,
+        num_updates_per_batch=4,
+        learning_rate=4e-4,
+        total_env_steps=600 * 128 * 24,
+        checkpoint_every=50,
+        network=NetworkConfig(),
+    )

@@ -1,0 +1,69 @@
+"""Tanh-squashed diagonal normal policy distribution.
+
+The actor head outputs ``2 * A`` numbers: ``mu`` (first A) and scale pre-activations ``s``
+(last A). Pre-tanh sample and action:
+
+    sigma = softplus(s) + min_scale
+    u     = mu + sigma * eps,  eps ~ N(0, I)        # "raw" action, stored in the rollout
+    a     = tanh(u)                                 # env action in (-1, 1)
+
+Log-probability with the tanh change of variables (exact, evaluated at the stored u, so no
+atanh is needed):
+
+    log pi(a) = sum_i [ log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2) ]
+    log N(u; mu, sigma) = -0.5 ((u - mu) / sigma)^2 - log sigma - 0.5 log(2 pi)
+    log(1 - tanh(u)^2)  = 2 (log 2 - u - softplus(-2u))            (stable form)
+
+Entropy: the squashed distribution has no closed form. We use the identity
+H[tanh U] = H[U] + E_U[ sum_i log(1 - tanh(U_i)^2) ] and estimate the expectation with ONE
+reparameterized sample u = mu + sigma * eps per state:
+
+    H_hat = sum_i [ 0.5 + 0.5 log(2 pi) + log sigma_i ] + sum_i log(1 - tanh(u_i)^2)
+
+It is unbiased, and its gradient flows through mu and sigma.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def split_params(head: jax.Array, min_scale: float) -> tuple[jax.Array, jax.Array]:
+    """Actor head [..., 2A] -> (mu [..., A], sigma [..., A])."""
+    mu, s = jnp.split(head, 2, axis=-1)
+    return mu, jax.nn.softplus(s) + min_scale
+
+
+def log_abs_det_jacobian(u: jax.Array) -> jax.Array:
+    """log(1 - tanh(u)^2) elementwise, stable for large |u|. [..., A] -> [..., A]."""
+    return 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+
+
+def sample_raw(key: jax.Array, mu: jax.Array, sigma: jax.Array) -> jax.Array:
+    """Pre-tanh sample u = mu + sigma * eps. [..., A]."""
+    return mu + sigma * jax.random.normal(key, mu.shape, mu.dtype)
+
+
+def log_prob(mu: jax.Array, sigma: jax.Array, u: jax.Array) -> jax.Array:
+    """log pi(tanh(u)) summed over the action axis. [..., A] -> [...]."""
+    z = (u - mu) / sigma
+    log_normal = -0.5 * jnp.square(z) - jnp.log(sigma) - _HALF_LOG_2PI  # [..., A]
+    return jnp.sum(log_normal - log_abs_det_jacobian(u), axis=-1)
+
+
+def entropy(mu: jax.Array, sigma: jax.Array, eps: jax.Array) -> jax.Array:
+    """One-sample entropy estimate of tanh(N(mu, sigma)) with standard-normal noise ``eps``.
+    [..., A] -> [...]."""
+    normal_entropy = 0.5 + _HALF_LOG_2PI + jnp.log(sigma)  # [..., A]
+    u = mu + sigma * eps
+    return jnp.sum(normal_entropy + log_abs_det_jacobian(u), axis=-1)
+
+
+def mode(mu: jax.Array) -> jax.Array:
+    """Deterministic action tanh(mu) (the median of the squashed distribution)."""
+    return jnp.tanh(mu)

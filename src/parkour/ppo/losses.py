@@ -1,0 +1,102 @@
+"""GAE and the PPO loss (pure functions over arrays; shapes in comments).
+
+Notation per rollout step t (all [T, B]):
+    r_t       reward of the step
+    done_t    1 if the episode ended at t (terminated OR truncated)
+    trunc_t   1 if it ended by time-out only
+    term_t    = done_t * (1 - trunc_t)
+    V_t       V(obs_t)
+    V_{t+1}   the value of the state this step reached BEFORE the auto-reset, i.e. V(final_obs_t).
+              (When done_t = 0, final_obs_t == obs_{t+1}; on a time-out it is the value of the
+              truncated state, used to bootstrap; on a termination it is multiplied by 0.)
+
+GAE(gamma, lambda), computed backwards with A_T = 0:
+    delta_t = r_t + gamma * (1 - term_t) * V_{t+1} - V_t
+    A_t     = delta_t + gamma * lambda * (1 - done_t) * A_{t+1}
+    R_t     = A_t + V_t                             (value target)
+
+PPO loss on a minibatch (means over the minibatch):
+    rho_t      = exp(log pi_new(a_t) - log pi_old(a_t))
+    L_policy   = -mean( min(rho_t * A_t, clip(rho_t, 1 - eps, 1 + eps) * A_t) )
+    L_value    = 0.5 * vf_coef * mean( (V_new(obs_t) - R_t)^2 )
+    L_entropy  = -entropy_cost * mean( H_hat_t )
+    L          = L_policy + L_value + L_entropy
+Diagnostics: approx_kl = mean((rho - 1) - log rho) (the non-negative "k3" estimator of
+KL(old || new)), clip_frac = mean(|rho - 1| > eps).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def gae(
+    rewards: jax.Array,  # [T, B]
+    values: jax.Array,  # [T, B]  V(obs_t)
+    next_values: jax.Array,  # [T, B]  V(final_obs_t)
+    dones: jax.Array,  # [T, B]
+    truncations: jax.Array,  # [T, B]
+    gamma: float,
+    gae_lambda: float,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalized advantage estimation; returns (advantages [T, B], value targets [T, B])."""
+    terminations = dones * (1.0 - truncations)  # [T, B]
+    deltas = rewards + gamma * (1.0 - terminations) * next_values - values  # [T, B]
+    continues = gamma * gae_lambda * (1.0 - dones)  # [T, B]
+
+    def backward(next_adv, xs):  # next_adv: [B] = A_{t+1}
+        delta_t, cont_t = xs
+        adv_t = delta_t + cont_t * next_adv  # A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}
+        return adv_t, adv_t
+
+    _, advantages = jax.lax.scan(
+        backward, jnp.zeros_like(values[0]), (deltas, continues), reverse=True
+    )
+    return advantages, advantages + values
+
+
+def normalize_advantages(
+    adv: jax.Array, axis_name: str | None = None, eps: float = 1e-8
+) -> jax.Array:
+    """(A - mean) / (std + eps) over all of ``adv`` (and over devices with ``axis_name``)."""
+    mean = jnp.mean(adv)
+    mean_sq = jnp.mean(jnp.square(adv))
+    if axis_name is not None:
+        mean = jax.lax.pmean(mean, axis_name)
+        mean_sq = jax.lax.pmean(mean_sq, axis_name)
+    std = jnp.sqrt(jnp.maximum(mean_sq - jnp.square(mean), 0.0))
+    return (adv - mean) / (std + eps)
+
+
+def ppo_loss_terms(
+    logp_new: jax.Array,  # [N]
+    logp_old: jax.Array,  # [N]
+    advantages: jax.Array,  # [N] (already normalized if desired)
+    values_new: jax.Array,  # [N]
+    returns: jax.Array,  # [N]
+    entropy: jax.Array,  # [N] entropy estimate per state
+    *,
+    clip_eps: float,
+    vf_coef: float,
+    entropy_cost: float,
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Total PPO loss and its parts (see the module docstring for the equations)."""
+    log_ratio = logp_new - logp_old  # [N]
+    ratio = jnp.exp(log_ratio)  # [N]
+    surrogate = ratio * advantages
+    surrogate_clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
+    policy_loss = -jnp.mean(jnp.minimum(surrogate, surrogate_clipped))
+    value_loss = 0.5 * vf_coef * jnp.mean(jnp.square(values_new - returns))
+    mean_entropy = jnp.mean(entropy)
+    total = policy_loss + value_loss - entropy_cost * mean_entropy
+    stop = jax.lax.stop_gradient
+    metrics = {
+        "losses/total": total,
+        "losses/policy": policy_loss,
+        "losses/value": value_loss,
+        "losses/entropy": mean_entropy,
+        "losses/approx_kl": stop(jnp.mean((ratio - 1.0) - log_ratio)),
+        "losses/clip_frac": stop(jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
+    }
+    return total, metrics

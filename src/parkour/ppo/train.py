@@ -1,0 +1,763 @@
+"""PPO training: one jitted ``train_step`` per iteration plus a host loop for I/O.
+
+Iteration (all inside one ``jax.jit``, the state donated):
+    1. rollout: ``lax.scan`` over ``unroll_length`` steps of the vmapped ``env.step`` with actions
+       sampled from the tanh-normal policy; values V(obs_t) and V(final_obs_t) are computed per
+       step (the latter bootstraps time-outs, see ``losses.gae``);
+    2. GAE over the [T, B] rollout;
+    3. ``num_updates_per_batch`` epochs; each shuffles the batch with the state's key and runs
+       ``num_minibatches`` Adam steps (global-norm clipped);
+    4. the observation normalizer merges the rollout's proprio statistics (AFTER the update, so
+       the update sees exactly the normalization the rollout used and the first epoch's ratio
+       is exactly 1).
+
+Data parallelism (``jax.shard_map`` over a 1-D ``Mesh`` named ``"data"``):
+    The env batch is split evenly over ``jax.local_devices()``: every array leaf of the env
+    state and the per-env episode accumulators carries ``PartitionSpec("data")`` on axis 0;
+    params, optimizer state, normalizer, key and counters are replicated (``PartitionSpec()``).
+    Inside the ``shard_map`` each device rolls out its own envs, computes GAE and shuffles its
+    own transitions, and every minibatch step averages the per-device gradients with
+    ``lax.pmean`` (each device holds
+    ``minibatch_size / num_devices`` samples, so the mean of the device means is the mean over
+    the global minibatch). Advantage normalization and normalizer statistics are also computed
+    over all devices. The replicated values stay bitwise identical across devices.
+    Randomness: the action noise of env i at step t comes from ``fold_in(key_t, i)`` with the
+    GLOBAL env index i, so a rollout does not depend on the device count (up to float
+    reduction order); only the minibatch shuffles and entropy-estimate noise use per-device
+    keys (``fold_in(key, axis_index)``).
+
+    Multi-host: call ``jax.distributed.initialize()`` in every process before anything else,
+    build the mesh over ``jax.devices()`` (all hosts) instead of ``jax.local_devices()``, let
+    each process reset only its own ``num_envs / process_count`` envs and assemble the global
+    env state with ``jax.make_array_from_process_local_data``; checkpoint saves are then
+    collective (every process calls them). Only the single-process path is implemented and
+    tested here (``make_trainer(devices=...)`` accepts any device list).
+
+The host loop (``train``) only logs (metrics.jsonl, TensorBoard, rich progress), evaluates,
+checks for non-finite losses and checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from parkour.ppo import checkpoint as ckpt
+from parkour.ppo import distribution as dist
+from parkour.ppo.config import RESUMABLE_FIELDS, NetworkConfig, PPOConfig
+from parkour.ppo.losses import gae, normalize_advantages, ppo_loss_terms
+from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
+from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
+from parkour.ppo.protocol import Env, check_obs_layout
+
+AXIS = "data"
+CHECKPOINT_DIR = "checkpoints"
+METRICS_FILE = "metrics.jsonl"
+CONFIG_FILE = "config.json"
+TB_DIR = "tb"
+
+
+# ------------------------------------------------------------------------------------------------
+# State
+# ------------------------------------------------------------------------------------------------
+@struct.dataclass
+class EpisodeStats:
+    """Per-env running accumulators (sharded) and the last logged means (replicated)."""
+
+    ret: jax.Array  # [B] return of each env's current episode so far
+    length: jax.Array  # [B] float32 length of each env's current episode so far
+    last_return: jax.Array  # [] mean return of the episodes that ended in the latest
+    #                         iteration that had any (0 before the first)
+    last_length: jax.Array  # []
+
+
+@struct.dataclass
+class TrainState:
+    params: Any  # {"actor": ..., "critic": ...}
+    opt_state: Any  # optax state of the params
+    normalizer: dict[str, RunningStats]  # {"actor": ..., "critic": ...}
+    env_state: Any  # the env's State batched over [B] envs
+    episode: EpisodeStats
+    key: jax.Array  # [2] uint32
+    iteration: jax.Array  # [] int32, completed iterations
+
+
+@struct.dataclass
+class Transition:
+    """One rollout step for all local envs; stacked by the scan to [T, B, ...]."""
+
+    obs_actor: jax.Array  # [B, A_obs] raw
+    obs_critic: jax.Array  # [B, C_obs] raw
+    raw_action: jax.Array  # [B, A] pre-tanh u
+    logp: jax.Array  # [B] log pi_old(tanh u)
+    value: jax.Array  # [B] V(obs_t)
+    next_value: jax.Array  # [B] V(final_obs_t)
+    reward: jax.Array  # [B]
+    done: jax.Array  # [B]
+    truncation: jax.Array  # [B]
+
+
+def _state_specs() -> TrainState:
+    """PartitionSpec prefix tree of a TrainState (env axis sharded, the rest replicated)."""
+    return TrainState(
+        params=P(),
+        opt_state=P(),
+        normalizer=P(),
+        env_state=P(AXIS),
+        episode=EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P()),
+        key=P(),
+        iteration=P(),
+    )
+
+
+# MJX's solver loops (while_loop / cond with constant initial carries) do not type-check under
+# shard_map's varying-manual-axes (vma) tracking, so the sharded programs run with it off. Then
+# gradients w.r.t. replicated params are the local ones and are pmean-ed explicitly.
+# (Note to the PPO author: set by the lead while integrating BoxClimbEnv.)
+_CHECK_VMA = False
+
+
+def _varying(tree: Any) -> Any:
+    """Mark every leaf as varying over the device axis (no-op for leaves that already are, and
+    when vma tracking is off)."""
+    if not _CHECK_VMA:
+        return tree
+
+    def is_varying(x) -> bool:
+        aval = jax.typeof(x)
+        manual = getattr(aval, "manual_axis_type", None)  # jax 0.10
+        return AXIS in (manual.varying if manual is not None else getattr(aval, "vma", ()))
+
+    def cast(x):
+        return x if is_varying(x) else jax.lax.pcast(x, AXIS, to="varying")
+
+    return jax.tree.map(cast, tree)
+
+
+def _expand_prefix(prefix: Any, tree: Any) -> Any:
+    """Broadcast a PartitionSpec prefix tree to the full structure of ``tree``."""
+    return jax.tree.map(
+        lambda spec, sub: jax.tree.map(lambda _: spec, sub),
+        prefix,
+        tree,
+        is_leaf=lambda x: isinstance(x, P),
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Trainer: the pure, jitted pieces
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Trainer:
+    """Everything needed to run PPO iterations for one (env, config, devices)."""
+
+    env: Env
+    cfg: PPOConfig
+    networks: PPONetworks
+    optimizer: optax.GradientTransformation
+    mesh: Mesh
+
+    @property
+    def num_devices(self) -> int:
+        return int(self.mesh.devices.size)
+
+    @property
+    def std_eps(self) -> float:
+        # with normalization off the stats stay (mean 0, var 1) and eps 0 makes it the identity
+        return self.cfg.normalizer_std_eps if self.cfg.normalize_observations else 0.0
+
+    # --- init ----------------------------------------------------------------------------------
+    def state_shardings(self, state: TrainState) -> TrainState:
+        specs = _expand_prefix(_state_specs(), state)
+        return jax.tree.map(lambda s: NamedSharding(self.mesh, s), specs)
+
+    def _init(self, key: jax.Array) -> TrainState:
+        k_net, k_env, k_train = jax.random.split(key, 3)
+        params = self.networks.init(k_net)
+        env_keys = jax.random.split(k_env, self.cfg.num_envs)  # [B, 2], device-count independent
+        b = self.cfg.num_envs
+        return TrainState(
+            params=params,
+            opt_state=self.optimizer.init(params),
+            normalizer=init_normalizer(self.networks.obs_layout),
+            env_state=jax.vmap(self.env.reset)(env_keys),
+            episode=EpisodeStats(
+                ret=jnp.zeros((b,), jnp.float32),
+                length=jnp.zeros((b,), jnp.float32),
+                last_return=jnp.zeros((), jnp.float32),
+                last_length=jnp.zeros((), jnp.float32),
+            ),
+            key=k_train,
+            iteration=jnp.zeros((), jnp.int32),
+        )
+
+    def init_state(self, seed: int | None = None) -> TrainState:
+        """A fresh TrainState placed on the mesh (env state sharded over devices); one jit."""
+        seed = self.cfg.seed if seed is None else seed
+        key = jax.random.PRNGKey(seed)
+        shardings = self.state_shardings(jax.eval_shape(self._init, key))
+        return jax.jit(self._init, out_shardings=shardings)(key)
+
+    # --- per-device pieces (run inside shard_map) ----------------------------------------------
+    def _normalize(self, normalizer, name, obs):
+        return normalize(normalizer[name], obs, self.std_eps)
+
+    def _rollout(self, params, normalizer, env_state, episode: EpisodeStats, key):
+        """Local rollout over T steps of the local envs. Returns the new env state, the new
+        per-env accumulators, the Transition [T, B_l, ...] and per-step sums/means.
+        ``key`` is replicated; the noise of each env is keyed by its global index."""
+        nets = self.networks
+        b_local = episode.ret.shape[0]
+        env_ids = jax.lax.axis_index(AXIS) * b_local + jnp.arange(b_local)  # [B_l] global ids
+
+        def one_step(carry, k):
+            env_state, ep_ret, ep_len = carry
+            obs = env_state.obs
+            mu, sigma = nets.policy(
+                params["actor"], self._normalize(normalizer, "actor", obs["actor"])
+            )
+            env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
+            u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
+            logp = dist.log_prob(mu, sigma, u)  # [B_l]
+            value = nets.value(
+                params["critic"], self._normalize(normalizer, "critic", obs["critic"])
+            )
+            # env outputs that do not depend on the state (constants) must still be marked
+            # device-varying to match the scan carry
+            nxt = _varying(jax.vmap(self.env.step)(env_state, jnp.tanh(u)))
+            next_value = nets.value(
+                params["critic"], self._normalize(normalizer, "critic", nxt.final_obs["critic"])
+            )
+            reward = nxt.reward.astype(jnp.float32)
+            done = nxt.done.astype(jnp.float32)
+            ep_ret = ep_ret + reward
+            ep_len = ep_len + 1.0
+            step_stats = {
+                "episodes": jnp.sum(done),
+                "return_sum": jnp.sum(done * ep_ret),
+                "length_sum": jnp.sum(done * ep_len),
+                "env": jax.tree.map(lambda m: jnp.mean(m.astype(jnp.float32)), nxt.metrics),
+            }
+            tr = Transition(
+                obs_actor=obs["actor"],
+                obs_critic=obs["critic"],
+                raw_action=u,
+                logp=logp,
+                value=value,
+                next_value=next_value,
+                reward=reward,
+                done=done,
+                truncation=nxt.truncation.astype(jnp.float32),
+            )
+            carry = (nxt, ep_ret * (1.0 - done), ep_len * (1.0 - done))
+            return carry, (tr, step_stats)
+
+        keys = jax.random.split(key, self.cfg.unroll_length)
+        (env_state, ep_ret, ep_len), (traj, stats) = jax.lax.scan(
+            one_step, (env_state, episode.ret, episode.length), keys
+        )
+        return env_state, ep_ret, ep_len, traj, stats
+
+    def _minibatch_step(self, data, normalizer, carry, xs):
+        """One Adam step on the local part of a minibatch, gradients averaged over devices.
+        ``xs = (idx [n], key)``: the minibatch is gathered here from ``data`` [N_l, ...], so only
+        one minibatch is ever materialized besides the batch itself."""
+        params, opt_state = carry
+        idx, k_entropy = xs
+        mb = jax.tree.map(lambda x: x[idx], data)  # [n, ...]
+        cfg = self.cfg
+        adv = mb["advantages"]  # [n]
+        if cfg.normalize_advantages:
+            adv = normalize_advantages(adv, AXIS)
+        noise = jax.random.normal(k_entropy, mb["raw_action"].shape)  # [n, A]
+        obs_a = self._normalize(normalizer, "actor", mb["obs_actor"])
+        obs_c = self._normalize(normalizer, "critic", mb["obs_critic"])
+
+        def loss_fn(p):
+            mu, sigma = self.networks.policy(p["actor"], obs_a)
+            logp = dist.log_prob(mu, sigma, mb["raw_action"])
+            ent = dist.entropy(mu, sigma, noise)
+            v = self.networks.value(p["critic"], obs_c)
+            return ppo_loss_terms(
+                logp,
+                mb["logp"],
+                adv,
+                v,
+                mb["returns"],
+                ent,
+                clip_eps=cfg.clip_eps,
+                vf_coef=cfg.vf_coef,
+                entropy_cost=cfg.entropy_cost,
+            )
+
+        # The gradient must be the LOCAL one, averaged explicitly below. With vma checking off
+        # (``_CHECK_VMA = False``) that is what grad returns; with it on, differentiating
+        # w.r.t. a device-varying copy avoids the implicit psum of the broadcast's cotangent.
+        local_params = _varying(params)
+        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(local_params)
+        grads = jax.lax.pmean(grads, AXIS)
+        metrics = jax.lax.pmean(metrics, AXIS)
+        metrics["losses/grad_norm"] = optax.tree.norm(grads)
+        updates, opt_state = self.optimizer.update(grads, opt_state, params)
+        params = optax.apply_updates(params, updates)
+        return (params, opt_state), metrics
+
+    def _update(self, params, opt_state, normalizer, data, key):
+        """``num_updates_per_batch`` shuffled epochs over the local data [N_l, ...]."""
+        cfg = self.cfg
+        n = data["logp"].shape[0]
+        m = cfg.num_minibatches
+
+        step = functools.partial(self._minibatch_step, data, normalizer)
+
+        def epoch(carry, k):
+            k_perm, k_ent = jax.random.split(k)
+            perm = jax.random.permutation(k_perm, n).reshape(m, n // m)  # [M, n]
+            return jax.lax.scan(step, carry, (perm, jax.random.split(k_ent, m)))
+
+        keys = jax.random.split(key, cfg.num_updates_per_batch)
+        (params, opt_state), metrics = jax.lax.scan(epoch, (params, opt_state), keys)
+        return params, opt_state, jax.tree.map(jnp.mean, metrics)  # mean over [E, M]
+
+    def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        cfg = self.cfg
+        key, k_roll, k_update = jax.random.split(ts.key, 3)
+        device = jax.lax.axis_index(AXIS)
+        k_update = jax.random.fold_in(k_update, device)
+
+        env_state, ep_ret, ep_len, traj, stats = self._rollout(
+            ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
+        )
+        advantages, returns = gae(
+            traj.reward,
+            traj.value,
+            traj.next_value,
+            traj.done,
+            traj.truncation,
+            cfg.gamma,
+            cfg.gae_lambda,
+        )  # [T, B_l] each
+        flat = lambda x: x.reshape(-1, *x.shape[2:])  # [T, B_l, ...] -> [T * B_l, ...]
+        data = {
+            "obs_actor": flat(traj.obs_actor),
+            "obs_critic": flat(traj.obs_critic),
+            "raw_action": flat(traj.raw_action),
+            "logp": flat(traj.logp),
+            "advantages": flat(advantages),
+            "returns": flat(returns),
+        }
+        params, opt_state, loss_metrics = self._update(
+            ts.params, ts.opt_state, ts.normalizer, data, k_update
+        )
+
+        normalizer = ts.normalizer
+        if cfg.normalize_observations:
+            normalizer = {}
+            for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
+                stats_ = ts.normalizer[name]
+                p = stats_.mean.shape[0]
+                normalizer[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
+
+        # episode statistics over all devices
+        episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
+        ret_sum = jax.lax.psum(jnp.sum(stats["return_sum"]), AXIS)
+        len_sum = jax.lax.psum(jnp.sum(stats["length_sum"]), AXIS)
+        any_done = episodes > 0
+        denom = jnp.maximum(episodes, 1.0)
+        last_return = jnp.where(any_done, ret_sum / denom, ts.episode.last_return)
+        last_length = jnp.where(any_done, len_sum / denom, ts.episode.last_length)
+
+        metrics = {
+            "train/episode_return": last_return,
+            "train/episode_length": last_length,
+            "train/episodes": episodes,
+            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+            **loss_metrics,
+            **jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS),
+        }
+        new_state = TrainState(
+            params=params,
+            opt_state=opt_state,
+            normalizer=normalizer,
+            env_state=env_state,
+            episode=EpisodeStats(
+                ret=ep_ret, length=ep_len, last_return=last_return, last_length=last_length
+            ),
+            key=key,
+            iteration=ts.iteration + 1,
+        )
+        return new_state, metrics
+
+    # --- public jitted functions ---------------------------------------------------------------
+    def make_train_step(self) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
+        """``train_step(state) -> (state, metrics)``: one full iteration, jitted, the input
+        state donated (do not reuse it after the call)."""
+        sharded = jax.shard_map(
+            self._local_train_step,
+            mesh=self.mesh,
+            in_specs=(_state_specs(),),
+            out_specs=(_state_specs(), P()),
+            check_vma=_CHECK_VMA,
+        )
+        return jax.jit(sharded, donate_argnums=0)
+
+    def make_rollout_fn(self) -> Callable:
+        """``rollout(state) -> (env_state, reward_mean)``: the rollout alone (policy sampling +
+        env stepping, no update), for benchmarking; does not donate."""
+
+        def local(ts: TrainState):
+            env_state, _, _, traj, _ = self._rollout(
+                ts.params, ts.normalizer, ts.env_state, ts.episode, ts.key
+            )
+            return env_state, jax.lax.pmean(jnp.mean(traj.reward), AXIS)
+
+        return jax.jit(
+            jax.shard_map(
+                local, mesh=self.mesh, in_specs=(_state_specs(),), out_specs=(P(AXIS), P()),
+                check_vma=_CHECK_VMA,
+            )
+        )
+
+    def policy_spec(self) -> dict[str, Any]:
+        """What ``load_policy`` needs to rebuild the networks."""
+        return {
+            "network": dataclasses.asdict(self.cfg.network),
+            "obs_layout": {k: list(v) for k, v in self.networks.obs_layout.items()},
+            "action_size": self.networks.action_size,
+            "normalizer_std_eps": self.std_eps,
+        }
+
+
+def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
+    """Adam, after global-norm clipping of the (device-averaged) gradient."""
+    adam = optax.adam(cfg.learning_rate, eps=cfg.adam_eps)
+    if cfg.max_grad_norm > 0:
+        return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+    return adam
+
+
+def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
+    """Validate ``cfg`` for ``devices`` (default: all local devices) and build the Trainer."""
+    devices = list(jax.local_devices() if devices is None else devices)
+    cfg.validate(len(devices))
+    layout = check_obs_layout(env.obs_layout)
+    networks = make_networks(layout, int(env.action_size), cfg.network)
+    mesh = Mesh(np.array(devices), (AXIS,))
+    return Trainer(env=env, cfg=cfg, networks=networks, optimizer=make_optimizer(cfg), mesh=mesh)
+
+
+# ------------------------------------------------------------------------------------------------
+# Host loop
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class TrainResult:
+    run_dir: Path
+    state: TrainState
+    history: list[dict[str, Any]]  # the metrics rows written by THIS call
+    policy_path: Path
+    iterations: int  # completed iterations in total
+    env_steps: int
+
+
+def _json_value(x: Any) -> Any:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    if resume and overwrite:
+        raise ValueError("resume=True and overwrite=True are mutually exclusive")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise NotADirectoryError(f"run dir {run_dir} exists and is not a directory")
+    non_empty = run_dir.is_dir() and any(run_dir.iterdir())
+    if resume:
+        if not non_empty:
+            raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
+        return
+    if non_empty:
+        if not overwrite:
+            raise FileExistsError(
+                f"run dir {run_dir} is not empty; pass resume=True to continue that run or "
+                "overwrite=True to delete it and start over"
+            )
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def _check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
+    try:
+        saved = json.loads((run_dir / CONFIG_FILE).read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise FileNotFoundError(f"cannot resume: {run_dir / CONFIG_FILE}: {err}") from err
+    old = dict(saved["ppo"])
+    new = json.loads(json.dumps(cfg.to_dict()))
+    for d in (old, new):
+        d.pop("derived", None)
+    changed = sorted(
+        k for k in set(old) | set(new) if k not in RESUMABLE_FIELDS and old.get(k) != new.get(k)
+    )
+    if changed:
+        detail = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
+        raise ValueError(
+            f"cannot resume {run_dir}: the config differs from the saved one in {detail} "
+            f"(only {sorted(RESUMABLE_FIELDS)} may change)"
+        )
+    return saved
+
+
+def _truncate_metrics(path: Path, iteration: int) -> None:
+    """Drop metrics rows written after the checkpoint we resume from."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["iteration"] <= iteration:
+                keep.append(line)
+        except (json.JSONDecodeError, KeyError):
+            continue  # a torn last line
+    path.write_text("".join(k + "\n" for k in keep))
+
+
+def _si(x: float) -> str:
+    """1234567 -> '1.23M' (compact numbers for the progress bar)."""
+    for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
+        if abs(x) >= scale:
+            return f"{x / scale:.3g}{unit}"
+    return f"{x:.0f}"
+
+
+class _Progress:
+    """A rich progress bar over env steps (no-op when disabled)."""
+
+    def __init__(self, enabled: bool, total: int, start: int):
+        self._progress = None
+        if not enabled:
+            return
+        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self._progress = Progress(
+            TextColumn("[bold]PPO"),
+            BarColumn(bar_width=20),
+            TextColumn("{task.fields[steps]} steps"),
+            TextColumn("{task.fields[sps]}/s"),
+            TextColumn("r {task.fields[reward]}"),
+            TextColumn("{task.fields[beta]}"),
+            TimeRemainingColumn(),
+        )
+        self._progress.start()
+        self._task = self._progress.add_task(
+            "train", total=total, completed=start, steps=_si(start), sps="-", reward="-", beta=""
+        )
+
+    def update(self, env_steps: int, row: dict[str, Any]) -> None:
+        if self._progress is None:
+            return
+        beta = row.get("curriculum/beta_mean", row.get("curriculum/beta"))
+        self._progress.update(
+            self._task,
+            completed=env_steps,
+            steps=_si(env_steps),
+            sps=_si(row["perf/sps"]),
+            reward=f"{row['train/reward']:.4f}",
+            beta="" if beta is None else f"beta {beta:.3f}",
+        )
+
+    def close(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+
+def train(
+    env: Env,
+    cfg: PPOConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    extra_config: dict[str, Any] | None = None,
+    progress: bool = True,
+    eval_fn: Callable[[TrainState, int], dict[str, float]] | None = None,
+    devices: Sequence[jax.Device] | None = None,
+) -> TrainResult:
+    """Train PPO on ``env`` and write a run directory.
+
+    ``run_dir`` gets ``config.json`` (resolved config + ``extra_config``), ``metrics.jsonl``
+    (one JSON object per iteration, with ``iteration`` and ``env_steps``), TensorBoard events
+    under ``tb/``, orbax checkpoints under ``checkpoints/`` (every ``cfg.checkpoint_every``
+    iterations and at the end) and the final policy ``policy.npz`` + ``policy.json``.
+
+    ``resume=True`` continues from the latest complete checkpoint (bitwise identical to an
+    uninterrupted run on CPU); an existing non-empty ``run_dir`` without ``resume`` or
+    ``overwrite`` raises ``FileExistsError``. A non-finite loss raises ``FloatingPointError``
+    naming the iteration. ``eval_fn(state, iteration) -> {name: value}`` is called every
+    ``cfg.eval_every`` iterations and its values are logged with the iteration's metrics.
+    """
+    run_dir = Path(run_dir)
+    trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
+    _prepare_run_dir(run_dir, resume, overwrite)
+    ckpt_root = run_dir / CHECKPOINT_DIR
+    metrics_path = run_dir / METRICS_FILE
+
+    state = trainer.init_state()
+    start = 0
+    if resume:
+        saved = _check_resume_config(run_dir, cfg)
+        latest = ckpt.latest_checkpoint(ckpt_root)
+        if latest is None:
+            raise ckpt.CheckpointError(f"resume=True but {ckpt_root} holds no complete checkpoint")
+        state = ckpt.restore_checkpoint(latest, state)
+        start = int(ckpt.read_meta(latest)["iteration"])
+        if int(state.iteration) != start:
+            raise ckpt.CheckpointError(f"checkpoint {latest}: meta and state disagree")
+        _truncate_metrics(metrics_path, start)
+        if extra_config is None:
+            extra_config = saved.get("extra")
+    config_doc = {
+        "ppo": cfg.to_dict(),
+        "env": {
+            "type": f"{type(env).__module__}.{type(env).__qualname__}",
+            "action_size": trainer.networks.action_size,
+            "obs_layout": {k: list(v) for k, v in trainer.networks.obs_layout.items()},
+        },
+        "devices": [str(d) for d in trainer.mesh.devices.flat],
+        "jax_version": jax.__version__,
+        "policy_spec": trainer.policy_spec(),
+        "extra": extra_config,
+    }
+    (run_dir / CONFIG_FILE).write_text(json.dumps(config_doc, indent=1, default=str) + "\n")
+
+    from tensorboardX import SummaryWriter
+
+    batch = cfg.batch_size
+    total_iters = cfg.num_iterations
+    writer = SummaryWriter(str(run_dir / TB_DIR), purge_step=start * batch if resume else None)
+    bar = _Progress(progress, total_iters * batch, start * batch)
+    history: list[dict[str, Any]] = []
+    meta_base = {"policy_spec": trainer.policy_spec()}
+
+    def save(it: int) -> None:
+        ckpt.save_checkpoint(
+            ckpt_root, it, state, {**meta_base, "env_steps": it * batch}, cfg.keep_checkpoints
+        )
+
+    try:
+        step_fn = trainer.make_train_step().lower(state).compile() if start < total_iters else None
+        t_start = time.perf_counter()
+        with open(metrics_path, "a") as mfile:
+            for it in range(start, total_iters):
+                t0 = time.perf_counter()
+                state, metrics = step_fn(state)
+                metrics = jax.device_get(metrics)
+                dt = time.perf_counter() - t0
+                n_done = it + 1
+                bad = {
+                    k: float(v)
+                    for k, v in metrics.items()
+                    if k.startswith("losses/") and not np.isfinite(v)
+                }
+                if bad:
+                    last = ckpt.latest_checkpoint(ckpt_root)
+                    raise FloatingPointError(
+                        f"non-finite loss at iteration {n_done} (env steps {n_done * batch}): "
+                        f"{bad}; last good checkpoint: {last}"
+                    )
+                row = {
+                    "iteration": n_done,
+                    "env_steps": n_done * batch,
+                    "time_s": time.perf_counter() - t_start,
+                }
+                row.update({k: _json_value(v) for k, v in metrics.items()})
+                row["perf/sps"] = batch / dt
+                if eval_fn is not None and cfg.eval_every and n_done % cfg.eval_every == 0:
+                    row.update({k: _json_value(v) for k, v in eval_fn(state, n_done).items()})
+                mfile.write(json.dumps(row) + "\n")
+                mfile.flush()
+                for k, v in row.items():
+                    if k not in ("iteration", "env_steps") and v is not None:
+                        writer.add_scalar(k, v, global_step=n_done * batch)
+                history.append(row)
+                bar.update(n_done * batch, row)
+                is_last = n_done == total_iters
+                if is_last or (cfg.checkpoint_every and n_done % cfg.checkpoint_every == 0):
+                    save(n_done)
+                    writer.flush()
+    finally:
+        bar.close()
+        writer.close()
+
+    if ckpt.latest_checkpoint(ckpt_root) is None:  # e.g. resumed an already finished run
+        save(int(state.iteration))
+    policy_path = ckpt.save_policy(
+        run_dir,
+        jax.device_get(state.params),
+        jax.device_get(state.normalizer),
+        trainer.policy_spec(),
+    )
+    done_iters = int(state.iteration)
+    return TrainResult(
+        run_dir=run_dir,
+        state=state,
+        history=history,
+        policy_path=policy_path,
+        iterations=done_iters,
+        env_steps=done_iters * batch,
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Loading a trained policy
+# ------------------------------------------------------------------------------------------------
+def _networks_from_spec(spec: dict[str, Any]) -> PPONetworks:
+    net = {k: tuple(v) if isinstance(v, list) else v for k, v in spec["network"].items()}
+    layout = {k: (int(v[0]), int(v[1])) for k, v in spec["obs_layout"].items()}
+    return make_networks(layout, int(spec["action_size"]), NetworkConfig(**net))
+
+
+def load_policy(
+    run_dir_or_ckpt: str | Path, *, deterministic: bool = True
+) -> tuple[Callable, Any, RunningStats]:
+    """Load a trained policy: ``(apply_fn, actor_params, actor_normalizer)``.
+
+    ``run_dir_or_ckpt`` is a run dir (its ``policy.npz``, or else its latest checkpoint) or one
+    checkpoint directory (``.../checkpoints/step_XXXXXXXXX``). ``apply_fn(params, normalizer,
+    actor_obs, key=None) -> action`` takes RAW actor observations [..., A_obs] and returns
+    actions in [-1, 1] (tanh(mu) when ``deterministic``).
+    """
+    path = Path(run_dir_or_ckpt)
+    if (path / ckpt.POLICY_FILE).is_file():
+        params, norm, spec = ckpt.read_policy_file(path)
+    else:
+        if not (path / ckpt.META_FILE).is_file():
+            latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
+            if latest is None:
+                raise FileNotFoundError(
+                    f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint"
+                )
+            path = latest
+        spec = ckpt.read_meta(path)["policy_spec"]
+        raw = ckpt.restore_raw(path)
+        params, norm = raw["params"], raw["normalizer"]
+    networks = _networks_from_spec(spec)
+    actor_norm = RunningStats(**{k: jnp.asarray(v) for k, v in norm["actor"].items()})
+    actor_params = jax.tree.map(jnp.asarray, params["actor"])
+    apply_fn = make_inference_fn(
+        networks, deterministic=deterministic, std_eps=float(spec["normalizer_std_eps"])
+    )
+    return apply_fn, actor_params, actor_norm

@@ -1,0 +1,218 @@
+"""Reward: the eq. 3 tracking term plus every Table III term, as small named functions.
+
+r = dt * ( c_track * r_tracking + c_goal * 1[goal reached]
+          - penalty_scale * sum_k c_k * penalty_k )
+
+Every ``penalty_k`` below is a non-negative raw value; its Table III coefficient c_k lives in
+:class:`RewardConfig`. ``penalty_scale`` is the curriculum's RP scale (beta for the rp / dr_rp
+variants, 1 otherwise); it never touches the tracking term or the reached-goal reward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Coefficients (Table III) and the targets some terms need."""
+
+    tracking: float = 1.0
+    """Coefficient of the eq. 3 tracking term min(<v, h_t>, v_t)."""
+    vertical_velocity: float = 2.0
+    ang_vel_xy: float = 0.05
+    orientation: float = 10.0
+    joint_limits: float = 100.0
+    joint_velocity: float = 5.0
+    joint_acceleration: float = 2.5e-7
+    torque: float = 2e-4
+    action_rate: float = 0.1
+    air_time: float = 1.0
+    base_height: float = 30.0
+    symmetry_air: float = 1.0
+    feet_clearance: float = 3.0
+    below_ground: float = 100.0
+    yaw_rate: float = 0.4
+    heading: float = 0.8
+    goal_reached: float = 60.0
+    lidar_contact: float = 10.0
+    # --- targets -------------------------------------------------------------------------
+    soft_joint_limit: float = 0.95
+    """Fraction of the joint range inside which the joint-limit penalty is zero."""
+    max_air_time: float = 0.5
+    """Air time (s) above which a foot is penalized."""
+    base_height_target: float = 0.27
+    """Trunk height above the terrain under it (m) that the base-height term asks for."""
+    clearance_target: float = 0.08
+    """Swing-foot clearance (m) above the terrain under it."""
+    below_ground_margin: float = 0.005
+    """Penetration (m) tolerated by the below-ground term (soft contacts sink a few mm)."""
+
+
+PENALTIES: tuple[str, ...] = (
+    "vertical_velocity", "ang_vel_xy", "orientation", "joint_limits", "joint_velocity",
+    "joint_acceleration", "torque", "action_rate", "air_time", "base_height", "symmetry_air",
+    "feet_clearance", "below_ground", "yaw_rate", "heading", "lidar_contact",
+)
+TERMS: tuple[str, ...] = ("tracking", *PENALTIES, "goal_reached")
+
+
+@struct.dataclass
+class RewardInputs:
+    """Everything the terms read, for one env at one control step."""
+
+    lin_vel_world: jax.Array  # [3] trunk linear velocity (m/s)
+    ang_vel_body: jax.Array  # [3] trunk angular velocity, body frame (rad/s)
+    gravity_body: jax.Array  # [3] projected gravity (unit)
+    forward_xy: jax.Array  # [2] unit heading of the body x axis in the world xy plane
+    heading_target: jax.Array  # [2] h_t, world frame
+    v_target: jax.Array  # []
+    q: jax.Array  # [12]
+    qd: jax.Array  # [12]
+    qd_prev: jax.Array  # [12]
+    joint_range: jax.Array  # [12, 2]
+    vel_limit: jax.Array  # [12]
+    torque: jax.Array  # [12]
+    action: jax.Array  # [12]
+    last_action: jax.Array  # [12]
+    air_time: jax.Array  # [4] seconds since each foot left the ground
+    contacts: jax.Array  # [4] foot contact flags (float)
+    foot_clearance: jax.Array  # [4] foot sphere bottom above the terrain under it (m)
+    foot_speed_xy: jax.Array  # [4] horizontal foot speed (m/s)
+    base_height: jax.Array  # [] trunk height above the terrain under it (m)
+    penetration: jax.Array  # [G] depth of each collision geom below the terrain (m, >= 0)
+    body_box_contact: jax.Array  # [] 1 if the trunk or the lidar touches the box
+    goal_reached: jax.Array  # [] 1 on the step a waypoint is reached
+    dt: float = struct.field(pytree_node=False, default=0.02)
+
+
+# --- the eq. 3 tracking term ---------------------------------------------------------------
+
+
+def tracking(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """r_tracking = min(<v, h_t>, v_t)  (eq. 3; v is the horizontal trunk velocity)."""
+    return jnp.minimum(jnp.dot(x.lin_vel_world[:2], x.heading_target), x.v_target)
+
+
+# --- Table III penalties (raw, >= 0) -------------------------------------------------------
+
+
+def vertical_velocity(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """v_z^2."""
+    return x.lin_vel_world[2] ** 2
+
+
+def ang_vel_xy(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """Pitch/roll rate: w_x^2 + w_y^2 (body frame)."""
+    return jnp.sum(x.ang_vel_body[:2] ** 2)
+
+
+def orientation(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """Pitch/roll angle: g_x^2 + g_y^2 of the projected gravity (= sin^2 of the tilt)."""
+    return jnp.sum(x.gravity_body[:2] ** 2)
+
+
+def joint_limits(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_j max(q_j - hi'_j, 0) + max(lo'_j - q_j, 0), with the range shrunk to the soft limit."""
+    lo, hi = x.joint_range[:, 0], x.joint_range[:, 1]
+    mid, half = (lo + hi) / 2, (hi - lo) / 2 * c.soft_joint_limit
+    return jnp.sum(jnp.maximum(x.q - (mid + half), 0.0) + jnp.maximum((mid - half) - x.q, 0.0))
+
+
+def joint_velocity(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_j (qd_j / qd_max_j)^2 (normalized like the observation, Table IV note 1)."""
+    return jnp.sum((x.qd / x.vel_limit) ** 2)
+
+
+def joint_acceleration(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_j ((qd_j - qd_prev_j) / dt)^2."""
+    return jnp.sum(((x.qd - x.qd_prev) / x.dt) ** 2)
+
+
+def torque(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_j tau_j^2."""
+    return jnp.sum(x.torque**2)
+
+
+def action_rate(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_j (a_j - a_prev_j)^2."""
+    return jnp.sum((x.action - x.last_action) ** 2)
+
+
+def air_time(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_f max(t_air_f - t_max, 0): feet kept in the air too long."""
+    return jnp.sum(jnp.maximum(x.air_time - c.max_air_time, 0.0))
+
+
+def base_height(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """(h - h_target)^2, h the trunk height above the terrain under it."""
+    return (x.base_height - c.base_height_target) ** 2
+
+
+def symmetry_air(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """Diagonal pairs (FL, RR) and (FR, RL) should share their contact state (a trot):
+    |c_FL - c_RR| + |c_FR - c_RL|."""
+    k = x.contacts
+    return jnp.abs(k[0] - k[3]) + jnp.abs(k[1] - k[2])
+
+
+def feet_clearance(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum over swing feet of max(h_target - clearance, 0)^2 * |v_foot_xy|."""
+    short = jnp.maximum(c.clearance_target - x.foot_clearance, 0.0) ** 2
+    return jnp.sum((1.0 - x.contacts) * short * x.foot_speed_xy)
+
+
+def below_ground(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """sum_g max(depth_g - margin, 0): collision geoms sunk below the terrain surface."""
+    return jnp.sum(jnp.maximum(x.penetration - c.below_ground_margin, 0.0))
+
+
+def yaw_rate(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """w_z^2 (body frame)."""
+    return x.ang_vel_body[2] ** 2
+
+
+def heading(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """Front heading: 1 - <forward_xy, h_t>, 0 when the body faces the current waypoint."""
+    return 1.0 - jnp.dot(x.forward_xy, x.heading_target)
+
+
+def lidar_contact(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """1 while the trunk or the lidar touches the box."""
+    return x.body_box_contact
+
+
+def goal_reached(x: RewardInputs, c: RewardConfig) -> jax.Array:
+    """1 on the step a waypoint is reached (the reached-goal reward)."""
+    return x.goal_reached
+
+
+_FUNCS = {name: globals()[name] for name in TERMS}
+
+
+def compute_rewards(
+    x: RewardInputs, c: RewardConfig, penalty_scale: jax.Array
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Total reward and the weighted terms (each already x dt, penalties x penalty_scale).
+
+    Returns (reward [], {"<name>": [] for every term}); the env logs them as ``reward/<name>``.
+    """
+    terms: dict[str, jax.Array] = {}
+    for name in TERMS:
+        raw = _FUNCS[name](x, c)
+        w = getattr(c, name) * x.dt
+        if name in PENALTIES:
+            terms[name] = -w * penalty_scale * raw
+        else:
+            terms[name] = w * raw
+    total = sum(terms.values())
+    return jnp.asarray(total, jnp.float32), terms
+
+
+def coefficient_table(c: RewardConfig) -> dict[str, float]:
+    """{name: coefficient} for the docs and the resolved config."""
+    return {f.name: getattr(c, f.name) for f in fields(c) if f.name in TERMS}

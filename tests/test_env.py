@@ -1,0 +1,204 @@
+"""BoxClimbEnv: commands, rewards, noise, terminations, auto-reset (real MJX physics)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from parkour import commands as cmd
+from parkour import observations as ob
+from parkour import rewards as rw
+from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.terrain import ORIENT_WIDTH, make_box
+
+# --- pure pieces ----------------------------------------------------------------------------
+
+
+def _inputs(**kw) -> rw.RewardInputs:
+    z3, z12, z4 = jnp.zeros(3), jnp.zeros(12), jnp.zeros(4)
+    base = dict(
+        lin_vel_world=z3, ang_vel_body=z3, gravity_body=jnp.array([0.0, 0.0, -1.0]),
+        forward_xy=jnp.array([1.0, 0.0]), heading_target=jnp.array([1.0, 0.0]),
+        v_target=jnp.asarray(0.6), q=z12, qd=z12, qd_prev=z12,
+        joint_range=jnp.tile(jnp.array([[-1.0, 1.0]]), (12, 1)), vel_limit=jnp.full(12, 30.0),
+        torque=z12, action=z12, last_action=z12, air_time=z4, contacts=jnp.ones(4),
+        foot_clearance=z4, foot_speed_xy=z4, base_height=jnp.asarray(0.27),
+        penetration=jnp.zeros(6), body_box_contact=jnp.asarray(0.0),
+        goal_reached=jnp.asarray(0.0),
+    )
+    base.update(kw)
+    return rw.RewardInputs(**base)
+
+
+def test_tracking_reward_eq3_below_and_above_target() -> None:
+    c = rw.RewardConfig()
+    # v = (0.3, 0.4) m/s, h_t = (0.6, 0.8): <v, h> = 0.18 + 0.32 = 0.5 < v_t = 0.6 -> 0.5.
+    x = _inputs(lin_vel_world=jnp.array([0.3, 0.4, 0.0]), heading_target=jnp.array([0.6, 0.8]))
+    assert float(rw.tracking(x, c)) == pytest.approx(0.5)
+    # v = (1.0, 0, 0), h = (1, 0): <v, h> = 1.0 > v_t = 0.6 -> 0.6.
+    x = _inputs(lin_vel_world=jnp.array([1.0, 0.0, 0.0]))
+    assert float(rw.tracking(x, c)) == pytest.approx(0.6)
+    total, terms = rw.compute_rewards(x, c, jnp.asarray(0.0))
+    assert float(terms["tracking"]) == pytest.approx(0.6 * 0.02)  # x dt
+
+
+def test_penalties_hand_computed_and_scaled() -> None:
+    c = rw.RewardConfig()
+    x = _inputs(
+        lin_vel_world=jnp.array([0.0, 0.0, 0.5]),  # v_z^2 = 0.25
+        ang_vel_body=jnp.array([0.1, 0.2, 0.3]),  # xy: 0.05, yaw: 0.09
+        q=jnp.zeros(12).at[0].set(0.97),  # soft limit 0.95 -> 0.02 over
+        action=jnp.ones(12) * 0.5, last_action=jnp.zeros(12),  # 12 * 0.25 = 3
+        torque=jnp.full(12, 10.0),  # 1200
+        air_time=jnp.array([0.7, 0.0, 0.2, 0.5]),  # 0.2 over t_max 0.5
+        base_height=jnp.asarray(0.17),  # (0.17 - 0.27)^2 = 0.01
+        contacts=jnp.array([1.0, 0.0, 1.0, 1.0]),  # |FL-RR| + |FR-RL| = 0 + 1
+        forward_xy=jnp.array([0.0, 1.0]),  # heading 1 - 0 = 1
+        body_box_contact=jnp.asarray(1.0),
+        goal_reached=jnp.asarray(1.0),
+    )
+    expect = {
+        "vertical_velocity": 0.25, "ang_vel_xy": 0.05, "yaw_rate": 0.09, "joint_limits": 0.02,
+        "action_rate": 3.0, "torque": 1200.0, "air_time": 0.2, "base_height": 0.01,
+        "symmetry_air": 1.0, "heading": 1.0, "lidar_contact": 1.0,
+    }
+    for name, raw in expect.items():
+        assert float(getattr(rw, name)(x, c)) == pytest.approx(raw, rel=1e-4, abs=1e-7), name
+    _, terms = rw.compute_rewards(x, c, jnp.asarray(0.5))
+    # weighted = -coef * dt * penalty_scale * raw
+    assert float(terms["torque"]) == pytest.approx(-2e-4 * 0.02 * 0.5 * 1200.0, rel=1e-5)
+    assert float(terms["base_height"]) == pytest.approx(-30 * 0.02 * 0.5 * 0.01, rel=1e-4)
+    # The reached-goal reward is never scaled by the penalty scale: 60 * dt.
+    assert float(terms["goal_reached"]) == pytest.approx(60 * 0.02)
+    _, zero_scale = rw.compute_rewards(x, c, jnp.asarray(0.0))
+    assert all(float(zero_scale[n]) == 0.0 for n in rw.PENALTIES)
+    assert set(terms) == set(rw.TERMS) and len(rw.TERMS) == 18  # eq. 3 + 17 Table III rows
+
+
+def test_waypoints_advance_and_progress() -> None:
+    box = make_box(jnp.asarray(0.2), jnp.asarray(1.4), jnp.asarray(0.8), jnp.asarray(ORIENT_WIDTH))
+    cfg = cmd.CommandConfig(start_lateral=0.0, waypoint_lateral=0.0)
+    c = cmd.sample_commands(jax.random.PRNGKey(0), box, cfg)
+    # start (-0.4 - 1.2, 0) = (-1.6, 0); w1 (0, 0); w2 (1.0, 0); w3 (2.0, 0): D = 3.6.
+    np.testing.assert_allclose(c.start, [-1.6, 0.0], atol=1e-6)
+    np.testing.assert_allclose(c.waypoints, [[0, 0], [1.0, 0], [2.0, 0]], atol=1e-6)
+    assert float(c.path_length) == pytest.approx(3.6)
+    c1, reached = cmd.advance(c, jnp.array([-0.5, 0.0]), cfg)
+    assert not bool(reached) and int(c1.index) == 0
+    assert float(c1.progress) == pytest.approx(1.1)
+    c2, reached = cmd.advance(c1, jnp.array([-0.2, 0.1]), cfg)  # 0.22 m from w1: reached
+    assert bool(reached) and int(c2.index) == 1
+    assert float(c2.progress) == pytest.approx(1.6)  # finished segment, projection clipped at 0
+    h = cmd.target_heading(c2, jnp.array([0.0, 1.0]))  # toward w2 = (1, 0): (1, -1)/sqrt 2
+    np.testing.assert_allclose(h, [2**-0.5, -(2**-0.5)], atol=1e-6)
+
+
+def test_proprio_noise_magnitudes_match_table_iv() -> None:
+    zero = ob.Proprio(
+        joint_pos=jnp.zeros(12), joint_vel=jnp.zeros(12), last_action=jnp.zeros(12),
+        ang_vel=jnp.zeros(3), gravity=jnp.zeros(3), heading=jnp.zeros(2), v_target=jnp.zeros(()),
+        lin_vel=jnp.zeros(3), height=jnp.zeros(()), contacts=jnp.zeros(4),
+    )
+    keys = jax.random.split(jax.random.PRNGKey(3), 20000)
+    n = jax.vmap(lambda k: ob.noisy_proprio(k, zero, ob.NoiseConfig()))(keys)
+    for field, half in (("joint_pos", 0.01), ("joint_vel", 0.5), ("ang_vel", 0.2),
+                        ("gravity", 0.05)):
+        x = np.asarray(getattr(n, field))
+        assert np.abs(x).max() <= half + 1e-7
+        assert x.std() == pytest.approx(half / np.sqrt(3), rel=0.02), field  # U(-a, a) std
+    off = jnp.zeros((784, 2))
+    m = jax.vmap(lambda k: ob.noisy_height_map(
+        k, jnp.zeros(784), off, ob.EpisodeNoise(jnp.zeros(2), jnp.zeros(())),
+        ob.NoiseConfig(outlier_prob=0.0)))(keys[:500])
+    assert np.asarray(m).std() == pytest.approx(0.005, rel=0.02)  # Gaussian z std
+
+
+# --- the env with MJX physics (one compiled program: vmapped step over 4 envs) ------------
+
+
+@pytest.fixture(scope="module")
+def env() -> BoxClimbEnv:
+    return BoxClimbEnv(EnvConfig())
+
+
+@pytest.fixture(scope="module")
+def step4(env):
+    return jax.jit(jax.vmap(env.step))
+
+
+def _batch(env, n=4, seed=0):
+    return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
+
+
+def test_terminations_fall_box_contact_nan_and_auto_reset(env, step4) -> None:
+    s = _batch(env)
+    q = s.data.qpos
+    # env 1: upside down (quat (0, 1, 0, 0)); env 2: trunk inside the box top;
+    # env 3: non-finite velocity. env 0 stays as reset.
+    q = q.at[1, 3:7].set(jnp.array([0.0, 1.0, 0.0, 0.0]))
+    q = q.at[2, 0:3].set(jnp.array([0.0, 0.0, 0.0])).at[2, 2].set(s.box.half[2, 2] * 2 - 0.02)
+    v = s.data.qvel.at[3, 0].set(jnp.nan)
+    s = s.replace(data=s.data.replace(qpos=q, qvel=v))
+    out = step4(s, jnp.zeros((4, 12)))
+    m = jax.device_get(out.metrics)
+    np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 1, 1])
+    assert m["episode/fall"][1] == 1.0 and m["episode/box_contact"][2] == 1.0
+    assert m["env/nan_resets"][3] == 1.0 and m["env/nan_resets"][:3].sum() == 0
+    assert np.asarray(out.truncation).sum() == 0
+    # Done envs were reset: upright again, at their start, every number finite, step counter 0.
+    assert np.isfinite(np.asarray(out.data.qpos)).all()
+    assert np.isfinite(np.asarray(out.data.qvel)).all()
+    np.testing.assert_array_equal(np.asarray(out.info.step), [1, 0, 0, 0])
+    np.testing.assert_allclose(
+        np.asarray(out.data.qpos)[1:, :2], np.asarray(out.commands.start)[1:], atol=1e-6
+    )
+    # Fresh episodes got fresh terrain / commands (not a cached first state).
+    assert not np.allclose(np.asarray(out.box.half)[1:], np.asarray(s.box.half)[1:])
+    # Reward and observations of the NaN step are finite.
+    assert np.isfinite(np.asarray(out.reward)).all()
+    assert np.isfinite(np.asarray(out.obs["actor"])).all()
+
+
+def test_random_actions_no_nan_and_shapes(env, step4) -> None:
+    s = _batch(env, seed=1)
+    assert s.obs["actor"].shape == (4, 45 + 784) and s.obs["critic"].shape == (4, 53 + 784)
+    assert env.obs_layout == {"actor": (45, 784), "critic": (53, 784)}
+    key = jax.random.PRNGKey(2)
+    nan_resets = 0.0
+    for _ in range(150):
+        key, k = jax.random.split(key)
+        s = step4(s, jax.random.uniform(k, (4, 12), minval=-1, maxval=1))
+        nan_resets += float(s.metrics["env/nan_resets"].sum())
+        assert np.isfinite(np.asarray(s.obs["actor"])).all()
+        assert np.isfinite(np.asarray(s.reward)).all()
+    assert np.isfinite(np.asarray(s.data.qpos)).all()
+    assert s.obs["actor"].shape == (4, 829)
+    assert nan_resets == 0.0
+
+
+def test_waypoint_reached_in_sim_gives_goal_reward_once(env, step4) -> None:
+    s = _batch(env, seed=4)
+    # Put env 0's robot on waypoint 1 (on the box top): the next step reaches it.
+    w1 = s.commands.waypoints[0, 0]
+    q = s.data.qpos.at[0, :2].set(w1).at[0, 2].set(s.box.half[0, 2] * 2 + 0.32)
+    s = s.replace(data=s.data.replace(qpos=q))
+    out = step4(s, jnp.zeros((4, 12)))
+    assert int(out.commands.index[0]) == 1
+    assert float(out.metrics["reward/goal_reached"][0]) == pytest.approx(60 * 0.02)
+    out2 = step4(out, jnp.zeros((4, 12)))
+    assert float(out2.metrics["reward/goal_reached"][0]) == 0.0  # once per reach
+
+
+@pytest.mark.slow
+def test_2000_random_steps_256_envs_no_nan(env) -> None:
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 256))
+
+    def body(c, k):
+        c = jax.vmap(env.step)(c, jax.random.uniform(k, (256, 12), minval=-1, maxval=1))
+        return c, c.metrics["env/nan_resets"].sum()
+
+    s, nans = jax.jit(lambda s, k: jax.lax.scan(body, s, jax.random.split(k, 2000)))(
+        s, jax.random.PRNGKey(1))
+    assert np.isfinite(np.asarray(s.obs["actor"])).all()
+    assert s.obs["actor"].shape == (256, 829) and s.obs["critic"].shape == (256, 837)
+    print("nan resets over 2000 x 256 steps:", float(nans.sum()))

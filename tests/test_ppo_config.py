@@ -1,0 +1,48 @@
+"""Config presets (Table II) and validation messages."""
+
+import dataclasses
+
+import pytest
+
+from parkour.ppo import NetworkConfig, PPOConfig, ppo_cpu, ppo_paper
+
+
+def test_ppo_paper_is_table_ii():
+    c = ppo_paper().validate(num_devices=1)
+    assert (c.num_envs, c.unroll_length) == (8000, 60)
+    assert c.batch_size == 480_000  # 8000 * 60
+    assert c.minibatch_size == 48_000 and c.num_minibatches == 10
+    assert c.num_updates_per_batch == 10
+    assert (c.learning_rate, c.gamma, c.gae_lambda) == (4e-4, 0.99, 0.8)
+    assert (c.entropy_cost, c.clip_eps) == (7e-4, 0.2)
+    assert c.total_env_steps == 3_000_000_000
+    assert c.num_iterations == 6250  # 3e9 / 480,000
+    assert c.network == NetworkConfig()
+    assert c == PPOConfig()  # the defaults are the paper's
+
+
+def test_ppo_cpu_is_valid_and_small():
+    c = ppo_cpu().validate(num_devices=2)
+    assert c.num_envs <= 128 and c.batch_size % c.num_minibatches == 0
+
+
+def test_round_trip_dict():
+    c = ppo_cpu()
+    assert PPOConfig.from_dict(c.to_dict()) == c
+
+
+@pytest.mark.parametrize(
+    "changes, devices, message",
+    [
+        (dict(num_envs=10, unroll_length=3, num_minibatches=4), 1, "not divisible by num_min"),
+        (dict(num_envs=8000), 3, "not divisible by the number of devices"),
+        (dict(num_envs=4, unroll_length=3, num_minibatches=4), 2, "per-device batch"),
+        (dict(gamma=1.5), 1, "gamma"),
+        (dict(num_envs=0), 1, "num_envs must be a positive"),
+        (dict(network=NetworkConfig(actor_hidden=())), 1, "non-empty"),
+    ],
+)
+def test_validation_errors(changes, devices, message):
+    cfg = dataclasses.replace(PPOConfig(), **changes)
+    with pytest.raises(ValueError, match=message):
+        cfg.validate(num_devices=devices)

@@ -1,0 +1,120 @@
+"""PPO loss terms, the tanh-normal distribution and advantage normalization against
+hand-computed or independently computed values."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from parkour.ppo import distribution as dist
+from parkour.ppo.losses import normalize_advantages, ppo_loss_terms
+
+# ratios rho = [1.5, 0.5, 1.1, 0.9], advantages [1, 1, -1, -2], clip 0.2
+RATIOS = np.array([1.5, 0.5, 1.1, 0.9], np.float32)
+ADV = np.array([1.0, 1.0, -1.0, -2.0], np.float32)
+V_NEW = np.array([1.0, 2.0, 3.0, 4.0], np.float32)
+RETURNS = np.ones(4, np.float32)
+ENTROPY = np.array([1.0, 2.0, 3.0, 4.0], np.float32)
+
+
+def _terms(logp_new):
+    return ppo_loss_terms(
+        logp_new,
+        jnp.zeros(4),
+        ADV,
+        V_NEW,
+        RETURNS,
+        ENTROPY,
+        clip_eps=0.2,
+        vf_coef=0.5,
+        entropy_cost=0.01,
+    )
+
+
+def test_loss_terms_hand_computed():
+    total, m = _terms(jnp.log(RATIOS))
+    # clipped ratios [1.2, 0.8, 1.1, 0.9]
+    # rho*A      = [1.5, 0.5, -1.1, -1.8];  clip(rho)*A = [1.2, 0.8, -1.1, -1.8]
+    # min        = [1.2, 0.5, -1.1, -1.8]   sum = -1.2, mean = -0.3 -> policy loss 0.3
+    # value: (V - R)^2 = [0, 1, 4, 9], mean 3.5 -> 0.5 * 0.5 * 3.5 = 0.875
+    # entropy mean 2.5 -> bonus -0.01 * 2.5 = -0.025;  total = 0.3 + 0.875 - 0.025 = 1.15
+    # approx_kl = mean((rho - 1) - log rho)
+    #   = mean([0.5 - 0.4054651, -0.5 + 0.6931472, 0.1 - 0.0953102, -0.1 + 0.1053605])
+    #   = mean([0.0945349, 0.1931472, 0.0046898, 0.0053605]) = 0.0744331
+    # clip_frac: |rho - 1| > 0.2 for 1.5 and 0.5 -> 0.5
+    np.testing.assert_allclose(float(m["losses/policy"]), 0.3, rtol=1e-5)
+    np.testing.assert_allclose(float(m["losses/value"]), 0.875, rtol=1e-6)
+    np.testing.assert_allclose(float(m["losses/entropy"]), 2.5, rtol=1e-6)
+    np.testing.assert_allclose(float(total), 1.15, rtol=1e-5)
+    np.testing.assert_allclose(float(m["losses/total"]), 1.15, rtol=1e-5)
+    np.testing.assert_allclose(float(m["losses/approx_kl"]), 0.0744331, rtol=1e-4)
+    np.testing.assert_allclose(float(m["losses/clip_frac"]), 0.5)
+
+
+def test_policy_gradient_zero_where_clipped():
+    grad = jax.grad(lambda lp: _terms(lp)[0])(jnp.log(RATIOS))
+    # d(-mean(min(...)))/d logp_i = -A_i rho_i / 4 where the unclipped term is the min, else 0:
+    #   i=0: clipped (rho 1.5 > 1.2, A > 0) -> 0
+    #   i=1: rho*A = 0.5 < 0.8 -> -1 * 0.5 / 4 = -0.125
+    #   i=2: in range -> -(-1) * 1.1 / 4 = 0.275
+    #   i=3: in range -> -(-2) * 0.9 / 4 = 0.45
+    np.testing.assert_allclose(np.asarray(grad), [0.0, -0.125, 0.275, 0.45], rtol=1e-5, atol=1e-7)
+
+
+def test_normalize_advantages():
+    out = normalize_advantages(jnp.array([1.0, 2.0, 3.0, 6.0]))
+    # mean 3, population var (4 + 1 + 0 + 9) / 4 = 3.5, std 1.8708287
+    np.testing.assert_allclose(np.asarray(out), np.array([-2, -1, 0, 3]) / 1.8708287, rtol=1e-5)
+
+
+def test_split_params_softplus_scale():
+    mu, sigma = dist.split_params(jnp.array([0.3, -0.2, 0.0, 2.0]), min_scale=1e-3)
+    # sigma = softplus(x) + 0.001: softplus(0) = ln 2 = 0.6931472, softplus(2) = 2.1269280
+    np.testing.assert_allclose(np.asarray(mu), [0.3, -0.2], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(sigma), [0.6941472, 2.1279280], rtol=1e-6)
+
+
+def test_log_prob_hand_computed():
+    mu, sigma = jnp.zeros(1), jnp.ones(1)
+    # u = 0: log N(0; 0, 1) = -0.5 ln(2 pi) = -0.9189385; tanh'(0) = 1 -> -0.9189385
+    np.testing.assert_allclose(float(dist.log_prob(mu, sigma, jnp.zeros(1))), -0.9189385, 1e-6)
+    # u = 1: log N = -0.5 - 0.9189385 = -1.4189385; 1 - tanh(1)^2 = 0.4199743, ln = -0.8675618
+    #   log pi = -1.4189385 + 0.8675618 = -0.5513767
+    np.testing.assert_allclose(float(dist.log_prob(mu, sigma, jnp.ones(1))), -0.5513767, 1e-6)
+    # two dims sum: mu = [0, 1], sigma = [1, 2], u = [0, 1]:
+    #   dim 0: -0.9189385;  dim 1: z = 0, log N = -ln 2 - 0.9189385 = -1.6120857, +0.8675618
+    #   total = -0.9189385 - 1.6120857 + 0.8675618 = -1.6634624
+    lp = dist.log_prob(jnp.array([0.0, 1.0]), jnp.array([1.0, 2.0]), jnp.array([0.0, 1.0]))
+    np.testing.assert_allclose(float(lp), -1.6634624, rtol=1e-6)
+    # stable far in the tail (naive log(1 - tanh(u)^2) would be log 0)
+    assert np.isfinite(float(dist.log_prob(mu, sigma, jnp.full(1, 30.0))))
+
+
+def _squashed_density_grid(mu, sigma, n=200_001):
+    a = np.linspace(-1 + 1e-7, 1 - 1e-7, n)
+    u = np.arctanh(a)
+    pdf = np.exp(-0.5 * ((u - mu) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi)) / (1 - a**2)
+    return a, pdf
+
+
+def test_log_prob_is_a_density_over_actions():
+    mu, sigma = 0.4, 0.7
+    a, _ = _squashed_density_grid(mu, sigma)
+    lp = dist.log_prob(
+        jnp.full((a.size, 1), mu), jnp.full((a.size, 1), sigma), jnp.asarray(np.arctanh(a))[:, None]
+    )
+    np.testing.assert_allclose(np.trapezoid(np.exp(np.asarray(lp, np.float64)), a), 1.0, 1e-3)
+
+
+def test_entropy_estimate():
+    # eps = 0, mu = 0, sigma = 1: H = 0.5 + 0.5 ln(2 pi) + ln 1 + ln(1 - tanh(0)^2) = 1.4189385
+    h = dist.entropy(jnp.zeros(1), jnp.ones(1), jnp.zeros(1))
+    np.testing.assert_allclose(float(h), 1.4189385, rtol=1e-6)
+    # Monte-Carlo mean of the one-sample estimate vs numerical -int p log p of tanh(N(0.4, 0.7))
+    mu, sigma = 0.4, 0.7
+    a, pdf = _squashed_density_grid(mu, sigma)
+    numeric = -np.trapezoid(pdf * np.log(np.maximum(pdf, 1e-300)), a)
+    eps = jax.random.normal(jax.random.PRNGKey(0), (200_000, 1))
+    mc = dist.entropy(jnp.full((200_000, 1), mu), jnp.full((200_000, 1), sigma), eps)
+    np.testing.assert_allclose(float(jnp.mean(mc)), numeric, atol=5e-3)

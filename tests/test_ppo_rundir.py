@@ -1,0 +1,181 @@
+"""Run directory handling: files written, bitwise resume, checkpoint atomicity and errors."""
+
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from parkour.ppo import CheckpointError, latest_checkpoint, list_checkpoints, load_policy, train
+from parkour.ppo.checkpoint import restore_checkpoint, save_checkpoint
+from parkour.toy_envs import PointMassEnv, toy_ppo_config
+
+ITER = 1024  # env steps per iteration of the toy config
+
+
+def _strip(rows):
+    return [{k: v for k, v in r.items() if k not in ("perf/sps", "time_s")} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """4 iterations in one go, checkpoints every 2."""
+    run = tmp_path_factory.mktemp("straight") / "run"
+    cfg = toy_ppo_config(total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    return train(PointMassEnv(), cfg, run, progress=False, extra_config={"note": "hello"})
+
+
+def test_run_dir_contents(straight):
+    run = straight.run_dir
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["ppo"]["num_envs"] == 64 and cfg["ppo"]["derived"]["batch_size"] == ITER
+    assert cfg["extra"] == {"note": "hello"}
+    assert cfg["env"]["obs_layout"] == {"actor": [4, 9], "critic": [6, 9]}
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [1024, 2048, 3072, 4096]
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert [i for i, _ in list_checkpoints(run / "checkpoints")] == [2, 4]
+    # the final policy is plain arrays (no pickle) and matches the trained params
+    with np.load(run / "policy.npz", allow_pickle=False) as data:
+        kernel = data["params/actor/head/kernel"]
+        mean = data["normalizer/actor/mean"]
+    np.testing.assert_array_equal(
+        kernel, np.asarray(straight.state.params["actor"]["head"]["kernel"])
+    )
+    np.testing.assert_array_equal(mean, np.asarray(straight.state.normalizer["actor"].mean))
+
+
+def test_load_policy_from_run_dir_and_checkpoint(straight):
+    obs = jax.random.normal(jax.random.PRNGKey(0), (5, 13))
+    f1, p1, n1 = load_policy(straight.run_dir)
+    f2, p2, n2 = load_policy(straight.run_dir / "checkpoints" / "step_000000004")
+    a1, a2 = np.asarray(f1(p1, n1, obs)), np.asarray(f2(p2, n2, obs))
+    np.testing.assert_array_equal(a1, a2)
+    # independent: tanh(mu) from the raw head with the normalization written out
+    p = straight.state.params["actor"]
+    st = straight.state.normalizer["actor"]
+    x = jnp.concatenate([(obs[:, :4] - st.mean) / (jnp.sqrt(st.var) + 1e-2), obs[:, 4:]], -1)
+    from parkour.ppo.train import make_trainer
+
+    nets = make_trainer(PointMassEnv(), toy_ppo_config()).networks
+    mu = nets.actor.apply({"params": p}, x)[:, :2]
+    np.testing.assert_allclose(a1, np.tanh(np.asarray(mu)), rtol=1e-5, atol=1e-6)
+    assert np.all(np.abs(a1) < 1.0)
+    f_s, _, _ = load_policy(straight.run_dir, deterministic=False)
+    sample = f_s(p1, n1, obs, jax.random.PRNGKey(1))
+    assert sample.shape == (5, 2) and not np.allclose(np.asarray(sample), a1)
+
+
+def test_resume_is_bitwise_identical(straight, tmp_path):
+    run = tmp_path / "run"
+    half = toy_ppo_config(total_env_steps=2 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    first = train(PointMassEnv(), half, run, progress=False, extra_config={"note": "hello"})
+    assert first.iterations == 2
+    full = toy_ppo_config(total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    second = train(PointMassEnv(), full, run, resume=True, progress=False)
+    assert second.iterations == 4
+    assert _strip(first.history + second.history) == _strip(straight.history)
+    leaves_a = jax.tree.leaves(straight.state)
+    leaves_b = jax.tree.leaves(second.state)
+    assert len(leaves_a) == len(leaves_b)
+    for a, b in zip(leaves_a, leaves_b, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert json.loads((run / "config.json").read_text())["extra"] == {"note": "hello"}
+
+
+def test_resume_drops_metrics_after_the_checkpoint_and_skips_partial(straight, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(straight.run_dir, run)
+    # pretend the run crashed while writing checkpoint 4: make step 4 incomplete
+    (run / "checkpoints" / "step_000000004" / "meta.json").unlink()
+    assert latest_checkpoint(run / "checkpoints").name == "step_000000002"
+    resumed = train(
+        PointMassEnv(),
+        toy_ppo_config(total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0),
+        run,
+        resume=True,
+        progress=False,
+    )
+    assert [r["iteration"] for r in resumed.history] == [3, 4]
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
+    assert _strip(rows) == _strip(straight.history)
+
+
+def test_existing_run_dir_needs_resume_or_overwrite(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "something.txt").write_text("x")
+    cfg = toy_ppo_config(total_env_steps=ITER, eval_every=1)
+    with pytest.raises(FileExistsError, match="resume=True .* overwrite=True"):
+        train(PointMassEnv(), cfg, run, progress=False)
+    calls = []
+
+    def eval_fn(state, iteration):
+        calls.append(iteration)
+        return {"eval/iteration_x2": 2.0 * int(state.iteration)}
+
+    result = train(PointMassEnv(), cfg, run, overwrite=True, progress=True, eval_fn=eval_fn)
+    assert not (run / "something.txt").exists() and result.iterations == 1
+    assert calls == [1] and result.history[0]["eval/iteration_x2"] == 2.0
+    with pytest.raises(FileNotFoundError, match="missing or empty"):
+        train(PointMassEnv(), cfg, tmp_path / "nothing", resume=True, progress=False)
+
+
+def test_resume_errors(straight, tmp_path):
+    # config changed in a field that alters the math
+    run = tmp_path / "changed"
+    shutil.copytree(straight.run_dir, run)
+    bad = toy_ppo_config(total_env_steps=8 * ITER, checkpoint_every=2, learning_rate=5e-4)
+    with pytest.raises(ValueError, match="learning_rate"):
+        train(PointMassEnv(), bad, run, resume=True, progress=False)
+    # no checkpoint at all
+    run = tmp_path / "nockpt"
+    shutil.copytree(straight.run_dir, run)
+    shutil.rmtree(run / "checkpoints")
+    cfg = toy_ppo_config(total_env_steps=8 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    with pytest.raises(CheckpointError, match="no complete checkpoint"):
+        train(PointMassEnv(), cfg, run, resume=True, progress=False)
+    # corrupt latest checkpoint: array data gone
+    run = tmp_path / "corrupt"
+    shutil.copytree(straight.run_dir, run)
+    state_dir = run / "checkpoints" / "step_000000004" / "state"
+    for p in state_dir.iterdir():
+        if p.name not in ("_CHECKPOINT_METADATA",):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    with pytest.raises(CheckpointError, match="corrupt"):
+        train(PointMassEnv(), cfg, run, resume=True, progress=False)
+
+
+def test_checkpoint_atomicity_unit(tmp_path):
+    root = tmp_path / "ckpts"
+    tree = {"w": jnp.arange(6.0).reshape(2, 3), "k": jax.random.PRNGKey(3), "n": jnp.int32(7)}
+    save_checkpoint(root, 1, tree, {"a": 1})
+    save_checkpoint(root, 2, jax.tree.map(lambda x: x + 1, tree), {"a": 2})
+    # a crash mid-write leaves a temp dir, or (non-atomic fs) a step dir without meta.json
+    (root / ".tmp-step_000000003-123-abcd" / "state").mkdir(parents=True)
+    (root / "step_000000004").mkdir()
+    (root / "step_000000004" / "state").mkdir()
+    (root / "step_000000005").mkdir()
+    (root / "step_000000005" / "meta.json").write_text("{}")  # meta but no arrays
+    assert latest_checkpoint(root).name == "step_000000002"
+    assert [i for i, _ in list_checkpoints(root)] == [1, 2]
+    restored = restore_checkpoint(latest_checkpoint(root), tree)
+    np.testing.assert_array_equal(np.asarray(restored["w"]), np.arange(6.0).reshape(2, 3) + 1)
+    assert int(restored["n"]) == 8
+    with pytest.raises(CheckpointError, match="incomplete"):
+        restore_checkpoint(root / "step_000000004", tree)
+    # a later save of the same iteration replaces the stale directory
+    save_checkpoint(root, 4, tree, {"a": 4}, keep=2)
+    assert [i for i, _ in list_checkpoints(root)] == [2, 4]
+    # typed PRNG keys survive a round trip
+    typed = {"key": jax.random.key(5)}
+    save_checkpoint(root, 6, typed, {})
+    back = restore_checkpoint(root / "step_000000006", typed)
+    np.testing.assert_array_equal(
+        np.asarray(jax.random.key_data(back["key"])), np.asarray(jax.random.key_data(typed["key"]))
+    )
