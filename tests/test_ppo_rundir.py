@@ -179,3 +179,16 @@ def test_checkpoint_atomicity_unit(tmp_path):
     np.testing.assert_array_equal(
         np.asarray(jax.random.key_data(back["key"])), np.asarray(jax.random.key_data(typed["key"]))
     )
+
+
+def test_relative_run_dir_checkpoints_and_resumes(tmp_path, monkeypatch):
+    """A run directory given as a relative path (as the CLI's runs/<name>) checkpoints and
+    resumes: orbax needs absolute paths, so the checkpoint code resolves them."""
+    monkeypatch.chdir(tmp_path)
+    cfg = toy_ppo_config(total_env_steps=2 * ITER, checkpoint_every=1, keep_checkpoints=0)
+    res = train(PointMassEnv(), cfg, "runs/rel", progress=False)
+    assert res.iterations == 2
+    assert [i for i, _ in list_checkpoints(tmp_path / "runs/rel/checkpoints")] == [1, 2]
+    more = toy_ppo_config(total_env_steps=3 * ITER, checkpoint_every=1, keep_checkpoints=0)
+    res = train(PointMassEnv(), more, "runs/rel", resume=True, progress=False)
+    assert res.iterations == 3

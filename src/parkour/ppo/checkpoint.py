@@ -125,7 +125,7 @@ def save_checkpoint(
 
     ``keep > 0`` deletes all but the ``keep`` newest complete checkpoints afterwards.
     """
-    root = Path(root)
+    root = Path(root).absolute()  # orbax (tensorstore) needs absolute paths
     root.mkdir(parents=True, exist_ok=True)
     final = checkpoint_path(root, iteration)
     tmp = root / f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -149,7 +149,7 @@ def save_checkpoint(
 def restore_checkpoint(path: Path, like: Any) -> Any:
     """Restore the full state saved at ``path`` into the structure, dtypes and shardings of
     ``like`` (a state of the same setup, e.g. a freshly initialized one)."""
-    path = Path(path)
+    path = Path(path).absolute()
     if not path.is_dir():
         raise CheckpointError(f"checkpoint {path} does not exist")
     if not _is_complete(path):

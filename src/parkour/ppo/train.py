@@ -429,7 +429,10 @@ class Trainer:
 
         return jax.jit(
             jax.shard_map(
-                local, mesh=self.mesh, in_specs=(_state_specs(),), out_specs=(P(AXIS), P()),
+                local,
+                mesh=self.mesh,
+                in_specs=(_state_specs(),),
+                out_specs=(P(AXIS), P()),
                 check_vma=_CHECK_VMA,
             )
         )

@@ -1,0 +1,68 @@
+"""Full BoxClimbEnv step vs physics-only step, env-steps/s at N envs on this machine.
+
+The physics-only case runs ``Sim.step`` on the same per-env model fields the env carries; the
+full case runs ``BoxClimbEnv.step`` (DR-delayed action, physics, pushes, contacts, commands,
+rewards, terminations, curriculum, observations with noise and both height maps, auto-reset).
+Prints one JSON line with both rates and their ratio (goal: full / physics cost <= 1.3).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+
+
+def _rate(fn, state, steps: int, n: int, repeats: int) -> tuple[float, float]:
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (fn(c), None), s, None, length=steps)[0])
+    t0 = time.perf_counter()
+    state = jax.block_until_ready(run(state))
+    compile_s = time.perf_counter() - t0
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        state = jax.block_until_ready(run(state))
+        best = min(best, time.perf_counter() - t0)
+    return steps * n / best, compile_s
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--envs", type=int, default=1024)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    from parkour.env import BoxClimbEnv
+
+    env = BoxClimbEnv()
+    n = a.envs
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    zeros = jnp.zeros((n, env.action_size))
+
+    def physics(s):
+        def one(st):
+            data, _ = env.sim.step(env.sim.model_for(st.params), st.data, jnp.zeros(12), st.pd)
+            return st.replace(data=data)
+
+        return jax.vmap(one)(s)
+
+    print(f"physics-only at {n} envs ...", file=sys.stderr)
+    phys, c_phys = _rate(physics, state, a.steps, n, a.repeats)
+    print(f"full env at {n} envs ...", file=sys.stderr)
+    full, c_full = _rate(lambda s: jax.vmap(env.step)(s, zeros), state, a.steps, n, a.repeats)
+    print(json.dumps({
+        "bench": "env_throughput", "num_envs": n, "physics_steps_per_s": round(phys, 1),
+        "env_steps_per_s": round(full, 1), "env_cost_ratio": round(phys / full, 3),
+        "compile_s": {"physics": round(c_phys, 1), "env": round(c_full, 1)},
+        "jax": jax.__version__, "cpu_count": os.cpu_count(),
+        "device": jax.devices()[0].platform,
+    }))
+
+
+if __name__ == "__main__":
+    main()
