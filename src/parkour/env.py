@@ -106,6 +106,32 @@ class EnvState:
     metrics: dict[str, jax.Array]
 
 
+@struct.dataclass
+class Forced:
+    """Values forced on a new episode by :meth:`BoxClimbEnv.reset_with` (negative: not set)."""
+
+    box_height: jax.Array  # [] m
+    orientation: jax.Array  # [] int32
+    v_target: jax.Array  # [] m/s
+
+
+def _force_box(box: tr.Box, f: Forced) -> tr.Box:
+    """Apply forced height / orientation; swapping orientation swaps the footprint's sides."""
+    hx, hy, hz = box.half[0], box.half[1], box.half[2]
+    long, short = jnp.maximum(hx, hy), jnp.minimum(hx, hy)
+    orient = jnp.where(f.orientation >= 0, f.orientation, box.orientation)
+    is_length = orient == tr.ORIENT_LENGTH
+    half = jnp.stack([
+        jnp.where(is_length, long, short),
+        jnp.where(is_length, short, long),
+        jnp.where(f.box_height >= 0, f.box_height / 2, hz),
+    ])
+    return box.replace(
+        half=half, orientation=orient.astype(jnp.int32),
+        at_max_height=jnp.where(f.box_height >= 0, True, box.at_max_height),
+    )
+
+
 class BoxClimbEnv:
     """The box-climbing environment (protocol of :mod:`parkour.ppo.protocol`)."""
 
@@ -154,6 +180,28 @@ class BoxClimbEnv:
             level = self.cfg.fixed_level or 0
         return self._new_episode(key, jnp.asarray(level, jnp.int32), episodes=jnp.asarray(0))
 
+    def reset_with(
+        self,
+        key: jax.Array,
+        level: jax.Array | int,
+        box_height: jax.Array | float = -1.0,
+        orientation: jax.Array | int = -1,
+        v_target: jax.Array | float = -1.0,
+    ) -> EnvState:
+        """A new episode with the box height (m), orientation (0 width / 1 length) and target
+        speed (m/s) forced; a negative value keeps the sampled one. The values are traced, so
+        one compiled program evaluates any grid of them (one env each; vmap for a batch).
+        The episode counts as run at max height (``at_max_height``) whenever the height is set.
+        Only the first episode is forced: auto-reset samples normally afterwards."""
+        force = Forced(
+            box_height=jnp.asarray(box_height, jnp.float32),
+            orientation=jnp.asarray(orientation, jnp.int32),
+            v_target=jnp.asarray(v_target, jnp.float32),
+        )
+        return self._new_episode(
+            key, jnp.asarray(level, jnp.int32), episodes=jnp.asarray(0), force=force
+        )
+
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         after = self._physics_step(state, action)
         fresh = self._new_episode(
@@ -171,7 +219,12 @@ class BoxClimbEnv:
 
     # --- episode start -------------------------------------------------------------------
     def _new_episode(
-        self, key: jax.Array, level: jax.Array, episodes: jax.Array, prev: EnvState | None = None
+        self,
+        key: jax.Array,
+        level: jax.Array,
+        episodes: jax.Array,
+        prev: EnvState | None = None,
+        force: Forced | None = None,
     ) -> EnvState:
         cfg = self.cfg
         (k_next, k_box, k_dr, k_init, k_cmd, k_noise, k_obs) = jax.random.split(key, 7)
@@ -182,9 +235,15 @@ class BoxClimbEnv:
         s_dr = cur.dr_scale(beta, self.variant)
         s_rp = cur.penalty_scale(beta, self.variant)
         box = tr.sample_box(k_box, beta, cfg.terrain)
+        if force is not None:
+            box = _force_box(box, force)
         sample = dr.sample_dr(k_dr, cfg.dr, self._nominal, s_dr)
         init = dr.sample_initial_state(k_init, cfg.dr, self._nominal, s_dr)
         commands = cmd.sample_commands(k_cmd, box, cfg.commands)
+        if force is not None:
+            commands = commands.replace(
+                v_target=jnp.where(force.v_target >= 0, force.v_target, commands.v_target)
+            )
         params = self._apply_dr(self._write_box(self._base_params, box), sample)
         pd = PDParams(
             motor_strength=sample.motor_strength,
