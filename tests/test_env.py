@@ -202,3 +202,60 @@ def test_2000_random_steps_256_envs_no_nan(env) -> None:
     assert np.isfinite(np.asarray(s.obs["actor"])).all()
     assert s.obs["actor"].shape == (256, 829) and s.obs["critic"].shape == (256, 837)
     print("nan resets over 2000 x 256 steps:", float(nans.sum()))
+
+
+def test_scripted_success_climbs_levels_and_failure_falls(env, step4) -> None:
+    """Envs 0, 1 are teleported onto their current waypoint every step (3-step successes);
+    envs 2, 3 start at level 10 and are flipped over every step (falls): the first climb,
+    the second drop to 0 (eq. 4 / 5 through the env's auto-reset)."""
+    keys = jax.random.split(jax.random.PRNGKey(7), 4)
+    levels = jnp.array([0, 0, 10, 10])
+    s = jax.jit(jax.vmap(env.reset))(keys, levels)
+    promoted = 0.0
+    for _ in range(90):
+        goal = jax.vmap(cmd.current_goal)(s.commands)  # [4, 2]
+        ground = s.box.half[:, 2] * 2 * (jnp.arange(4) >= 0)  # any goal is on/after the box
+        q = s.data.qpos
+        z = jnp.where(jnp.abs(goal[:, 0]) <= s.box.half[:, 0], ground, 0.0) + 0.3
+        q = q.at[:2, :2].set(goal[:2]).at[:2, 2].set(z[:2])
+        q = q.at[:2, 3:7].set(jnp.array([1.0, 0.0, 0.0, 0.0]))
+        q = q.at[2:, 3:7].set(jnp.array([0.0, 1.0, 0.0, 0.0]))  # upside down
+        s = s.replace(data=s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel)))
+        s = step4(s, jnp.zeros((4, 12)))
+        promoted += float(s.metrics["curriculum/promoted"][:2].sum())
+    lv = np.asarray(s.info.level)
+    assert lv[0] >= 8 and lv[1] >= 8, lv  # ~30 successes, ~66 % of them count (max height, v_t)
+    assert promoted >= 16
+    np.testing.assert_array_equal(lv[2:], [0, 0])
+
+
+def test_summary_metrics_over_the_batch(env) -> None:
+    out = env.summarize({"level": jnp.array([0, 20, 100, 200])})
+    assert float(out["curriculum/beta_mean"]) == pytest.approx((0 + 0.1 + 0.5 + 1.0) / 4)
+    assert float(out["curriculum/beta_min"]) == 0.0 and float(out["curriculum/beta_max"]) == 1.0
+    hist = [float(out[f"curriculum/beta_hist/{k}"]) for k in range(10)]
+    # bins [0, 0.1), [0.1, 0.2), ..., beta = 1 in the last bin
+    assert hist == pytest.approx([0.25, 0.25, 0, 0, 0, 0.25, 0, 0, 0, 0.25])
+
+
+@pytest.mark.parametrize("variant", ["none", "dr", "rp", "dr_rp"])
+def test_variant_scales_and_dr_spread_follow_beta(variant) -> None:
+    """Resets at levels 0 / 100 / 200 (beta 0, 0.5, 1): the env's DR and penalty scales follow
+    the variant, and the sampled motor strength (Table V range 0.5-1.5) and trunk mass delta
+    (-2..2 kg) spread over mid +- s * half-width."""
+    e = BoxClimbEnv(EnvConfig(curriculum=EnvConfig().curriculum.__class__(variant=variant)))
+    n = 600
+    reset = jax.jit(jax.vmap(e.reset))
+    for level, beta in ((0, 0.0), (100, 0.5), (200, 1.0)):
+        s = reset(jax.random.split(jax.random.PRNGKey(level), n), jnp.full(n, level))
+        s_dr = beta if variant in ("dr", "dr_rp") else 1.0
+        s_rp = beta if variant in ("rp", "dr_rp") else 1.0
+        np.testing.assert_allclose(np.asarray(s.info.dr_scale), s_dr)
+        np.testing.assert_allclose(np.asarray(s.info.penalty_scale), s_rp)
+        ms = np.asarray(s.pd.motor_strength)
+        assert ms.min() >= 1 - 0.5 * s_dr - 1e-6 and ms.max() <= 1 + 0.5 * s_dr + 1e-6
+        if s_dr > 0:  # 7,200 draws: the extremes come within 2 % of the bounds
+            assert ms.max() > 1 + 0.48 * s_dr and ms.min() < 1 - 0.48 * s_dr
+        dm = np.asarray(s.params.body_mass[:, e.ids.base_body]) - 6.921
+        assert np.abs(dm).max() <= 2.0 * s_dr + 1e-4
+        assert np.asarray(s.box.height).max() == pytest.approx(0.02 + 0.43 * beta, abs=1e-6)

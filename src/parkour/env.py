@@ -516,6 +516,28 @@ class BoxClimbEnv:
             reward=reward, done=f(done), truncation=f(timeout), metrics=metrics,
         )
 
+    # --- optional trainer hooks (parkour.ppo.protocol) --------------------------------------
+    count_metrics: tuple[str, ...] = (
+        "curriculum/promoted", "curriculum/demoted", "episode/done", "episode/success",
+        "episode/fall", "episode/box_contact", "episode/timeout", "env/nan_resets",
+    )
+
+    def summary_fields(self, state: EnvState) -> dict[str, jax.Array]:
+        """Per-env fields [B] the trainer gathers after each rollout."""
+        return {"level": state.info.level}
+
+    def summarize(self, fields: dict[str, jax.Array]) -> dict[str, jax.Array]:
+        """Curriculum summary over the whole batch: beta mean / min / max and a 10-bin
+        histogram of beta (fraction of envs per bin, ``curriculum/beta_hist/<k>``)."""
+        level = fields["level"]
+        m = cur.curriculum_metrics(level, jnp.zeros_like(level, bool), jnp.zeros_like(level, bool),
+                                   self.cfg.curriculum)
+        out = {k: m[k] for k in ("curriculum/beta_mean", "curriculum/beta_min",
+                                 "curriculum/beta_max")}
+        hist = cur.beta_histogram(cur.beta_of(level, self.cfg.curriculum)) / level.shape[0]
+        out.update({f"curriculum/beta_hist/{k}": hist[k] for k in range(hist.shape[0])})
+        return out
+
     def _zero_metrics(self) -> dict[str, jax.Array]:
         names = [f"reward/{k}" for k in rw.TERMS] + [
             "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",

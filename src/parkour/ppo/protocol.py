@@ -34,6 +34,13 @@ GAE uses ``V(final_obs)`` as the next value.
 Metrics
     ``state.metrics`` holds per-env float scalars; the trainer averages each over envs and rollout
     steps and logs it under the same name (e.g. ``"reward/tracking"``, ``"curriculum/beta"``).
+
+Optional hooks
+    ``env.count_metrics: tuple[str, ...]``: metric names that are 0/1 event flags per step; the
+    trainer also logs ``<name>_count``, the number of events in the iteration (all envs, all
+    steps). ``env.summary_fields(batched_state) -> {name: [B_local]}`` and
+    ``env.summarize({name: [B]}) -> {name: []}``: per-env fields gathered over all devices after
+    the rollout and summarized over the whole batch (min / max / histograms).
 """
 
 from __future__ import annotations

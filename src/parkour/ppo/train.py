@@ -389,8 +389,18 @@ class Trainer:
             "train/episodes": episodes,
             "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
             **loss_metrics,
-            **jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS),
         }
+        env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
+        metrics.update(env_means)
+        # Optional env hooks (see protocol.py): counts per iteration of per-step event flags,
+        # and summaries over the whole env batch (e.g. min / max / histogram of the curriculum).
+        for name in getattr(self.env, "count_metrics", ()):
+            if name in env_means:
+                metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
+        if hasattr(self.env, "summary_fields"):
+            fields = self.env.summary_fields(env_state)  # {name: [B_l]}
+            gathered = jax.tree.map(lambda x: jax.lax.all_gather(x, AXIS, tiled=True), fields)
+            metrics.update(self.env.summarize(gathered))  # {name: []} over all B envs
         new_state = TrainState(
             params=params,
             opt_state=opt_state,

@@ -1,0 +1,603 @@
+"""``parkour eval``: the paper's simulation protocol (section IV-A, Fig. 5 right, Fig. 6).
+
+Box-height sweep
+    For each height of a grid over [0.02, 0.45] m, ``trials`` episodes; trial ``i`` uses box
+    orientation ``i % 2`` (0 = width / hurdle, 1 = length / balance on top), so both
+    orientations are reported separately and together. A trial succeeds when its FIRST episode
+    reaches all 3 waypoints within the time-out (14 s) without falling and without trunk/lidar
+    contact with the box: the env's ``info.last_success`` of that episode.
+Target-velocity sweep
+    v_t in {0.4, 0.5, 0.6, 0.7, 0.8} m/s at a 0.275 m box (the lab box of Fig. 1 / Fig. 6).
+
+The env is built from the run's ``EnvConfig`` with the curriculum variant forced to ``"none"``
+and the level pinned to the top (beta = 1): domain randomization at its full range (scale 1),
+penalties at full weight (they do not change success) and the observation noise as in training.
+``BoxClimbEnv.reset_with`` forces the height / orientation / v_t of each env's first episode
+with traced values, so ONE compiled program runs every grid point: all trials of a sweep are
+one vmapped batch (chunked to ``batch_size`` envs, the last chunk padded) stepped in a jitted
+``lax.while_loop`` for at most ``episode_steps`` (700 = 14 s) control steps, which stops early
+once every env has finished its first episode. Later (auto-reset) episodes are ignored.
+
+Randomness: trial ``j`` of a sweep resets with ``fold_in(key(seed, sweep), j)`` and draws its
+action noise from ``fold_in(that, t)``, so results do not depend on the batch size.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import tyro
+from flax import struct
+
+from parkour.env import BoxClimbEnv, EnvConfig
+
+Z95 = 1.959963984540054
+"""Two-sided 95 % standard-normal quantile."""
+HEIGHT_RANGE_M = (0.02, 0.45)
+VELOCITIES_MPS = (0.4, 0.5, 0.6, 0.7, 0.8)
+VELOCITY_SWEEP_HEIGHT_M = 0.275
+ORIENTATIONS = ("width", "length")
+HEIGHT_FILE = "height_sweep"
+VELOCITY_FILE = "velocity_sweep"
+
+COMMON_COLUMNS: dict[str, str] = {
+    "orientation": "box orientation: width (long side across the path), length (along), all",
+    "trials": "number of trials (first episodes)",
+    "successes": "trials that reached all 3 waypoints without fall / box contact",
+    "success_rate": "successes / trials",
+    "ci_low": "Wilson 95 % interval, lower bound of the success rate",
+    "ci_high": "Wilson 95 % interval, upper bound of the success rate",
+    "mean_waypoints": "mean number of waypoints reached (0-3)",
+    "fall_rate": "fraction of trials ended by a fall (tilt, low trunk, floor contact, NaN)",
+    "box_contact_rate": "fraction of trials ended by trunk/lidar contact with the box",
+    "timeout_rate": "fraction of trials that timed out (14 s) before the last waypoint",
+    "mean_duration_s": "mean length of the first episode (s)",
+}
+HEIGHT_COLUMNS: dict[str, str] = {
+    "height_m": "box height (m)",
+    "v_target": "target speed v_t: 'U(lo,hi)' sampled per trial, or the fixed value (m/s)",
+    **COMMON_COLUMNS,
+}
+VELOCITY_COLUMNS: dict[str, str] = {
+    "v_target_mps": "target speed v_t (m/s)",
+    "height_m": "box height (m)",
+    **COMMON_COLUMNS,
+}
+
+PolicyKind = Literal["trained", "random", "zero"]
+
+
+# ------------------------------------------------------------------------------------------------
+# Statistics
+# ------------------------------------------------------------------------------------------------
+def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion.
+
+    With p = k / n::
+
+        centre = (p + z^2 / (2n)) / (1 + z^2 / n)
+        half   = z / (1 + z^2 / n) * sqrt(p (1 - p) / n + z^2 / (4 n^2))
+
+    returns ``(centre - half, centre + half)`` clipped to [0, 1]; ``(0, 1)`` for n = 0.
+    """
+    if trials < 0 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials, got {successes} / {trials}")
+    if trials == 0:
+        return 0.0, 1.0
+    n, p, z2 = float(trials), successes / trials, z * z
+    denom = 1.0 + z2 / n
+    centre = (p + z2 / (2 * n)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def height_grid(count: int, lo: float = HEIGHT_RANGE_M[0], hi: float = HEIGHT_RANGE_M[1]) -> list:
+    """``count`` evenly spaced box heights (m) from ``lo`` to ``hi`` (both included)."""
+    if count < 1:
+        raise ValueError(f"the height grid needs >= 1 point, got {count}")
+    if not 0 < lo <= hi:
+        raise ValueError(f"need 0 < height_min <= height_max, got {lo}, {hi}")
+    if count == 1:
+        return [round(float(lo), 6)]
+    return [round(float(h), 6) for h in np.linspace(lo, hi, count)]
+
+
+# ------------------------------------------------------------------------------------------------
+# Trials and first-episode bookkeeping
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrialGrid:
+    """One sweep's trials: the forced first-episode values, one entry per env."""
+
+    group: np.ndarray  # [n] int, index of the grid value (height or velocity)
+    height_m: np.ndarray  # [n] float32
+    orientation: np.ndarray  # [n] int32 (0 width, 1 length)
+    v_target: np.ndarray  # [n] float32 (m/s)
+
+    def __len__(self) -> int:
+        return int(self.group.shape[0])
+
+
+def height_trials(
+    heights: Sequence[float], trials: int, v_target: float | None, v_range: tuple[float, float],
+    seed: int,
+) -> TrialGrid:
+    """``trials`` per height, orientation ``i % 2``; v_t fixed or U(v_range) per trial."""
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    n_h = len(heights)
+    group = np.repeat(np.arange(n_h), trials)
+    orient = np.tile(np.arange(trials) % 2, n_h).astype(np.int32)
+    if v_target is None:
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(v_range[0], v_range[1], size=n_h * trials)
+    else:
+        v = np.full(n_h * trials, v_target)
+    h = np.asarray(heights, np.float32)[group]
+    return TrialGrid(group, h, orient, v.astype(np.float32))
+
+
+def velocity_trials(velocities: Sequence[float], trials: int, height: float) -> TrialGrid:
+    """``trials`` per target speed at one box height, orientation ``i % 2``."""
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    n_v = len(velocities)
+    group = np.repeat(np.arange(n_v), trials)
+    orient = np.tile(np.arange(trials) % 2, n_v).astype(np.int32)
+    v = np.asarray(velocities, np.float32)[group]
+    return TrialGrid(group, np.full(n_v * trials, height, np.float32), orient, v)
+
+
+@struct.dataclass
+class FirstEpisode:
+    """What each env's first finished episode did ([n] each)."""
+
+    finished: jax.Array  # bool
+    success: jax.Array  # float 0/1
+    waypoints: jax.Array  # int32
+    fell: jax.Array  # float 0/1
+    box_contact: jax.Array  # float 0/1
+    timeout: jax.Array  # float 0/1
+    steps: jax.Array  # int32 control steps of the episode
+    height: jax.Array  # float box height of that episode (m)
+    orientation: jax.Array  # int32
+
+
+def empty_record(n: int) -> FirstEpisode:
+    """Nothing recorded yet for ``n`` envs."""
+    z = jnp.zeros((n,), jnp.float32)
+    zi = jnp.zeros((n,), jnp.int32)
+    return FirstEpisode(jnp.zeros((n,), bool), z, zi, z, z, z, zi, z, zi)
+
+
+def record_first(
+    rec: FirstEpisode, done: jax.Array, success: jax.Array, waypoints: jax.Array,
+    fell: jax.Array, box_contact: jax.Array, timeout: jax.Array, steps: jax.Array,
+    height: jax.Array, orientation: jax.Array,
+) -> FirstEpisode:
+    """Record the envs that finish an episode now and had not finished one before.
+
+    Envs already recorded keep their values: only the first finished episode counts."""
+    new = (jnp.asarray(done) > 0) & ~rec.finished
+
+    def pick(old: jax.Array, val: jax.Array) -> jax.Array:
+        return jnp.where(new, jnp.asarray(val).astype(old.dtype), old)
+
+    return FirstEpisode(
+        finished=rec.finished | new,
+        success=pick(rec.success, success),
+        waypoints=pick(rec.waypoints, waypoints),
+        fell=pick(rec.fell, fell),
+        box_contact=pick(rec.box_contact, box_contact),
+        timeout=pick(rec.timeout, timeout),
+        steps=pick(rec.steps, jnp.broadcast_to(steps, rec.steps.shape)),
+        height=pick(rec.height, height),
+        orientation=pick(rec.orientation, orientation),
+    )
+
+
+def record_from_state(rec: FirstEpisode, state: Any, t: jax.Array) -> FirstEpisode:
+    """:func:`record_first` from a batched env state after step ``t`` (1-based)."""
+    m = state.metrics
+    return record_first(
+        rec, state.done, state.info.last_success, state.info.last_waypoints,
+        m["episode/fall"], m["episode/box_contact"], m["episode/timeout"], t,
+        state.info.last_height, state.info.last_orientation,
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Policies
+# ------------------------------------------------------------------------------------------------
+ActFn = Callable[[Any, jax.Array, jax.Array], jax.Array]
+"""``act(params, actor_obs [B, A_obs], keys [B, 2]) -> actions [B, 12]`` in [-1, 1]."""
+
+
+@dataclass(frozen=True)
+class Policy:
+    """A policy for the rollout: a pure ``act`` function and its (array) parameters."""
+
+    name: str
+    act: ActFn
+    params: Any
+    cache_key: tuple
+    """Equal keys mean the same ``act`` program (for reusing compiled rollouts)."""
+
+
+def baseline_policy(kind: str, action_size: int = 12) -> Policy:
+    """``random``: a ~ U(-1, 1)^12 every step; ``zero``: a = 0 (hold q_nom).
+
+    Both are ``a = s * U(-1, 1)`` with s = 1 or 0 as a traced parameter, so they share one
+    compiled program."""
+    if kind not in ("random", "zero"):
+        raise ValueError(f"unknown baseline policy {kind!r}; valid: 'random', 'zero'")
+
+    def act(scale: jax.Array, obs: jax.Array, keys: jax.Array) -> jax.Array:
+        u = jax.vmap(lambda k: jax.random.uniform(k, (action_size,), minval=-1.0, maxval=1.0))
+        return scale * u(keys)
+
+    scale = jnp.asarray(1.0 if kind == "random" else 0.0, jnp.float32)
+    return Policy(kind, act, scale, ("uniform", action_size))
+
+
+def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
+    """A run's (or checkpoint's) policy: tanh(mu) if ``deterministic`` else a tanh-normal sample.
+    """
+    from parkour.ppo.train import load_policy
+
+    apply_fn, actor, norm = load_policy(source, deterministic=deterministic)
+
+    def act(params: Any, obs: jax.Array, keys: jax.Array) -> jax.Array:
+        if deterministic:
+            return apply_fn(params["actor"], params["normalizer"], obs)
+        one = lambda o, k: apply_fn(params["actor"], params["normalizer"], o, k)
+        return jax.vmap(one)(obs, keys)
+
+    spec = json.dumps(jax.tree.map(lambda x: list(np.shape(x)), actor), sort_keys=True)
+    return Policy(str(source), act, {"actor": actor, "normalizer": norm},
+                  ("trained", deterministic, spec))
+
+
+# ------------------------------------------------------------------------------------------------
+# Env and rollout
+# ------------------------------------------------------------------------------------------------
+def _from_dict(default: Any, value: Any) -> Any:
+    """Rebuild a (nested, frozen) dataclass config from its JSON dict; lists become tuples."""
+    if dataclasses.is_dataclass(default) and isinstance(value, dict):
+        names = {f.name for f in dataclasses.fields(default) if f.init}
+        unknown = sorted(set(value) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown {type(default).__name__} fields in the run config: {unknown}"
+            )
+        kw = {k: _from_dict(getattr(default, k), v) for k, v in value.items()}
+        return dataclasses.replace(default, **kw)
+    if isinstance(value, list):
+        return tuple(_from_dict(None, v) for v in value)
+    return value
+
+
+def run_dir_of(source: str | Path) -> Path:
+    """The run directory of a run dir or of one of its checkpoints (``.../checkpoints/step_N``)."""
+    p = Path(source)
+    if (p / "config.json").is_file():
+        return p
+    if p.parent.name == "checkpoints" and (p.parent.parent / "config.json").is_file():
+        return p.parent.parent
+    raise FileNotFoundError(f"{p} is neither a run directory (with config.json) nor a checkpoint "
+                            "inside one")
+
+
+def load_env_config(run_dir: str | Path) -> EnvConfig:
+    """The ``EnvConfig`` a run was trained with (``config.json`` -> extra -> train -> env)."""
+    path = Path(run_dir) / "config.json"
+    doc = json.loads(path.read_text())
+    env = ((doc.get("extra") or {}).get("train") or {}).get("env")
+    if env is None:
+        raise ValueError(f"{path} has no extra.train.env: not a 'parkour train' run")
+    return _from_dict(EnvConfig(), env)
+
+
+def eval_env_config(cfg: EnvConfig, episode_length_s: float | None = None) -> EnvConfig:
+    """``cfg`` for evaluation: variant ``none`` (DR scale 1, penalty scale 1), level pinned to the
+    top (beta = 1); optionally another time-out (the protocol's is 14 s)."""
+    cur = dataclasses.replace(cfg.curriculum, variant="none")
+    out = dataclasses.replace(cfg, curriculum=cur, fixed_level=cur.top_level)
+    if episode_length_s is not None:
+        out = dataclasses.replace(out, episode_length_s=episode_length_s)
+    return out
+
+
+def make_rollout(env: BoxClimbEnv, act: ActFn) -> Callable:
+    """Jitted ``rollout(params, reset_keys [n, 2], act_keys [n, 2], heights, orientations,
+    v_targets) -> FirstEpisode``: reset every env with its forced values and step the batch
+    until all have finished their first episode (at most ``env.cfg.episode_steps`` steps)."""
+    horizon = env.cfg.episode_steps
+    level = env.cfg.curriculum.top_level
+
+    def rollout(params, reset_keys, act_keys, heights, orients, v_targets) -> FirstEpisode:
+        reset = lambda k, h, o, v: env.reset_with(k, level, h, o, v)
+        state = jax.vmap(reset)(reset_keys, heights, orients, v_targets)
+
+        def cond(carry) -> jax.Array:
+            t, _, rec = carry
+            return (t < horizon) & ~jnp.all(rec.finished)
+
+        def body(carry):
+            t, s, rec = carry
+            keys = jax.vmap(jax.random.fold_in, (0, None))(act_keys, t)
+            s = jax.vmap(env.step)(s, act(params, s.obs["actor"], keys))
+            return t + 1, s, record_from_state(rec, s, t + 1)
+
+        init = (jnp.asarray(0, jnp.int32), state, empty_record(heights.shape[0]))
+        _, _, rec = jax.lax.while_loop(cond, body, init)
+        return rec
+
+    return jax.jit(rollout)
+
+
+_ROLLOUTS: dict[tuple, Callable] = {}
+
+
+def _rollout_for(env: BoxClimbEnv, policy: Policy) -> Callable:
+    key = (env.cfg, policy.cache_key)
+    if key not in _ROLLOUTS:
+        _ROLLOUTS[key] = make_rollout(env, policy.act)
+    return _ROLLOUTS[key]
+
+
+def run_trials(
+    env: BoxClimbEnv, policy: Policy, grid: TrialGrid, key: jax.Array, batch_size: int
+) -> dict[str, np.ndarray]:
+    """Run every trial of ``grid`` in chunks of ``batch_size`` envs (one compiled shape; the
+    last chunk is padded with copies of its last trial, dropped afterwards)."""
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    n = len(grid)
+    b = min(batch_size, n)
+    rollout = _rollout_for(env, policy)
+    ids = jnp.arange(n)
+    reset_keys = jax.vmap(jax.random.fold_in, (None, 0))(jax.random.fold_in(key, 0), ids)
+    act_keys = jax.vmap(jax.random.fold_in, (None, 0))(jax.random.fold_in(key, 1), ids)
+    parts: list[dict[str, np.ndarray]] = []
+    for start in range(0, n, b):
+        idx = np.minimum(np.arange(start, start + b), n - 1)
+        rec = rollout(
+            policy.params, reset_keys[idx], act_keys[idx], jnp.asarray(grid.height_m[idx]),
+            jnp.asarray(grid.orientation[idx]), jnp.asarray(grid.v_target[idx]),
+        )
+        real = min(b, n - start)
+        rec = jax.device_get(rec)
+        parts.append({f.name: np.asarray(getattr(rec, f.name))[:real]
+                      for f in dataclasses.fields(rec)})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+# ------------------------------------------------------------------------------------------------
+# Aggregation and files
+# ------------------------------------------------------------------------------------------------
+def summarize(rec: dict[str, np.ndarray], mask: np.ndarray, dt: float) -> dict[str, Any]:
+    """Success statistics over the trials in ``mask``; an unfinished trial counts as failure."""
+    n = int(mask.sum())
+    ok = rec["success"][mask] * rec["finished"][mask]
+    k = int(round(float(ok.sum())))
+    lo, hi = wilson_interval(k, n)
+    mean = lambda x: float(np.mean(x[mask])) if n else float("nan")
+    return {
+        "trials": n, "successes": k, "success_rate": k / n if n else float("nan"),
+        "ci_low": lo, "ci_high": hi, "mean_waypoints": mean(rec["waypoints"]),
+        "fall_rate": mean(rec["fell"]), "box_contact_rate": mean(rec["box_contact"]),
+        "timeout_rate": mean(rec["timeout"]), "mean_duration_s": mean(rec["steps"]) * dt,
+    }
+
+
+def sweep_rows(
+    rec: dict[str, np.ndarray], grid: TrialGrid, values: Sequence[float], value_column: str,
+    dt: float, extra: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """One row per (grid value, orientation in width / length / all)."""
+    rows = []
+    for g, value in enumerate(values):
+        in_g = grid.group == g
+        for name, sel in (("width", grid.orientation == 0), ("length", grid.orientation == 1),
+                          ("all", np.ones_like(in_g))):
+            row = {value_column: round(float(value), 6), **(extra or {}), "orientation": name}
+            row.update(summarize(rec, in_g & sel, dt))
+            rows.append(row)
+    return rows
+
+
+def write_sweep(out_dir: Path, stem: str, rows: list[dict], columns: dict[str, str],
+                protocol: dict[str, Any]) -> tuple[Path, Path]:
+    """``stem.json`` (protocol, column docs, rows) and ``stem.csv`` (the rows)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"protocol": protocol, "columns": columns, "rows": rows}
+    jpath, cpath = out_dir / f"{stem}.json", out_dir / f"{stem}.csv"
+    jpath.write_text(json.dumps(doc, indent=1) + "\n")
+    with open(cpath, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(columns))
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: r[c] for c in columns})
+    return jpath, cpath
+
+
+def read_sweep(path: str | Path) -> dict[str, Any]:
+    """A ``*_sweep.json`` written by :func:`write_sweep` (keys protocol, columns, rows)."""
+    return json.loads(Path(path).read_text())
+
+
+# ------------------------------------------------------------------------------------------------
+# The protocol
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluation settings (``parkour eval`` flags)."""
+
+    run: tyro.conf.Positional[str | None] = None
+    """Run directory or checkpoint (``RUN/checkpoints/step_N``); optional for random / zero."""
+    policy: PolicyKind = "trained"
+    """trained: the run's policy; random: uniform actions; zero: hold the nominal pose."""
+    sweeps: Literal["both", "height", "velocity"] = "both"
+    """Which sweeps to run."""
+    trials: int = 100
+    """Trials per box height (height sweep; orientations alternate) and per target speed."""
+    heights: int = 10
+    """Number of box heights on the grid from height_min to height_max."""
+    height_min: float = HEIGHT_RANGE_M[0]
+    """Lowest box height (m)."""
+    height_max: float = HEIGHT_RANGE_M[1]
+    """Highest box height (m)."""
+    height_v_target: float | None = None
+    """Target speed of the height sweep (m/s); None: U(v_min, v_max) per trial (no standing)."""
+    velocities: tuple[float, ...] = VELOCITIES_MPS
+    """Target speeds of the velocity sweep (m/s)."""
+    velocity_height: float = VELOCITY_SWEEP_HEIGHT_M
+    """Box height of the velocity sweep (m)."""
+    stochastic: bool = False
+    """Sample actions from the policy distribution (default: its mean, tanh(mu))."""
+    seed: int = 0
+    """Seed of the env resets, v_t draws and action noise."""
+    batch_size: int = 1000
+    """Envs per compiled batch (bounds memory; results do not depend on it)."""
+    episode_length_s: float | None = None
+    """Override the time-out (s); the protocol's is the run's (14 s). For quick checks only."""
+    out: str | None = None
+    """Output folder (default RUN/eval, RUN/eval/<checkpoint> for a checkpoint, or
+    runs/eval-<policy> without a run)."""
+
+    def validate(self) -> None:
+        if self.trials < 1 or self.batch_size < 1:
+            raise ValueError("trials and batch_size must be >= 1")
+        height_grid(self.heights, self.height_min, self.height_max)
+        if not self.velocities or min(self.velocities) < 0:
+            raise ValueError(f"velocities must be a non-empty list of speeds >= 0, got "
+                             f"{self.velocities}")
+        if self.velocity_height <= 0:
+            raise ValueError("velocity_height must be > 0")
+        if self.policy == "trained" and self.run is None:
+            raise ValueError("--policy trained needs a RUN_OR_CHECKPOINT argument")
+        if self.episode_length_s is not None and self.episode_length_s <= 0:
+            raise ValueError("episode_length_s must be > 0")
+
+
+def default_out_dir(cfg: EvalConfig) -> Path:
+    if cfg.out is not None:
+        return Path(cfg.out)
+    if cfg.run is None:
+        return Path("runs") / f"eval-{cfg.policy}"
+    run_dir = run_dir_of(cfg.run)
+    src = Path(cfg.run)
+    return run_dir / "eval" if src.resolve() == run_dir.resolve() else run_dir / "eval" / src.name
+
+
+def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, Path]:
+    """Run the configured sweeps and write their files; returns {stem: json path}."""
+    cfg.validate()
+    env_cfg = load_env_config(run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
+    env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s))
+    if cfg.policy == "trained":
+        policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
+    else:
+        policy = baseline_policy(cfg.policy, env.action_size)
+    out = default_out_dir(cfg)
+    base = {
+        "source": cfg.run, "policy": cfg.policy,
+        "actions": (cfg.policy if cfg.policy != "trained" else
+                    "stochastic" if cfg.stochastic else "deterministic (tanh(mu))"),
+        "seed": cfg.seed, "episode_length_s": env.cfg.episode_length_s,
+        "max_steps": env.cfg.episode_steps, "trials": cfg.trials,
+        "success": "first episode reaches all 3 waypoints before the time-out without fall or "
+                   "trunk/lidar-box contact",
+        "domain_randomization": "full range (variant 'none', level pinned to beta = 1)",
+        "orientations": "trial i uses orientation i % 2 (0 width, 1 length)",
+        "env_steps_trained": _trained_steps(cfg.run),
+    }
+    written: dict[str, Path] = {}
+    key = jax.random.PRNGKey(cfg.seed)
+    if cfg.sweeps in ("both", "height"):
+        heights = height_grid(cfg.heights, cfg.height_min, cfg.height_max)
+        c = env_cfg.commands
+        grid = height_trials(heights, cfg.trials, cfg.height_v_target, (c.v_min, c.v_max),
+                             cfg.seed)
+        t0 = time.perf_counter()
+        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 0), cfg.batch_size)
+        vt = (f"U({c.v_min},{c.v_max})" if cfg.height_v_target is None
+              else cfg.height_v_target)
+        rows = sweep_rows(rec, grid, heights, "height_m", env.dt, {"v_target": vt})
+        proto = {**base, "sweep": "box height", "heights_m": heights, "v_target": vt,
+                 "wall_s": round(time.perf_counter() - t0, 2)}
+        written[HEIGHT_FILE], _ = write_sweep(out, HEIGHT_FILE, rows, HEIGHT_COLUMNS, proto)
+        log(format_table(rows, "height_m", f"height sweep ({cfg.policy})"))
+    if cfg.sweeps in ("both", "velocity"):
+        grid = velocity_trials(cfg.velocities, cfg.trials, cfg.velocity_height)
+        t0 = time.perf_counter()
+        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 1), cfg.batch_size)
+        rows = sweep_rows(rec, grid, cfg.velocities, "v_target_mps", env.dt,
+                          {"height_m": cfg.velocity_height})
+        proto = {**base, "sweep": "target velocity", "velocities_mps": list(cfg.velocities),
+                 "height_m": cfg.velocity_height, "wall_s": round(time.perf_counter() - t0, 2)}
+        written[VELOCITY_FILE], _ = write_sweep(out, VELOCITY_FILE, rows, VELOCITY_COLUMNS, proto)
+        log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy})"))
+    return written
+
+
+def _trained_steps(source: str | None) -> int | None:
+    """Env steps of the run's last metrics row (None without a run)."""
+    if source is None:
+        return None
+    path = run_dir_of(source) / "metrics.jsonl"
+    if not path.is_file():
+        return None
+    last = None
+    for line in path.read_text().splitlines():
+        try:
+            last = json.loads(line).get("env_steps", last)
+        except json.JSONDecodeError:
+            continue
+    return last
+
+
+def format_table(rows: list[dict], value_column: str, title: str) -> str:
+    """A plain-text table of the 'all' rows plus the per-orientation success rates."""
+    by_value: dict[float, dict[str, dict]] = {}
+    for r in rows:
+        by_value.setdefault(r[value_column], {})[r["orientation"]] = r
+    lines = [title, f"{value_column:>12s} {'trials':>6s} {'success':>8s} {'95% CI':>15s} "
+             f"{'width':>6s} {'length':>6s} {'waypts':>6s}"]
+    for v, d in by_value.items():
+        a = d["all"]
+        lines.append(
+            f"{v:12.3f} {a['trials']:6d} {a['success_rate']:8.2f} "
+            f"[{a['ci_low']:.2f}, {a['ci_high']:.2f}]".ljust(44)
+            + f" {d['width']['success_rate']:6.2f} {d['length']['success_rate']:6.2f} "
+            f"{a['mean_waypoints']:6.2f}"
+        )
+    return "\n".join(lines)
+
+
+def eval_main(argv: list[str]) -> int:
+    """Evaluate a policy: success vs box height and vs target velocity (paper protocol)."""
+    cfg = tyro.cli(EvalConfig, args=argv, prog="parkour eval",
+                   description="Success rate of a policy on the box-climbing protocol of the "
+                   "paper: a box-height sweep and a target-velocity sweep.")
+    try:
+        written = evaluate(cfg)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for p in written.values():
+        print(f"wrote {p} (+ .csv)")
+    return 0
