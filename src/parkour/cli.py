@@ -79,6 +79,7 @@ def train_main(argv: list[str]) -> int:
         return 2
     from parkour.env import BoxClimbEnv
     from parkour.plots import plot_curves
+    from parkour.ppo.checkpoint import CheckpointError
     from parkour.ppo.train import train
 
     run_dir = Path(cfg.runs_dir) / cfg.resolved_run_name()
@@ -89,7 +90,9 @@ def train_main(argv: list[str]) -> int:
             extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))},
             progress=not flags.no_progress,
         )
-    except FileExistsError as err:
+    except (FileExistsError, FileNotFoundError, CheckpointError, ValueError) as err:
+        # existing run without --resume/--overwrite, resume of a missing/corrupt run, or a
+        # resumed config that differs from the saved one
         print(f"error: {err}", file=sys.stderr)
         return 2
     if cfg.plot:
