@@ -25,7 +25,6 @@ Output: one JSON line per case on stdout; progress on stderr. Example:
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import sys
@@ -40,11 +39,7 @@ import mujoco
 import numpy as np
 
 from parkour import terrain as tr
-from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig
-
-# mujoco.mjx prints "Failed to import warp" to stdout when mujoco-warp is absent; keep stdout JSON.
-with contextlib.redirect_stdout(sys.stderr):
-    from mujoco import mjx  # noqa: F401
+from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig  # imports mjx quietly
 
 ACTION_SCALE = 0.3  # random actions U(-1, 1) * 0.3, on top of the PD law's own action scale
 START_X = -2.0  # m, in front of the box at the arena centre

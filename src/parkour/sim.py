@@ -9,6 +9,8 @@ model with ``tree_replace`` inside the vmapped step, so changing their values ne
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from dataclasses import dataclass
 from typing import Literal
 
@@ -17,6 +19,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
+
+# Without mujoco-warp, importing mujoco.mjx prints "Failed to import warp" to stdout; send it to
+# stderr so commands and benchmarks keep stdout for their own (JSON) output.
+with contextlib.redirect_stdout(sys.stderr):
+    from mujoco import mjx
 
 from parkour.robot import go2
 from parkour.terrain import TerrainConfig, hfield_shape
@@ -227,21 +234,15 @@ class Sim:
     # -- state --------------------------------------------------------------------------------
     def make_data(self):
         """A fresh MJX data for one env."""
-        from mujoco import mjx
-
         return mjx.make_data(self.mj_model, impl=self.cfg.backend)
 
     def init_data(self, model, qpos: jax.Array, qvel: jax.Array):
         """Data at (qpos [19], qvel [18]) with kinematics computed (one env)."""
-        from mujoco import mjx
-
         d = self.make_data().replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
         return mjx.forward(model, d)
 
     def step(self, model, data, action: jax.Array, pd: PDParams):
         """One control step (one env): the PD law recomputed at each of the n substeps."""
-        from mujoco import mjx
-
         j_q = np.asarray(self.ids.qpos_joints)
         j_v = np.asarray(self.ids.qvel_joints)
 
@@ -266,8 +267,6 @@ def warp_available() -> bool:
 
 
 def _put_model(m: mujoco.MjModel, backend: Backend):
-    from mujoco import mjx
-
     if backend == "warp" and not warp_available():
         raise RuntimeError(
             "backend 'warp' needs mujoco-warp (pip install 'curriculum-parkour[warp]') and a CUDA "
