@@ -123,7 +123,26 @@ def plot_main(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"train": train_main, "plot": plot_main}
+def export_main(argv: list[str]) -> int:
+    """Export a trained actor as ONNX + JSON sidecar (runs without JAX)."""
+    from parkour.export import export_main as run
+
+    return run(argv)
+
+
+def sim2sim_main(argv: list[str]) -> int:
+    """Box-height and target-speed sweeps in plain MuJoCo through the deployment loop."""
+    from parkour.deploy import sim2sim_main as run
+
+    return run(argv)
+
+
+COMMANDS = {
+    "train": train_main,
+    "plot": plot_main,
+    "export": export_main,
+    "sim2sim": sim2sim_main,
+}
 
 
 def main(argv: list[str] | None = None) -> int:

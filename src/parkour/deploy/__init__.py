@@ -1,0 +1,43 @@
+"""Deployment of an exported (ONNX) policy: the 50 Hz controller loop, robot interfaces (plain
+MuJoCo for sim-to-sim, the Unitree Go2 over DDS), pose sources and the motion-capture height map.
+
+Everything here is numpy + onnxruntime + MuJoCo C; nothing imports JAX at run time.
+"""
+
+from parkour.deploy.controller import (
+    Controller,
+    ControllerConfig,
+    ControlParams,
+    StepRecord,
+)
+from parkour.deploy.interfaces import (
+    BoxPose,
+    HeightMapSource,
+    JointCommand,
+    Pose,
+    PoseSource,
+    RobotInterface,
+    RobotState,
+)
+from parkour.deploy.observation import (
+    MocapHeightMap,
+    WaypointCommander,
+    actor_observation,
+    mocap_height_map,
+)
+from parkour.deploy.pose import PushPoseSource, RecordedPoseSource, SimPoseSource, load_poses
+
+
+def sim2sim_main(argv: list[str]) -> int:
+    """Evaluate an exported policy in plain MuJoCo through the deployment loop."""
+    from parkour.deploy.sim2sim import sim2sim_main as main
+
+    return main(argv)
+
+
+__all__ = [
+    "BoxPose", "ControlParams", "Controller", "ControllerConfig", "HeightMapSource",
+    "JointCommand", "MocapHeightMap", "Pose", "PoseSource", "PushPoseSource",
+    "RecordedPoseSource", "RobotInterface", "RobotState", "SimPoseSource", "StepRecord",
+    "WaypointCommander", "actor_observation", "load_poses", "mocap_height_map", "sim2sim_main",
+]

@@ -1,0 +1,199 @@
+"""The 50 Hz deployment loop: observation -> ONNX policy -> joint targets (paper eq. 1).
+
+One :meth:`Controller.step`:
+
+    1. read proprioception (robot) and the trunk pose (pose source);
+    2. advance the waypoint command; h_t in the yaw frame;
+    3. safety: tilt = arccos(-g_z) beyond ``tilt_limit``, or a pose source that raises
+       RuntimeError (lost / stale tracking), latches the damping stop;
+    4. build the raw actor observation (``actor_observation``) and run the policy;
+    5. q* = q_nom + action_scale * clip(a, -1, 1), clamped into the joint ranges;
+    6. send (kp, kd, q*) unless ``dry_run`` (the command is still computed and returned).
+
+The robot evaluates tau = clip(kp (q* - q) - kd qd, +-limit): the simulator at every physics
+substep (as in training), the Go2 motor drivers on board (see ``Go2DdsRobot``).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from parkour.deploy.geometry import projected_gravity, tilt_angle
+from parkour.deploy.interfaces import (
+    HeightMapSource,
+    JointCommand,
+    PoseSource,
+    RobotInterface,
+    RobotState,
+)
+from parkour.deploy.observation import WaypointCommander, actor_observation
+from parkour.deploy.safety import clamp_targets, damping_command
+
+Policy = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """Low-level constants; :meth:`from_sidecar` reads them from an exported policy."""
+
+    q_nom: np.ndarray
+    action_scale: float
+    kp: float
+    kd: float
+    torque_limits: np.ndarray
+    qd_max: np.ndarray
+    joint_range: np.ndarray  # [12, 2]
+    control_dt: float = 0.02
+    physics_dt: float = 0.005
+    map_size: int = 28
+    map_spacing: float = 0.06
+    map_relative_to_trunk: bool = True
+    lidar_offset: tuple[float, float, float] | None = None
+
+    @staticmethod
+    def from_sidecar(meta: Mapping[str, Any]) -> ControlParams:
+        r = meta.get("robot")
+        if not r:
+            raise ValueError("this policy was not exported for the Go2 (its sidecar has no robot)")
+        hm = meta.get("height_map") or {}
+        f = lambda k: np.asarray(r[k], np.float32)
+        return ControlParams(
+            q_nom=f("q_nom"), action_scale=float(r["action_scale"]), kp=float(r["kp"]),
+            kd=float(r["kd"]), torque_limits=f("torque_limits"),
+            qd_max=np.asarray(meta["observation"]["qd_max"], np.float32),
+            joint_range=f("joint_range"), control_dt=float(r["control_dt"]),
+            physics_dt=float(r["physics_dt"]), map_size=int(hm.get("size", 28)),
+            map_spacing=float(hm.get("spacing", 0.06)),
+            map_relative_to_trunk=bool(hm.get("relative_to_trunk", True)),
+            lidar_offset=tuple(hm["lidar_offset"]) if "lidar_offset" in hm else None,
+        )
+
+    @staticmethod
+    def default() -> ControlParams:
+        """The training defaults (``SimConfig()``, ``go2`` constants)."""
+        import mujoco
+
+        from parkour.robot import go2
+        from parkour.sim import SimConfig
+
+        s = SimConfig()
+        m = mujoco.MjModel.from_xml_path(go2.model_path())
+        jr = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]
+                       for n in go2.JOINT_NAMES], np.float32)
+        return ControlParams(
+            q_nom=go2.Q_NOM.copy(), action_scale=s.action_scale, kp=s.kp, kd=s.kd,
+            torque_limits=go2.TORQUE_LIMITS.copy(), qd_max=go2.VELOCITY_LIMITS.copy(),
+            joint_range=jr, control_dt=s.ctrl_dt, physics_dt=s.sim_dt,
+        )
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    dry_run: bool = False
+    """Compute observations, actions and commands but never send them."""
+    tilt_limit: float = 1.0
+    """Stop (damping mode) when the trunk tilt exceeds this angle (rad); training ends an
+    episode at the same angle."""
+    damping_kd: float = 1.0
+    """Joint damping (N m s / rad) of the stop command."""
+    joint_margin: float = 0.0
+    """Keep targets this far (rad) inside the joint ranges."""
+
+
+@dataclass
+class StepRecord:
+    obs: np.ndarray
+    action: np.ndarray
+    command: JointCommand
+    stopped: bool
+    sent: bool
+    tilt: float
+    waypoint: int
+    latency_s: float  # observation + policy + command
+
+
+@dataclass
+class Controller:
+    """See the module docstring."""
+
+    policy: Policy
+    robot: RobotInterface
+    pose_source: PoseSource
+    height_map: HeightMapSource
+    commander: WaypointCommander
+    params: ControlParams
+    cfg: ControllerConfig = field(default_factory=ControllerConfig)
+    last_action: np.ndarray = field(default_factory=lambda: np.zeros(12, np.float32))
+    stopped: bool = False
+    stop_reason: str = ""
+    sent_commands: int = 0
+
+    def reset(self, commander: WaypointCommander | None = None) -> None:
+        self.last_action = np.zeros(12, np.float32)
+        self.stopped, self.stop_reason, self.sent_commands = False, "", 0
+        if commander is not None:
+            self.commander = commander
+
+    def stop(self, reason: str) -> None:
+        """Latch the damping stop (only :meth:`reset` clears it)."""
+        if not self.stopped:
+            self.stopped, self.stop_reason = True, reason
+
+    def target_command(self, action: np.ndarray) -> JointCommand:
+        p = self.params
+        target = p.q_nom + p.action_scale * np.clip(action, -1.0, 1.0)
+        target = clamp_targets(target, p.joint_range, self.cfg.joint_margin)
+        n = len(target)
+        return JointCommand(q_target=target, kp=np.full(n, p.kp, np.float32),
+                            kd=np.full(n, p.kd, np.float32))
+
+    def observe(self, state: RobotState) -> np.ndarray:
+        pose = self.pose_source.read_pose()
+        self.commander.advance(pose.position[:2])
+        return actor_observation(
+            state, self.last_action, self.commander.heading_yaw(pose), self.commander.v_target,
+            self.height_map(pose), self.params.q_nom, self.params.qd_max,
+        )
+
+    def step(self) -> StepRecord:
+        t0 = time.perf_counter()
+        state = self.robot.read_state()
+        gravity = state.gravity if state.gravity is not None else projected_gravity(state.quat)
+        tilt = tilt_angle(gravity)
+        if tilt > self.cfg.tilt_limit:
+            self.stop(f"tilt {tilt:.2f} rad > {self.cfg.tilt_limit:.2f} rad")
+        try:
+            obs = self.observe(state)
+        except RuntimeError as err:  # e.g. the pose stream dropped
+            self.stop(f"no observation: {err}")
+            obs = np.zeros(0, np.float32)
+        if self.stopped:
+            action = np.zeros(12, np.float32)
+            cmd = damping_command(state.q, self.cfg.damping_kd)
+        else:
+            action = np.clip(np.asarray(self.policy(obs), np.float32).reshape(-1), -1.0, 1.0)
+            cmd = self.target_command(action)
+            self.last_action = action
+        sent = not self.cfg.dry_run
+        if sent:
+            self.robot.send_command(cmd)
+            self.sent_commands += 1
+        return StepRecord(obs=obs, action=action, command=cmd, stopped=self.stopped, sent=sent,
+                          tilt=tilt, waypoint=self.commander.index,
+                          latency_s=time.perf_counter() - t0)
+
+    def run(self, duration_s: float, on_step: Callable[[StepRecord], bool] | None = None) -> int:
+        """Step for ``duration_s`` of robot time (``robot.step_time`` paces it); ``on_step``
+        returning True ends early. Returns the number of steps."""
+        n = int(round(duration_s / self.params.control_dt))
+        for i in range(n):
+            rec = self.step()
+            self.robot.step_time(self.params.control_dt)
+            if on_step is not None and on_step(rec):
+                return i + 1
+        return n

@@ -1,0 +1,207 @@
+"""The Unitree Go2 over its DDS low-level interface (``rt/lowstate`` / ``rt/lowcmd``).
+
+``Go2DdsRobot`` is a :class:`RobotInterface` on top of a small transport protocol that moves
+plain numpy messages in the SDK's motor order; :class:`UnitreeSdkTransport` implements it with
+``unitree_sdk2py`` (imported lazily: an optional dependency, not needed for the tests, which use a
+fake transport). The Go2 motor order is FR, FL, RR, RL (hip, thigh, calf each), ours FL, FR, RL,
+RR, so the mapping swaps the legs of each pair (an involution).
+
+The PD law runs on the motor drivers (q*, kp, kd), so the torque limit is enforced on the
+host by moving q* such that kp (q* - q) - kd qd equals the clipped torque at the latest state
+(``safety.torque_limited_target``); the firmware's own limits stay in force.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from parkour.deploy.geometry import projected_gravity
+from parkour.deploy.interfaces import JointCommand, RobotState
+from parkour.deploy.safety import torque_limited_target
+from parkour.robot import go2
+
+SDK_LEGS: tuple[str, ...] = ("FR", "FL", "RR", "RL")
+SDK_JOINT_NAMES: tuple[str, ...] = tuple(
+    f"{leg}_{k}_joint" for leg in SDK_LEGS for k in go2.JOINT_KINDS
+)
+# SDK_INDEX[i] = SDK motor index of our joint i.
+SDK_INDEX: np.ndarray = np.array(
+    [SDK_JOINT_NAMES.index(n) for n in go2.JOINT_NAMES], dtype=np.int64
+)
+NUM_SDK_MOTORS = 20  # LowCmd_ carries 20 motor slots; the Go2 uses the first 12
+POS_STOP = 2.146e9  # SDK "no position command" value
+VEL_STOP = 16000.0  # SDK "no velocity command" value
+
+
+def to_sdk_order(x: np.ndarray) -> np.ndarray:
+    """[12] in our order -> [12] in the SDK order."""
+    out = np.empty_like(np.asarray(x))
+    out[SDK_INDEX] = x
+    return out
+
+
+def from_sdk_order(y: np.ndarray) -> np.ndarray:
+    """[12] in the SDK order -> [12] in our order."""
+    return np.asarray(y)[SDK_INDEX]
+
+
+@dataclass(frozen=True)
+class Go2LowState:
+    """The fields of ``LowState_`` we use, SDK motor order."""
+
+    q: np.ndarray  # [12]
+    dq: np.ndarray  # [12]
+    quat: np.ndarray  # [4] IMU (w, x, y, z)
+    gyro: np.ndarray  # [3] IMU, body frame (rad/s)
+    tick: int = 0  # ms
+
+
+@dataclass(frozen=True)
+class Go2LowCmd:
+    """The fields of ``LowCmd_`` we set, SDK motor order."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    kp: np.ndarray
+    kd: np.ndarray
+    tau: np.ndarray
+
+
+class Go2Transport(Protocol):
+    def read(self) -> Go2LowState | None:
+        """The latest low state (None before the first one arrives)."""
+        ...
+
+    def write(self, cmd: Go2LowCmd) -> None:
+        """Publish one low command."""
+        ...
+
+
+def to_low_cmd(cmd: JointCommand) -> Go2LowCmd:
+    """A joint command (our order) as the SDK-order message."""
+    f = lambda x: to_sdk_order(np.asarray(x, np.float32))
+    return Go2LowCmd(q=f(cmd.q_target), dq=f(cmd.qd_target), kp=f(cmd.kp), kd=f(cmd.kd),
+                     tau=f(cmd.tau_ff))
+
+
+def to_robot_state(msg: Go2LowState) -> RobotState:
+    quat = np.asarray(msg.quat, np.float32)
+    return RobotState(
+        q=from_sdk_order(np.asarray(msg.q, np.float32)),
+        qd=from_sdk_order(np.asarray(msg.dq, np.float32)),
+        gyro=np.asarray(msg.gyro, np.float32), quat=quat, gravity=projected_gravity(quat),
+        time=msg.tick / 1000.0,
+    )
+
+
+class Go2DdsRobot:
+    """:class:`RobotInterface` of the real Go2. ``step_time`` keeps the control rate by
+    sleeping to the next deadline (``clock``/``sleep`` are injectable for tests)."""
+
+    def __init__(
+        self,
+        transport: Go2Transport,
+        torque_limits: np.ndarray | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        state_timeout_s: float = 0.5,
+    ):
+        self.transport = transport
+        self.torque_limits = np.asarray(
+            go2.TORQUE_LIMITS if torque_limits is None else torque_limits, np.float32
+        )
+        self._clock, self._sleep = clock, sleep
+        self._deadline: float | None = None
+        self._timeout = state_timeout_s
+        self._last: RobotState | None = None
+        self.overruns = 0
+
+    def read_state(self) -> RobotState:
+        t0 = self._clock()
+        msg = self.transport.read()
+        while msg is None:
+            if self._clock() - t0 > self._timeout:
+                raise RuntimeError(f"no rt/lowstate message within {self._timeout} s")
+            self._sleep(0.001)
+            msg = self.transport.read()
+        self._last = to_robot_state(msg)
+        return self._last
+
+    def send_command(self, cmd: JointCommand) -> None:
+        state = self._last if self._last is not None else self.read_state()
+        limited = torque_limited_target(cmd, state.q, state.qd, self.torque_limits)
+        self.transport.write(to_low_cmd(limited))
+
+    def step_time(self, dt: float) -> None:
+        now = self._clock()
+        self._deadline = (now if self._deadline is None else self._deadline) + dt
+        wait = self._deadline - now
+        if wait > 0:
+            self._sleep(wait)
+        else:  # late: count it and restart the schedule from now
+            self.overruns += 1
+            self._deadline = now
+
+
+class UnitreeSdkTransport:
+    """:class:`Go2Transport` over ``unitree_sdk2py`` (``pip install unitree_sdk2py``; not a
+    dependency of this package). The robot's sport mode must be released first (see
+    docs/deployment.md). Untested here: the SDK is not installed in CI."""
+
+    def __init__(self, network_interface: str, domain_id: int = 0):
+        try:
+            from unitree_sdk2py.core.channel import (
+                ChannelFactoryInitialize,
+                ChannelPublisher,
+                ChannelSubscriber,
+            )
+            from unitree_sdk2py.idl.default import unitree_go_msg_dds__LowCmd_
+            from unitree_sdk2py.idl.unitree_go.msg.dds_ import LowCmd_, LowState_
+            from unitree_sdk2py.utils.crc import CRC
+        except ImportError as err:
+            raise ImportError(
+                "Go2 over DDS needs unitree_sdk2py (github.com/unitreerobotics/"
+                "unitree_sdk2_python); it is not installed"
+            ) from err
+        ChannelFactoryInitialize(domain_id, network_interface)
+        self._crc = CRC()
+        self._make_cmd = unitree_go_msg_dds__LowCmd_
+        self._latest: Go2LowState | None = None
+        self._pub = ChannelPublisher("rt/lowcmd", LowCmd_)
+        self._pub.Init()
+        self._sub = ChannelSubscriber("rt/lowstate", LowState_)
+        self._sub.Init(self._on_state, 10)
+
+    def _on_state(self, msg) -> None:
+        m = msg.motor_state
+        self._latest = Go2LowState(
+            q=np.array([m[i].q for i in range(12)], np.float32),
+            dq=np.array([m[i].dq for i in range(12)], np.float32),
+            quat=np.array(msg.imu_state.quaternion, np.float32),
+            gyro=np.array(msg.imu_state.gyroscope, np.float32),
+            tick=int(msg.tick),
+        )
+
+    def read(self) -> Go2LowState | None:
+        return self._latest
+
+    def write(self, cmd: Go2LowCmd) -> None:
+        low = self._make_cmd()
+        low.head[0], low.head[1] = 0xFE, 0xEF
+        low.level_flag = 0xFF
+        low.gpio = 0
+        for i in range(NUM_SDK_MOTORS):
+            mc = low.motor_cmd[i]
+            if i < 12:
+                mc.mode = 0x01
+                mc.q, mc.dq = float(cmd.q[i]), float(cmd.dq[i])
+                mc.kp, mc.kd, mc.tau = float(cmd.kp[i]), float(cmd.kd[i]), float(cmd.tau[i])
+            else:
+                mc.mode, mc.q, mc.dq, mc.kp, mc.kd, mc.tau = 0x00, POS_STOP, VEL_STOP, 0, 0, 0
+        low.crc = self._crc.Crc(low)
+        self._pub.Write(low)

@@ -1,0 +1,119 @@
+"""The Go2 in plain MuJoCo (C API, ``mujoco.MjData`` / ``mj_step``): the sim-to-sim robot.
+
+Same model as training (``parkour.sim.build_model``), same physics step (0.005 s) and the PD law
+of eq. 1 recomputed at every substep from the held :class:`JointCommand`, with the torque
+limits. The box is the model's box geom, resized and placed by :meth:`MujocoRobot.set_box`.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from parkour.deploy.geometry import projected_gravity, quat_from_yaw
+from parkour.deploy.interfaces import BoxPose, JointCommand, Pose, RobotState
+from parkour.deploy.observation import box_height_at
+from parkour.deploy.safety import pd_torque
+from parkour.robot import go2
+from parkour.sim import SimConfig, build_model
+from parkour.terrain import TerrainConfig
+
+_HIDDEN_BOX = BoxPose(center=(50.0, 50.0), size=(0.02, 0.02, 0.002))
+
+
+class MujocoRobot:
+    """A :class:`RobotInterface` over ``mujoco.MjData``."""
+
+    def __init__(
+        self,
+        box: BoxPose | None = None,
+        sim_cfg: SimConfig | None = None,
+        terrain_cfg: TerrainConfig | None = None,
+        torque_limits: np.ndarray | None = None,
+    ):
+        self.sim_cfg = sim_cfg or SimConfig()
+        self.model = build_model(self.sim_cfg, terrain_cfg or TerrainConfig())
+        self.data = mujoco.MjData(self.model)
+        self.ids = go2.lookup_ids(self.model)
+        self.torque_limits = np.asarray(
+            go2.TORQUE_LIMITS if torque_limits is None else torque_limits, np.float64
+        )
+        self._jq = np.asarray(self.ids.qpos_joints)
+        self._jv = np.asarray(self.ids.qvel_joints)
+        self._body = {self.ids.trunk_geom, self.ids.lidar_geom}
+        self.command: JointCommand | None = None
+        self.box = _HIDDEN_BOX
+        self.set_box(box)
+
+    # --- scene -----------------------------------------------------------------------------
+    def set_box(self, box: BoxPose | None) -> None:
+        """Resize and place the box geom (None: a tiny box far away). Updates ``geom_rbound``
+        and ``geom_aabb``, which MuJoCo's broadphase reads, with the new size."""
+        self.box = _HIDDEN_BOX if box is None else box
+        g = self.ids.box_geom
+        half = np.asarray(self.box.size, np.float64) / 2
+        self.model.geom_size[g] = half
+        self.model.geom_pos[g] = [self.box.center[0], self.box.center[1], half[2]]
+        self.model.geom_quat[g] = quat_from_yaw(self.box.yaw)
+        self.model.geom_rbound[g] = float(np.linalg.norm(half))
+        self.model.geom_aabb[g] = np.concatenate([np.zeros(3), half])
+
+    def reset(self, xy: tuple[float, float], yaw: float, z: float = 0.32,
+              q: np.ndarray | None = None) -> None:
+        """Trunk at (x, y, z) facing ``yaw``, joints at ``q`` (default q_nom), at rest."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:3] = [xy[0], xy[1], z]
+        self.data.qpos[3:7] = quat_from_yaw(yaw)
+        self.data.qpos[self._jq] = go2.Q_NOM if q is None else q
+        self.command = None
+        mujoco.mj_forward(self.model, self.data)
+
+    # --- RobotInterface --------------------------------------------------------------------
+    def read_state(self) -> RobotState:
+        d = self.data
+        quat = d.qpos[3:7].astype(np.float32)
+        return RobotState(
+            q=d.qpos[self._jq].astype(np.float32), qd=d.qvel[self._jv].astype(np.float32),
+            gyro=d.qvel[3:6].astype(np.float32), quat=quat, gravity=projected_gravity(quat),
+            time=float(d.time),
+        )
+
+    def send_command(self, cmd: JointCommand) -> None:
+        self.command = cmd
+
+    def step_time(self, dt: float) -> None:
+        """``dt / timestep`` physics steps; with a command, tau of eq. 1 at every one of them
+        (zero torque before the first command)."""
+        n = max(1, int(round(dt / self.model.opt.timestep)))
+        for _ in range(n):
+            if self.command is not None:
+                self.data.ctrl[:] = pd_torque(
+                    self.command, self.data.qpos[self._jq], self.data.qvel[self._jv],
+                    self.torque_limits,
+                )
+            else:
+                self.data.ctrl[:] = 0.0
+            mujoco.mj_step(self.model, self.data)
+
+    # --- ground truth for the evaluation ---------------------------------------------------
+    def base_pose(self) -> Pose:
+        d = self.data
+        return Pose(position=d.qpos[:3].astype(np.float32), quat=d.qpos[3:7].astype(np.float32),
+                    time=float(d.time))
+
+    def height_above_terrain(self) -> float:
+        xy = self.data.qpos[None, :2].astype(np.float32)
+        return float(self.data.qpos[2] - box_height_at(xy, self.box)[0])
+
+    def body_contacts(self) -> tuple[bool, bool]:
+        """(trunk/lidar touches the box, trunk/lidar touches the floor), penetrating contacts."""
+        box_hit = floor_hit = False
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if c.dist >= 0.0:
+                continue
+            pair = {int(c.geom1), int(c.geom2)}
+            if pair & self._body:
+                box_hit |= self.ids.box_geom in pair
+                floor_hit |= self.ids.floor_geom in pair
+        return box_hit, floor_hit

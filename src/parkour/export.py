@@ -1,0 +1,601 @@
+"""Export a trained actor to ONNX with a JSON sidecar, and load it back for deployment.
+
+The exported graph is the deterministic policy of ``parkour.ppo.train.load_policy``:
+
+    x = obs [B, P + H]                                            (raw, unnormalized)
+    proprio = (x[:, :P] - mean) / (sqrt(var) + std_eps)           (observation normalization)
+    height  = x[:, P:]                                            (passed through)
+    latent  = Dense(ELU(Dense(ELU(Dense(height)))))               (the actor's height encoder)
+    z = concat(proprio, latent) -> Dense LayerNorm ELU -> Dense ELU -> Dense ELU -> Dense(2A)
+    actions = tanh(z[:, :A])                                      (tanh of the mean)
+
+Input ``"obs"`` [batch, P + H] float32, output ``"actions"`` [batch, A] float32. Two builders
+produce it: ``"onnx"`` writes the graph node by node with ``onnx.helper`` from the trained arrays
+(fast, under a second), ``"jax2onnx"`` traces the JAX ``apply_fn`` with jax2onnx (tens of seconds
+on a loaded 2-core CPU). Either way the export checks onnxruntime against JAX on a random batch and
+records the largest difference in the sidecar.
+
+Sidecar ``<name>.onnx.json``: the sha256 of the ONNX file, input/output names and shapes, the
+observation layout (every block's name and index range, the qd_max used for the joint-velocity
+block), the height-map grid, and for the Go2 the low-level control constants (q_nom, action
+scale, PD gains, torque limits, joint names/order and ranges, control and physics dt).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import sys
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tyro
+
+FORMAT = "parkour-onnx-policy"
+FORMAT_VERSION = 1
+INPUT_NAME = "obs"
+OUTPUT_NAME = "actions"
+ONNX_FILE = "policy.onnx"
+OPSET = 17  # LayerNormalization needs >= 17
+PARITY_TOL = 1e-5
+LAYERNORM_EPS = 1e-6  # flax.linen.LayerNorm default
+
+# The Go2 actor observation (observations.actor_vector + the flattened height map).
+GO2_PROPRIO_BLOCKS: tuple[tuple[str, int, str], ...] = (
+    ("joint_pos", 12, "q - q_nom (rad), joint order of robot.joint_names"),
+    ("joint_vel", 12, "qd / qd_max (qd_max = observation.qd_max)"),
+    ("last_action", 12, "previous policy output in [-1, 1]"),
+    ("ang_vel", 3, "trunk angular velocity, body frame (rad/s)"),
+    ("projected_gravity", 3, "R^T (0, 0, -1), body frame, unit"),
+    ("heading", 2, "unit vector to the current waypoint in the robot's yaw frame"),
+    ("v_target", 1, "target speed (m/s)"),
+)
+GO2_PROPRIO = sum(n for _, n, _ in GO2_PROPRIO_BLOCKS)  # 45
+
+
+class ExportError(ValueError):
+    """The run cannot be exported, or an exported policy / sidecar is invalid."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading a run
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ActorArrays:
+    """Everything the exported graph holds, as float32 numpy arrays."""
+
+    encoder: tuple[tuple[np.ndarray, np.ndarray], ...]  # (kernel [in, out], bias [out]) each
+    mlp: tuple[tuple[np.ndarray, np.ndarray], ...]  # hidden Dense layers after the concat
+    layernorm: tuple[np.ndarray, np.ndarray] | None  # (scale, bias) after mlp[0]
+    head: tuple[np.ndarray, np.ndarray]  # [last, 2A], [2A]
+    mean: np.ndarray  # [P]
+    var: np.ndarray  # [P]
+    std_eps: float
+    proprio_dim: int
+    height_dim: int
+    action_size: int
+
+    @property
+    def obs_dim(self) -> int:
+        return self.proprio_dim + self.height_dim
+
+
+def _dense(p: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    return np.asarray(p["kernel"], np.float32), np.asarray(p["bias"], np.float32)
+
+
+def actor_arrays(
+    actor_params: Mapping[str, Any], mean: Any, var: Any, spec: Mapping[str, Any]
+) -> ActorArrays:
+    """Pull the actor's layers out of its flax params (``networks.ObsMLP`` naming)."""
+    proprio, height = (int(v) for v in spec["obs_layout"]["actor"])
+    net = spec["network"]
+    enc = actor_params.get("encoder", {}) if height > 0 else {}
+    encoder = tuple(_dense(enc[f"Dense_{i}"]) for i in range(len(net["encoder_hidden"]) + 1))
+    mlp = tuple(_dense(actor_params[f"dense_{i}"]) for i in range(len(net["actor_hidden"])))
+    ln = None
+    if net.get("actor_layernorm", False):
+        p = actor_params["layernorm"]
+        ln = (np.asarray(p["scale"], np.float32), np.asarray(p["bias"], np.float32))
+    return ActorArrays(
+        encoder=encoder if height > 0 else (),
+        mlp=mlp,
+        layernorm=ln,
+        head=_dense(actor_params["head"]),
+        mean=np.asarray(mean, np.float32),
+        var=np.asarray(var, np.float32),
+        std_eps=float(spec["normalizer_std_eps"]),
+        proprio_dim=proprio,
+        height_dim=height,
+        action_size=int(spec["action_size"]),
+    )
+
+
+def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
+    """The policy spec of a run dir (``policy.json``) or checkpoint (``meta.json``), resolved
+    the same way as ``load_policy``."""
+    from parkour.ppo import checkpoint as ckpt
+    from parkour.ppo.train import CHECKPOINT_DIR
+
+    path = Path(run_dir_or_ckpt)
+    if (path / ckpt.POLICY_FILE).is_file():
+        try:
+            return json.loads((path / ckpt.POLICY_SPEC_FILE).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ExportError(f"cannot read {path / ckpt.POLICY_SPEC_FILE}: {err}") from err
+    if not (path / ckpt.META_FILE).is_file():
+        latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
+        if latest is None:
+            raise ExportError(f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint")
+        path = latest
+    return ckpt.read_meta(path)["policy_spec"]
+
+
+def _run_config(run_dir_or_ckpt: Path) -> dict[str, Any]:
+    """The ``config.json`` of the run (looked up beside a checkpoint too); {} if absent."""
+    for d in (run_dir_or_ckpt, *list(run_dir_or_ckpt.parents)[:2]):
+        f = d / "config.json"
+        if f.is_file():
+            try:
+                return json.loads(f.read_text())
+            except json.JSONDecodeError:
+                return {}
+    return {}
+
+
+def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
+    """(SimConfig, TerrainConfig) the run trained with: its ``config.json`` ``extra.train.env``
+    values where present, the defaults otherwise."""
+    from parkour.sim import SimConfig
+    from parkour.terrain import TerrainConfig
+
+    env = (_run_config(Path(run_dir_or_ckpt)).get("extra") or {}).get("train", {}) or {}
+    env = env.get("env", {}) or {}
+
+    def build(cls, values: Mapping[str, Any]):
+        names = {f.name for f in dataclasses.fields(cls)}
+        kept = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
+        return cls(**kept)
+
+    sim = build(SimConfig, env.get("sim", {}) or {})
+    return sim, build(TerrainConfig, env.get("terrain", {}) or {})
+
+
+# ------------------------------------------------------------------------------------------------
+# Building the graph
+# ------------------------------------------------------------------------------------------------
+def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor"):
+    """The actor as an ``onnx.ModelProto`` written node by node (opset 17)."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    inits: list = []
+    nodes: list = []
+
+    def const(n: str, x: np.ndarray) -> str:
+        inits.append(numpy_helper.from_array(np.asarray(x), n))
+        return n
+
+    def node(op: str, inputs: list[str], out: str, **attrs) -> str:
+        nodes.append(helper.make_node(op, inputs, [out], name=out, **attrs))
+        return out
+
+    def dense(x: str, layer: tuple[np.ndarray, np.ndarray], n: str) -> str:
+        w, b = layer
+        return node("Gemm", [x, const(f"{n}/kernel", w), const(f"{n}/bias", b)], n)
+
+    def slice_cols(x: str, start: int, stop: int, n: str) -> str:
+        i64 = lambda v: np.asarray([v], np.int64)
+        return node(
+            "Slice",
+            [x, const(f"{n}/starts", i64(start)), const(f"{n}/ends", i64(stop)),
+             const(f"{n}/axes", i64(1))],
+            n,
+        )
+
+    p, h = a.proprio_dim, a.height_dim
+    proprio = slice_cols(INPUT_NAME, 0, p, "proprio")
+    std = (np.sqrt(a.var) + np.float32(a.std_eps)).astype(np.float32)
+    centred = node("Sub", [proprio, const("norm/mean", a.mean)], "norm/centred")
+    x = node("Div", [centred, const("norm/std", std)], "norm/proprio")
+    if h > 0:
+        z = slice_cols(INPUT_NAME, p, p + h, "height")
+        for i, layer in enumerate(a.encoder):
+            z = dense(z, layer, f"encoder/dense_{i}")
+            if i < len(a.encoder) - 1:
+                z = node("Elu", [z], f"encoder/elu_{i}", alpha=1.0)
+        x = node("Concat", [x, z], "concat", axis=1)
+    for i, layer in enumerate(a.mlp):
+        x = dense(x, layer, f"mlp/dense_{i}")
+        if i == 0 and a.layernorm is not None:
+            scale, bias = a.layernorm
+            x = node(
+                "LayerNormalization",
+                [x, const("mlp/ln/scale", scale), const("mlp/ln/bias", bias)],
+                "mlp/layernorm",
+                axis=-1,
+                epsilon=LAYERNORM_EPS,
+            )
+        x = node("Elu", [x], f"mlp/elu_{i}", alpha=1.0)
+    head = dense(x, a.head, "head")
+    mu = slice_cols(head, 0, a.action_size, "mean")
+    node("Tanh", [mu], OUTPUT_NAME)
+
+    graph = helper.make_graph(
+        nodes,
+        name,
+        [helper.make_tensor_value_info(INPUT_NAME, TensorProto.FLOAT, ["batch", a.obs_dim])],
+        [helper.make_tensor_value_info(OUTPUT_NAME, TensorProto.FLOAT, ["batch", a.action_size])],
+        initializer=inits,
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="parkour"
+    )
+    model.ir_version = 8  # readable by onnxruntime >= 1.10
+    onnx.checker.check_model(model)
+    return model
+
+
+def build_jax2onnx_graph(apply_fn, params, normalizer, obs_dim: int, name: str = "parkour_actor"):
+    """The actor traced from the JAX ``apply_fn`` by jax2onnx (dynamic batch)."""
+    from jax2onnx import to_onnx
+
+    fn = lambda obs: apply_fn(params, normalizer, obs)
+    return to_onnx(
+        fn,
+        inputs=[("batch", obs_dim)],
+        input_names=[INPUT_NAME],
+        output_names=[OUTPUT_NAME],
+        model_name=name,
+    )
+
+
+# ------------------------------------------------------------------------------------------------
+# Sidecar
+# ------------------------------------------------------------------------------------------------
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def observation_layout(proprio_dim: int, height_dim: int) -> list[dict[str, Any]]:
+    """Blocks of the actor observation: name, [start, stop), normalized flag, description.
+
+    The Go2 layout (45 + H) names every proprio block; any other layout is one 'proprio' block.
+    """
+    blocks: list[dict[str, Any]] = []
+    start = 0
+    named = GO2_PROPRIO_BLOCKS if proprio_dim == GO2_PROPRIO else (
+        ("proprio", proprio_dim, "proprioceptive observation"),
+    )
+    for name, n, desc in named:
+        blocks.append({"name": name, "start": start, "stop": start + n, "normalized": True,
+                       "description": desc})
+        start += n
+    if height_dim:
+        blocks.append({"name": "height_map", "start": start, "stop": start + height_dim,
+                       "normalized": False,
+                       "description": "terrain height minus trunk height at the grid points"})
+    return blocks
+
+
+def robot_section(sim_cfg: Any) -> dict[str, Any]:
+    """Go2 low-level control constants (paper eq. 1) for the deployment side."""
+    from parkour.robot import go2
+    from parkour.sim import build_model
+    from parkour.terrain import TerrainConfig
+
+    ids = go2.lookup_ids(build_model(sim_cfg, TerrainConfig()))
+    return {
+        "name": "unitree_go2",
+        "joint_names": list(go2.JOINT_NAMES),
+        "joint_order": "FL, FR, RL, RR legs; (hip, thigh, calf) each; = MuJoCo qpos[7:]",
+        "q_nom": [float(v) for v in go2.Q_NOM],
+        "action_scale": float(sim_cfg.action_scale),
+        "kp": float(sim_cfg.kp),
+        "kd": float(sim_cfg.kd),
+        "pd_law": "tau = clip(kp * (q_nom + action_scale * a - q) - kd * qd, -limit, limit)",
+        "torque_limits": [float(v) for v in go2.TORQUE_LIMITS],
+        "velocity_limits": [float(v) for v in go2.VELOCITY_LIMITS],
+        "joint_range": [[float(lo), float(hi)] for lo, hi in ids.joint_range],
+        "control_dt": float(sim_cfg.ctrl_dt),
+        "physics_dt": float(sim_cfg.sim_dt),
+        "mujoco": {"iterations": int(sim_cfg.solver_iterations),
+                   "ls_iterations": int(sim_cfg.ls_iterations), "cone": str(sim_cfg.cone)},
+    }
+
+
+def height_map_section(terrain_cfg: Any, sim_cfg: Any) -> dict[str, Any]:
+    from parkour.robot import go2
+    from parkour.sim import build_model
+
+    m = build_model(sim_cfg, terrain_cfg)
+    site = go2.lookup_ids(m).lidar_site
+    return {
+        "size": int(terrain_cfg.map_size),
+        "spacing": float(terrain_cfg.map_spacing),
+        "centre": "lidar site (base frame offset lidar_offset), grid axes along the robot's yaw",
+        "lidar_offset": [float(v) for v in m.site_pos[site]],
+        "relative_to_trunk": bool(terrain_cfg.map_relative_to_trunk),
+        "ordering": "k = i * size + j; offset ((i - (size-1)/2) * spacing, (j - (size-1)/2) * "
+        "spacing) in the yaw frame: i back -> front, j right -> left",
+    }
+
+
+def make_sidecar(
+    onnx_path: Path,
+    arrays: ActorArrays,
+    sim_cfg: Any,
+    terrain_cfg: Any,
+    *,
+    source: str,
+    builder: str,
+    max_abs_diff: float,
+    check_batch: int,
+) -> dict[str, Any]:
+    """The sidecar document for an exported ONNX file."""
+    go2_like = arrays.proprio_dim == GO2_PROPRIO and arrays.action_size == 12
+    from parkour.robot import go2
+
+    obs: dict[str, Any] = {
+        "dim": arrays.obs_dim,
+        "proprio_dim": arrays.proprio_dim,
+        "height_dim": arrays.height_dim,
+        "blocks": observation_layout(arrays.proprio_dim, arrays.height_dim),
+        "normalization": "folded into the graph: (x - mean) / (sqrt(var) + std_eps) on the "
+        "proprio blocks; the height map is not normalized",
+        "std_eps": arrays.std_eps,
+    }
+    if go2_like:
+        obs["qd_max"] = [float(v) for v in go2.VELOCITY_LIMITS]
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "onnx_file": onnx_path.name,
+        "sha256": sha256_file(onnx_path),
+        "source": source,
+        "builder": builder,
+        "opset": OPSET,
+        "input": {"name": INPUT_NAME, "shape": ["batch", arrays.obs_dim], "dtype": "float32"},
+        "output": {"name": OUTPUT_NAME, "shape": ["batch", arrays.action_size],
+                   "dtype": "float32", "meaning": "deterministic action tanh(mean) in [-1, 1]"},
+        "observation": obs,
+        "height_map": height_map_section(terrain_cfg, sim_cfg) if arrays.height_dim else None,
+        "robot": robot_section(sim_cfg) if go2_like else None,
+        "parity": {"max_abs_diff": max_abs_diff, "batch": check_batch, "tolerance": PARITY_TOL,
+                   "reference": "parkour.ppo.train.load_policy(deterministic=True)"},
+    }
+
+
+def sidecar_path(onnx_path: str | Path) -> Path:
+    p = Path(onnx_path)
+    return p.with_name(p.name + ".json")
+
+
+# ------------------------------------------------------------------------------------------------
+# Export
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ExportResult:
+    onnx_path: Path
+    sidecar_path: Path
+    max_abs_diff: float
+    builder: str
+
+
+def parity_batch(arrays: ActorArrays, batch: int, seed: int = 0) -> np.ndarray:
+    """Random raw observations [batch, obs_dim] at the scale the normalizer saw (proprio ~
+    N(mean, var)) and a height map in [-0.6, 0.2] m."""
+    rng = np.random.default_rng(seed)
+    prop = arrays.mean + np.sqrt(arrays.var) * rng.standard_normal((batch, arrays.proprio_dim))
+    hmap = rng.uniform(-0.6, 0.2, (batch, arrays.height_dim))
+    return np.concatenate([prop, hmap], axis=1).astype(np.float32)
+
+
+def onnx_session(model_bytes: bytes):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
+
+
+def export_policy(
+    run_dir_or_ckpt: str | Path,
+    out_dir: str | Path | None = None,
+    *,
+    builder: str = "onnx",
+    check_batch: int = 256,
+    tolerance: float = PARITY_TOL,
+) -> ExportResult:
+    """Export the deterministic actor of a run to ``<out_dir>/policy.onnx`` + sidecar.
+
+    ``out_dir`` defaults to ``run_dir_or_ckpt``. The ONNX outputs are compared with JAX's
+    ``apply_fn`` on ``check_batch`` random observations; a difference above ``tolerance``
+    raises :class:`ExportError` (nothing is left behind then).
+    """
+    import jax.numpy as jnp
+
+    from parkour.ppo.checkpoint import CheckpointError
+    from parkour.ppo.train import load_policy
+
+    if builder not in ("onnx", "jax2onnx"):
+        raise ExportError(f"builder must be 'onnx' or 'jax2onnx', got {builder!r}")
+    src = Path(run_dir_or_ckpt)
+    if not src.is_dir():
+        raise ExportError(f"{src} is not a run directory or checkpoint directory")
+    try:
+        spec = read_policy_spec(src)
+        apply_fn, params, norm = load_policy(src, deterministic=True)
+    except (CheckpointError, FileNotFoundError, KeyError) as err:
+        raise ExportError(f"cannot load the policy in {src}: {err}") from err
+    arrays = actor_arrays(params, norm.mean, norm.var, spec)
+    if builder == "onnx":
+        model = build_onnx_graph(arrays)
+    else:
+        model = build_jax2onnx_graph(apply_fn, params, norm, arrays.obs_dim)
+    data = model.SerializeToString()
+
+    obs = parity_batch(arrays, check_batch)
+    ref = np.asarray(apply_fn(params, norm, jnp.asarray(obs)))
+    got = onnx_session(data).run([OUTPUT_NAME], {INPUT_NAME: obs})[0]
+    diff = float(np.max(np.abs(got - ref)))
+    if not diff <= tolerance:
+        raise ExportError(f"ONNX and JAX disagree by {diff:.3g} > {tolerance:g}")
+
+    out = Path(out_dir) if out_dir is not None else src
+    out.mkdir(parents=True, exist_ok=True)
+    onnx_path = out / ONNX_FILE
+    tmp = onnx_path.with_name(f".{onnx_path.name}.tmp")
+    tmp.write_bytes(data)
+    tmp.replace(onnx_path)
+    sim_cfg, terrain_cfg = env_settings(src)
+    doc = make_sidecar(
+        onnx_path, arrays, sim_cfg, terrain_cfg, source=str(src.resolve()), builder=builder,
+        max_abs_diff=diff, check_batch=check_batch,
+    )
+    side = sidecar_path(onnx_path)
+    side.write_text(json.dumps(doc, indent=1) + "\n")
+    return ExportResult(onnx_path, side, diff, builder)
+
+
+# ------------------------------------------------------------------------------------------------
+# Loading
+# ------------------------------------------------------------------------------------------------
+def _shape_of(value_info) -> list[int | str]:
+    dims = value_info.type.tensor_type.shape.dim
+    return [d.dim_value if d.HasField("dim_value") else (d.dim_param or "?") for d in dims]
+
+
+def _check_io(name: str, got: list, want: Mapping[str, Any], path: Path) -> None:
+    """A graph input/output against the sidecar: same name, same fixed last dimension."""
+    if len(got) != 1:
+        raise ExportError(f"{path}: the graph has {len(got)} {name}s, expected 1")
+    vi = got[0]
+    shape = _shape_of(vi)
+    want_shape = list(want["shape"])
+    if vi.name != want["name"]:
+        raise ExportError(f"{path}: graph {name} is {vi.name!r}, sidecar says {want['name']!r}")
+    if len(shape) != len(want_shape) or shape[-1] != want_shape[-1]:
+        raise ExportError(f"{path}: graph {name} shape {shape}, sidecar says {want_shape}")
+
+
+class OnnxPolicy:
+    """An exported policy: ``policy(obs) -> actions``, obs [obs_dim] or [B, obs_dim]."""
+
+    def __init__(self, path: Path, meta: dict[str, Any], session: Any):
+        self.path = path
+        self.meta = meta
+        self._session = session
+        self.obs_dim = int(meta["input"]["shape"][-1])
+        self.action_dim = int(meta["output"]["shape"][-1])
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, np.float32)
+        single = x.ndim == 1
+        x2 = x[None] if single else x
+        if x2.ndim != 2 or x2.shape[1] != self.obs_dim:
+            raise ValueError(f"expected obs [{self.obs_dim}] or [B, {self.obs_dim}], got {x.shape}")
+        y = self._session.run([OUTPUT_NAME], {INPUT_NAME: x2})[0]
+        return y[0] if single else y
+
+    @property
+    def robot(self) -> dict[str, Any] | None:
+        return self.meta.get("robot")
+
+
+def read_sidecar(path: str | Path) -> dict[str, Any]:
+    side = sidecar_path(path)
+    if not side.is_file():
+        raise ExportError(f"no sidecar {side} beside {path}")
+    try:
+        meta = json.loads(side.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ExportError(f"sidecar {side} is not valid JSON: {err}") from err
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise ExportError(f"sidecar {side} is not a {FORMAT} file")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ExportError(
+            f"sidecar {side} has format_version {meta.get('format_version')}, "
+            f"this code reads {FORMAT_VERSION}"
+        )
+    for key in ("sha256", "input", "output", "observation"):
+        if key not in meta:
+            raise ExportError(f"sidecar {side} lacks {key!r}")
+    return meta
+
+
+def load_onnx_policy(path: str | Path) -> OnnxPolicy:
+    """Load ``policy.onnx`` (or a directory holding it) after checking its sidecar.
+
+    Raises :class:`ExportError` when the sidecar is missing or invalid, the file's sha256 differs
+    from the sidecar's, the file does not parse as ONNX, or its input/output names or shapes do
+    not match the sidecar (and the observation layout does not add up to the input size).
+    """
+    import onnx
+
+    p = Path(path)
+    if p.is_dir():
+        p = p / ONNX_FILE
+    if not p.is_file():
+        raise ExportError(f"no ONNX policy at {p}")
+    meta = read_sidecar(p)
+    digest = sha256_file(p)
+    if digest != meta["sha256"]:
+        raise ExportError(
+            f"{p} does not match its sidecar (sha256 {digest[:12]}... vs {meta['sha256'][:12]}...):"
+            " the file is corrupted or the sidecar belongs to another export"
+        )
+    data = p.read_bytes()
+    try:
+        model = onnx.load_from_string(data)
+        onnx.checker.check_model(model)
+    except Exception as err:  # onnx raises DecodeError / ValidationError / ...
+        raise ExportError(f"{p} is not a valid ONNX model: {err}") from err
+    _check_io("input", list(model.graph.input), meta["input"], p)
+    _check_io("output", list(model.graph.output), meta["output"], p)
+    blocks = meta["observation"].get("blocks", [])
+    if blocks and blocks[-1]["stop"] != meta["input"]["shape"][-1]:
+        raise ExportError(f"{p}: the sidecar's observation blocks do not cover the input")
+    return OnnxPolicy(p, meta, onnx_session(data))
+
+
+# ------------------------------------------------------------------------------------------------
+# CLI
+# ------------------------------------------------------------------------------------------------
+def export_main(argv: list[str]) -> int:
+    """Export a run's actor to ONNX (+ JSON sidecar) for deployment."""
+    @dataclasses.dataclass(frozen=True)
+    class Args:
+        run: tyro.conf.Positional[str]
+        """A run directory (policy.npz or checkpoints/) or one checkpoint directory."""
+        out: str | None = None
+        """Output directory for policy.onnx and policy.onnx.json (default: RUN)."""
+        builder: str = "onnx"
+        """Graph builder: 'onnx' (onnx.helper, fast) or 'jax2onnx' (traces the JAX function)."""
+        check_batch: int = 256
+        """Random observations used to compare onnxruntime with JAX."""
+
+    a = tyro.cli(Args, args=argv, prog="parkour export",
+                 description="Export the deterministic actor of a run to ONNX.")
+    if a.check_batch < 1:
+        print("error: --check-batch must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        res = export_policy(a.run, a.out, builder=a.builder, check_batch=a.check_batch)
+    except ExportError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    diff = res.max_abs_diff
+    print(f"onnx: {res.onnx_path}\nsidecar: {res.sidecar_path}\n"
+          f"max |onnx - jax| = {diff:.3g} over {a.check_batch} observations ({res.builder})")
+    return 0 if math.isfinite(diff) else 1

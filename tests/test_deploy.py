@@ -1,0 +1,454 @@
+"""Deployment: mocap height map = simulator map, the observation = the env's, the loop in plain
+MuJoCo (50 Hz latency, q_nom hold, resized box collides), the Go2 DDS robot against a fake
+transport (motor order, torque-limited targets, tilt stop, dry run), pose sources, sim2sim."""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_export import make_go2_run
+
+from parkour import commands as cmd
+from parkour import observations as ob
+from parkour import terrain as tr
+from parkour.deploy import (
+    BoxPose,
+    Controller,
+    ControllerConfig,
+    ControlParams,
+    MocapHeightMap,
+    Pose,
+    PushPoseSource,
+    RecordedPoseSource,
+    SimPoseSource,
+    WaypointCommander,
+    load_poses,
+    mocap_height_map,
+)
+from parkour.deploy.dds import (
+    SDK_INDEX,
+    Go2DdsRobot,
+    Go2LowCmd,
+    Go2LowState,
+    from_sdk_order,
+    to_sdk_order,
+)
+from parkour.deploy.geometry import go2_lidar_offset
+from parkour.deploy.mujoco_robot import MujocoRobot
+from parkour.deploy.sim2sim import sim2sim_main
+from parkour.export import export_policy, load_onnx_policy
+from parkour.robot import go2
+
+WAYPOINTS = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], np.float32)
+ZERO_POLICY = lambda obs: np.zeros(12, np.float32)
+
+
+@pytest.fixture(scope="module")
+def params() -> ControlParams:
+    return ControlParams.default()
+
+
+@pytest.fixture(scope="module")
+def onnx_policy(tmp_path_factory):
+    run = make_go2_run(tmp_path_factory.mktemp("deploy") / "run", head_gain=1.0)
+    export_policy(run, check_batch=8)
+    return load_onnx_policy(run)
+
+
+def _random_quat(rng, max_tilt=0.3):
+    roll, pitch = rng.uniform(-max_tilt, max_tilt, 2)
+    yaw = rng.uniform(-np.pi, np.pi)
+    return np.asarray(ob.euler_to_quat(roll, pitch, yaw), np.float32)
+
+
+# ------------------------------------------------------------------------------------------------
+# Height map and observation
+# ------------------------------------------------------------------------------------------------
+def test_mocap_map_equals_simulator_map():
+    """Several robot poses around / on boxes of both orientations: bit-for-bit equal maps."""
+    rng = np.random.default_rng(0)
+    cfg = tr.TerrainConfig()
+    site = jnp.asarray(go2_lidar_offset(), jnp.float32)
+    n_box_points = 0
+    for k in range(12):
+        height = np.float32(rng.uniform(0.05, 0.45))
+        long, short = np.float32(rng.uniform(1.2, 1.6)), np.float32(rng.uniform(0.6, 1.0))
+        box = tr.make_box(jnp.float32(height), jnp.float32(long), jnp.float32(short),
+                          jnp.int32(k % 2))
+        half = np.asarray(box.half)
+        pos = np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.0, 1.0),
+                        rng.uniform(0.2, 0.7)], np.float32)
+        quat = _random_quat(rng)
+        # the simulator: BoxClimbEnv._observe's clean map
+        lidar = jnp.asarray(pos) + ob.quat_to_mat(jnp.asarray(quat)) @ site
+        sim = np.asarray(tr.height_map(box, lidar[:2], ob.yaw_of(jnp.asarray(quat)),
+                                       jnp.float32(pos[2]), cfg))
+        mine = mocap_height_map(Pose(pos, quat), BoxPose((0.0, 0.0), tuple(2 * half)))
+        assert mine.dtype == np.float32 and mine.shape == (784,)
+        np.testing.assert_array_equal(mine, sim)
+        n_box_points += int(np.sum(mine > -pos[2] + 1e-6))
+    assert n_box_points > 500  # the poses see the box, not only the floor
+
+
+def test_mocap_map_rotated_box_is_rotation_invariant():
+    """Rotating the box and the robot together about the box centre leaves the map unchanged
+    (up to grid points within float rounding of an edge)."""
+    rng = np.random.default_rng(1)
+    size = (0.8, 1.4, 0.3)
+    for _ in range(5):
+        pos = np.array([rng.uniform(-1.2, 1.2), rng.uniform(-1.2, 1.2), 0.3], np.float32)
+        yaw_r, phi = rng.uniform(-np.pi, np.pi, 2)
+        c = np.array([0.4, -0.2], np.float32)
+        ref = mocap_height_map(Pose(pos, np.asarray(ob.euler_to_quat(0, 0, yaw_r))),
+                               BoxPose(tuple(c), size))
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        p2 = np.concatenate([c + rot @ (pos[:2] - c), pos[2:]]).astype(np.float32)
+        q2 = np.asarray(ob.euler_to_quat(0, 0, yaw_r + phi))
+        got = mocap_height_map(Pose(p2, q2), BoxPose(tuple(c), size, yaw=float(phi)))
+        assert np.mean(got != ref) < 0.01
+        assert np.any(ref > -0.29) or np.all(ref == -0.3)
+
+
+def test_observation_matches_env(params):
+    """The deployment observation equals BoxClimbEnv._observe (noise off) for the same state."""
+    from parkour.env import BoxClimbEnv, EnvConfig
+
+    env = BoxClimbEnv(EnvConfig(noise=ob.NoiseConfig(enabled=False)))
+    rng = np.random.default_rng(2)
+    box = tr.make_box(jnp.float32(0.25), jnp.float32(1.4), jnp.float32(0.8), jnp.int32(0))
+    wps = np.array([[0.0, 0.05], [1.0, -0.03], [2.0, 0.02]], np.float32)
+    commands = cmd.Commands(
+        start=jnp.asarray([-1.6, 0.0]), waypoints=jnp.asarray(wps), index=jnp.int32(1),
+        v_target=jnp.float32(0.7), path_length=jnp.float32(4.0), progress=jnp.float32(0.0),
+    )
+    last = rng.uniform(-1, 1, 12).astype(np.float32)
+    info = types.SimpleNamespace(
+        last_action=jnp.asarray(last),
+        episode_noise=ob.EpisodeNoise(map_xy_offset=jnp.zeros(2), map_z_offset=jnp.zeros(())),
+    )
+    pos = np.array([-0.9, 0.1, 0.29], np.float32)
+    quat = _random_quat(rng, 0.2)
+    q = (go2.Q_NOM + rng.uniform(-0.2, 0.2, 12)).astype(np.float32)
+    qvel = rng.normal(0, 1, 18).astype(np.float32)
+    qpos = np.concatenate([pos, quat, q]).astype(np.float32)
+    key = jax.random.PRNGKey(0)
+    want = np.asarray(env._observe(key, jnp.asarray(qpos), jnp.asarray(qvel), box, commands,
+                                   info, jnp.zeros(4))["actor"])
+
+    class State:  # a fixed robot and pose source
+        def read_state(self):
+            from parkour.deploy import RobotState
+
+            return RobotState(q=q, qd=qvel[6:], gyro=qvel[3:6], quat=quat)
+
+        def read_pose(self):
+            return Pose(pos, quat)
+
+    commander = WaypointCommander(wps, 0.7, index=1)
+    hmap = MocapHeightMap(BoxPose((0.0, 0.0), (0.8, 1.4, 0.25)))
+    ctl = Controller(ZERO_POLICY, State(), State(), hmap, commander, params,
+                     ControllerConfig(dry_run=True))
+    ctl.last_action = last
+    got = ctl.step().obs
+    assert got.shape == (829,)
+    np.testing.assert_allclose(got[:45], want[:45], rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(got[45:], want[45:])
+
+
+def test_waypoint_commander():
+    c = WaypointCommander(WAYPOINTS, 0.5)
+    assert not c.advance([-1.0, 0.0]) and c.index == 0
+    np.testing.assert_allclose(c.heading_world(np.array([-1.0, 0.0])), [1.0, 0.0])
+    assert c.advance([0.2, 0.1]) and c.index == 1  # |(0.2, 0.1)| = 0.22 < 0.25
+    assert not c.advance([0.2, 0.1])  # one waypoint per tick; the next one is 0.8 m away
+    h = c.heading_yaw(Pose(np.array([0.2, 0.1, 0.3]), np.asarray(ob.euler_to_quat(0, 0,
+                                                                                    np.pi / 2))))
+    d = np.array([0.8, -0.1]) / np.hypot(0.8, 0.1)  # world heading, seen from yaw 90 deg
+    np.testing.assert_allclose(h, [d[1], -d[0]], atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------------
+# Plain MuJoCo loop
+# ------------------------------------------------------------------------------------------------
+def _controller(policy, robot, box, params, **cfg):
+    return Controller(policy, robot, SimPoseSource(robot), MocapHeightMap(box),
+                      WaypointCommander(WAYPOINTS, 0.6), params, ControllerConfig(**cfg))
+
+
+def test_qnom_hold_stays_up(params):
+    box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.2))
+    robot = MujocoRobot(box)
+    robot.reset((-1.6, 0.0), 0.0)
+    ctl = _controller(ZERO_POLICY, robot, box, params)
+    heights = []
+    for _ in range(150):  # 3 s
+        rec = ctl.step()
+        robot.step_time(0.02)
+        heights.append(float(robot.data.qpos[2]))
+    assert not rec.stopped and rec.sent and ctl.sent_commands == 150
+    settled = np.asarray(heights[25:])  # after 0.5 s
+    print(f"\nq_nom hold: trunk z in [{settled.min():.3f}, {settled.max():.3f}] m")
+    assert 0.22 < settled.min() and settled.max() < 0.32
+    np.testing.assert_allclose(rec.command.q_target, go2.Q_NOM)
+    assert robot.body_contacts() == (False, False)
+
+
+def test_loop_latency_50hz(onnx_policy, params):
+    """Observation + ONNX inference + 4 physics substeps per control step, wall time."""
+    box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.2))
+    robot = MujocoRobot(box)
+    robot.reset((-1.6, 0.0), 0.0)
+    ctl = _controller(onnx_policy, robot, box, ControlParams.from_sidecar(onnx_policy.meta))
+    lat, ctl_lat = [], []
+    for i in range(110):
+        t0 = time.perf_counter()
+        rec = ctl.step()
+        robot.step_time(0.02)
+        if i >= 10:  # skip warm-up
+            lat.append(time.perf_counter() - t0)
+            ctl_lat.append(rec.latency_s)
+    lat_ms = 1e3 * np.asarray(lat)
+    print(f"\nper-step latency (obs + onnx + 4 substeps): mean {lat_ms.mean():.2f} ms, "
+          f"p95 {np.percentile(lat_ms, 95):.2f} ms, max {lat_ms.max():.2f} ms; "
+          f"controller part mean {1e3 * np.mean(ctl_lat):.2f} ms")
+    assert lat_ms.mean() < 20.0  # 50 Hz budget, with margin
+    assert np.percentile(lat_ms, 50) < 10.0
+
+
+def test_resized_box_collides(params):
+    """Standing on a resized box: the trunk stays 0.22-0.32 m above the box top, so the C
+    broadphase sees the new size (geom_rbound / geom_aabb updated)."""
+    box = BoxPose((0.3, -0.2), (1.0, 0.9, 0.35), yaw=0.4)
+    robot = MujocoRobot(box)
+    robot.reset((0.3, -0.2), 0.2, z=0.35 + 0.32)
+    ctl = _controller(ZERO_POLICY, robot, box, params)
+    for _ in range(75):
+        ctl.step()
+        robot.step_time(0.02)
+    above = robot.height_above_terrain()
+    assert 0.22 < above < 0.32, above
+    g = robot.ids.box_geom
+    assert robot.model.geom_rbound[g] == pytest.approx(np.linalg.norm([0.5, 0.45, 0.175]))
+
+
+def test_dry_run_sends_nothing_in_mujoco(params):
+    box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.2))
+    robot = MujocoRobot(box)
+    robot.reset((-1.6, 0.0), 0.0)
+    ctl = _controller(ZERO_POLICY, robot, box, params, dry_run=True)
+    rec = ctl.step()
+    assert robot.command is None and not rec.sent and ctl.sent_commands == 0
+    np.testing.assert_allclose(rec.command.q_target, go2.Q_NOM)
+
+
+# ------------------------------------------------------------------------------------------------
+# Go2 over DDS (fake transport)
+# ------------------------------------------------------------------------------------------------
+SDK_NAMES = [f"{leg}_{j}_joint" for leg in ("FR", "FL", "RR", "RL")
+             for j in ("hip", "thigh", "calf")]
+
+
+class FakeTransport:
+    """Returns scripted low states (SDK order) in turn and records every command."""
+
+    def __init__(self, states):
+        self.states = list(states)
+        self.i = 0
+        self.written: list[Go2LowCmd] = []
+
+    def read(self):
+        s = self.states[min(self.i, len(self.states) - 1)]
+        self.i += 1
+        return s
+
+    def write(self, c):
+        self.written.append(c)
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+        self.sleeps: list[float] = []
+
+    def __call__(self):
+        return self.t
+
+    def sleep(self, dt):
+        self.sleeps.append(dt)
+        self.t += dt
+
+
+def _sdk_state(q_ours, quat=(1.0, 0, 0, 0), dq_ours=None, tick=0):
+    dq = np.zeros(12) if dq_ours is None else dq_ours
+    return Go2LowState(q=to_sdk_order(np.asarray(q_ours, np.float32)),
+                       dq=to_sdk_order(np.asarray(dq, np.float32)),
+                       quat=np.asarray(quat, np.float32), gyro=np.zeros(3, np.float32), tick=tick)
+
+
+def test_sdk_order_mapping():
+    for i, name in enumerate(go2.JOINT_NAMES):
+        assert SDK_NAMES[SDK_INDEX[i]] == name
+    assert list(SDK_INDEX) == [3, 4, 5, 0, 1, 2, 9, 10, 11, 6, 7, 8]
+    x = np.arange(12.0)
+    np.testing.assert_array_equal(from_sdk_order(to_sdk_order(x)), x)
+    np.testing.assert_array_equal(to_sdk_order(x)[:3], [3, 4, 5])  # SDK FR = our FR (3..5)
+
+
+def _dds_controller(transport, params, clock, **cfg):
+    robot = Go2DdsRobot(transport, clock=clock, sleep=clock.sleep)
+    pose = RecordedPoseSource([Pose(np.array([-1.5, 0.0, 0.28]), np.array([1.0, 0, 0, 0]))],
+                              clock=clock)
+    hmap = MocapHeightMap(BoxPose((0.0, 0.0), (0.8, 1.4, 0.2)))
+    ctl = Controller(lambda o: np.linspace(-0.5, 0.5, 12).astype(np.float32), robot, pose,
+                     hmap, WaypointCommander(WAYPOINTS, 0.6), params, ControllerConfig(**cfg))
+    return ctl, robot
+
+
+def test_dds_commands_in_sdk_order(params):
+    q = go2.Q_NOM + np.linspace(0, 0.11, 12, dtype=np.float32)
+    tr_ = FakeTransport([_sdk_state(q)])
+    clock = FakeClock()
+    ctl, robot = _dds_controller(tr_, params, clock)
+    for _ in range(3):
+        rec = ctl.step()
+        robot.step_time(0.02)
+    assert len(tr_.written) == 3 and not rec.stopped
+    # the observation saw the state in our order
+    np.testing.assert_allclose(rec.obs[:12], q - go2.Q_NOM, atol=1e-6)
+    sent = tr_.written[-1]
+    want = go2.Q_NOM + 0.3 * np.linspace(-0.5, 0.5, 12)
+    # SDK slot 3 is FL_hip = our joint 0; slot 0 is FR_hip = our joint 3
+    assert sent.q[3] == pytest.approx(want[0]) and sent.q[0] == pytest.approx(want[3])
+    np.testing.assert_allclose(from_sdk_order(sent.q), want, rtol=1e-6)
+    np.testing.assert_array_equal(sent.kp, np.full(12, 20.0))
+    np.testing.assert_array_equal(sent.kd, np.full(12, 0.5))
+    # 50 Hz pacing: the fake clock slept 0.02 s per step
+    np.testing.assert_allclose(clock.sleeps, [0.02] * 3)
+
+
+def test_dds_torque_limited_target(params):
+    """A target 3 rad away would ask 60 N m; it is moved so that kp (q* - q) - kd qd = limit."""
+    from parkour.deploy import JointCommand
+
+    q = go2.Q_NOM.copy()
+    dq = np.full(12, 2.0, np.float32)
+    tr_ = FakeTransport([_sdk_state(q, dq_ours=dq)])
+    robot = Go2DdsRobot(tr_)
+    robot.read_state()
+    target = q + 3.0
+    robot.send_command(JointCommand(q_target=target, kp=np.full(12, 20.0, np.float32),
+                                    kd=np.full(12, 0.5, np.float32)))
+    sent_q = from_sdk_order(tr_.written[0].q)
+    tau = 20.0 * (sent_q - q) - 0.5 * dq
+    np.testing.assert_allclose(tau, go2.TORQUE_LIMITS, rtol=1e-5)
+
+
+def test_dds_tilt_stop_latches_damping(params):
+    upright = _sdk_state(go2.Q_NOM)
+    tilted = _sdk_state(go2.Q_NOM, quat=ob.euler_to_quat(1.2, 0.0, 0.0))  # roll 1.2 rad
+    tr_ = FakeTransport([upright, tilted, upright, upright])
+    clock = FakeClock()
+    ctl, robot = _dds_controller(tr_, params, clock)
+    recs = []
+    for _ in range(4):
+        recs.append(ctl.step())
+        robot.step_time(0.02)
+    assert [r.stopped for r in recs] == [False, True, True, True]  # latched
+    assert recs[1].tilt == pytest.approx(1.2, abs=1e-5) and "tilt" in ctl.stop_reason
+    for c in tr_.written[1:]:
+        np.testing.assert_array_equal(c.kp, np.zeros(12))
+        np.testing.assert_array_equal(c.kd, np.full(12, 1.0))
+        np.testing.assert_array_equal(c.tau, np.zeros(12))
+        np.testing.assert_allclose(from_sdk_order(c.q), go2.Q_NOM)  # hold where it is
+    ctl.reset()
+    assert not ctl.step().stopped
+
+
+def test_dds_dry_run_sends_nothing(params):
+    tr_ = FakeTransport([_sdk_state(go2.Q_NOM)])
+    clock = FakeClock()
+    ctl, robot = _dds_controller(tr_, params, clock, dry_run=True)
+    for _ in range(5):
+        rec = ctl.step()
+        robot.step_time(0.02)
+    assert tr_.written == [] and not rec.sent
+    np.testing.assert_allclose(rec.command.q_target,
+                               go2.Q_NOM + 0.3 * np.linspace(-0.5, 0.5, 12), rtol=1e-6)
+
+
+def test_lost_pose_stops(params):
+    tr_ = FakeTransport([_sdk_state(go2.Q_NOM)])
+    clock = FakeClock()
+    robot = Go2DdsRobot(tr_, clock=clock, sleep=clock.sleep)
+    src = PushPoseSource(max_age_s=0.05, clock=clock)
+    src.update([-1.5, 0.0, 0.28], [1.0, 0, 0, 0])
+    ctl = Controller(ZERO_POLICY, robot, src, MocapHeightMap(BoxPose((0, 0), (0.8, 1.4, 0.2))),
+                     WaypointCommander(WAYPOINTS, 0.6), params)
+    assert not ctl.step().stopped
+    clock.t += 0.1  # no mocap update for 0.1 s
+    rec = ctl.step()
+    assert rec.stopped and "old" in ctl.stop_reason
+    np.testing.assert_array_equal(tr_.written[-1].kp, np.zeros(12))
+
+
+# ------------------------------------------------------------------------------------------------
+# Pose files and sim2sim
+# ------------------------------------------------------------------------------------------------
+def test_wilson_interval():
+    from parkour.deploy.sim2sim import wilson_interval
+
+    lo, hi = wilson_interval(8, 10)  # textbook value: (0.490, 0.943)
+    assert (round(lo, 3), round(hi, 3)) == (0.49, 0.943)
+    assert wilson_interval(0, 5)[0] == 0.0
+
+
+def test_recorded_pose_files(tmp_path):
+    rows = [{"t": 0.0, "position": [0, 0, 0.3], "quat": [1, 0, 0, 0]},
+            {"t": 0.1, "position": [0.1, 0, 0.3], "quat": [2, 0, 0, 0]}]
+    (tmp_path / "p.json").write_text(json.dumps(rows))
+    with open(tmp_path / "p.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "x", "y", "z", "qw", "qx", "qy", "qz"])
+        w.writerow([0.1, 0.1, 0, 0.3, 2, 0, 0, 0])
+        w.writerow([0.0, 0, 0, 0.3, 1, 0, 0, 0])
+    for name in ("p.json", "p.csv"):
+        poses = load_poses(tmp_path / name)
+        assert [p.time for p in poses] == [0.0, 0.1]
+        np.testing.assert_allclose(poses[1].quat, [1, 0, 0, 0])  # normalized
+        clock = FakeClock()
+        src = RecordedPoseSource(poses, clock=clock)
+        assert src.read_pose().position[0] == 0.0
+        clock.t = 0.15
+        assert src.read_pose().position[0] == pytest.approx(0.1)
+    (tmp_path / "bad.csv").write_text("t,x\n0,1\n")
+    with pytest.raises(ValueError, match="missing CSV columns"):
+        load_poses(tmp_path / "bad.csv")
+
+
+def test_sim2sim_main(onnx_policy, tmp_path, capsys):
+    out = tmp_path / "s2s"
+    rc = sim2sim_main([str(onnx_policy.path), "--out", str(out), "--heights", "0.1",
+                       "--velocities", "0.6", "--orientations", "width", "--trials", "1",
+                       "--episode-s", "1.0"])
+    assert rc == 0
+    with open(out / "height_sweep.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[:6] == ["height_m", "v_target", "orientation", "trials", "successes",
+                                 "success_rate"]
+    assert [r["orientation"] for r in rows] == ["width", "all"]
+    assert rows[0]["height_m"] == "0.1" and rows[0]["trials"] == "1"
+    assert rows[0]["timeout_rate"] == "1" and rows[0]["mean_duration_s"] == "1"
+    doc = json.loads((out / "sim2sim.json").read_text())
+    ep = doc["height_episodes"][0]
+    assert ep["timeout"] and not ep["success"] and ep["steps"] == 50  # stands for 1 s
+    assert doc["velocity_sweep"][0]["v_target_mps"] == 0.6
+    assert sim2sim_main([str(onnx_policy.path), "--orientations", "diagonal"]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert sim2sim_main([str(tmp_path / "nope")]) == 2
