@@ -137,9 +137,33 @@ def sim2sim_main(argv: list[str]) -> int:
     return run(argv)
 
 
+def eval_main(argv: list[str]) -> int:
+    """Success rates vs box height and vs target speed (paper protocol), JSON + CSV."""
+    from parkour.evaluate import eval_main as run
+
+    return run(argv)
+
+
+def ablate_main(argv: list[str]) -> int:
+    """Train + evaluate the four variants none / dr / rp / dr_rp over seeds; results table."""
+    from parkour.experiments import ablate_main as run
+
+    return run(argv)
+
+
+def plot_figures_main(argv: list[str]) -> int:
+    """The paper's figures 4, 5 and 6 from runs / an ablation directory (PNG)."""
+    from parkour.figures import plot_figures_main as run
+
+    return run(argv)
+
+
 COMMANDS = {
     "train": train_main,
+    "eval": eval_main,
+    "ablate": ablate_main,
     "plot": plot_main,
+    "plot-figures": plot_figures_main,
     "export": export_main,
     "sim2sim": sim2sim_main,
 }

@@ -60,7 +60,7 @@ COMMON_COLUMNS: dict[str, str] = {
     "ci_low": "Wilson 95 % interval, lower bound of the success rate",
     "ci_high": "Wilson 95 % interval, upper bound of the success rate",
     "mean_waypoints": "mean number of waypoints reached (0-3)",
-    "fall_rate": "fraction of trials ended by a fall (tilt, low trunk, floor contact, NaN)",
+    "fall_rate": "fraction of trials ended by a fall (tilt, low trunk, trunk/lidar on the floor)",
     "box_contact_rate": "fraction of trials ended by trunk/lidar contact with the box",
     "timeout_rate": "fraction of trials that timed out (14 s) before the last waypoint",
     "mean_duration_s": "mean length of the first episode (s)",
@@ -361,12 +361,13 @@ def _rollout_for(env: BoxClimbEnv, policy: Policy) -> Callable:
 def run_trials(
     env: BoxClimbEnv, policy: Policy, grid: TrialGrid, key: jax.Array, batch_size: int
 ) -> dict[str, np.ndarray]:
-    """Run every trial of ``grid`` in chunks of ``batch_size`` envs (one compiled shape; the
-    last chunk is padded with copies of its last trial, dropped afterwards)."""
+    """Run every trial of ``grid`` in chunks of exactly ``batch_size`` envs (one compiled shape;
+    the last chunk is padded with copies of its last trial, dropped afterwards). Returns the
+    :class:`FirstEpisode` fields as host arrays [n]."""
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     n = len(grid)
-    b = min(batch_size, n)
+    b = batch_size
     rollout = _rollout_for(env, policy)
     ids = jnp.arange(n)
     reset_keys = jax.vmap(jax.random.fold_in, (None, 0))(jax.random.fold_in(key, 0), ids)
@@ -527,13 +528,18 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
     }
     written: dict[str, Path] = {}
     key = jax.random.PRNGKey(cfg.seed)
+    heights = height_grid(cfg.heights, cfg.height_min, cfg.height_max)
+    c = env_cfg.commands
+    h_grid = height_trials(heights, cfg.trials, cfg.height_v_target, (c.v_min, c.v_max), cfg.seed)
+    v_grid = velocity_trials(cfg.velocities, cfg.trials, cfg.velocity_height)
+    # one chunk size for both sweeps: one compiled program
+    sizes = [len(g) for g, on in ((h_grid, cfg.sweeps != "velocity"),
+                                  (v_grid, cfg.sweeps != "height")) if on]
+    chunk = min(cfg.batch_size, max(sizes))
     if cfg.sweeps in ("both", "height"):
-        heights = height_grid(cfg.heights, cfg.height_min, cfg.height_max)
-        c = env_cfg.commands
-        grid = height_trials(heights, cfg.trials, cfg.height_v_target, (c.v_min, c.v_max),
-                             cfg.seed)
+        grid = h_grid
         t0 = time.perf_counter()
-        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 0), cfg.batch_size)
+        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 0), chunk)
         vt = (f"U({c.v_min},{c.v_max})" if cfg.height_v_target is None
               else cfg.height_v_target)
         rows = sweep_rows(rec, grid, heights, "height_m", env.dt, {"v_target": vt})
@@ -542,9 +548,9 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         written[HEIGHT_FILE], _ = write_sweep(out, HEIGHT_FILE, rows, HEIGHT_COLUMNS, proto)
         log(format_table(rows, "height_m", f"height sweep ({cfg.policy})"))
     if cfg.sweeps in ("both", "velocity"):
-        grid = velocity_trials(cfg.velocities, cfg.trials, cfg.velocity_height)
+        grid = v_grid
         t0 = time.perf_counter()
-        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 1), cfg.batch_size)
+        rec = run_trials(env, policy, grid, jax.random.fold_in(key, 1), chunk)
         rows = sweep_rows(rec, grid, cfg.velocities, "v_target_mps", env.dt,
                           {"height_m": cfg.velocity_height})
         proto = {**base, "sweep": "target velocity", "velocities_mps": list(cfg.velocities),
@@ -593,9 +599,11 @@ def eval_main(argv: list[str]) -> int:
     cfg = tyro.cli(EvalConfig, args=argv, prog="parkour eval",
                    description="Success rate of a policy on the box-climbing protocol of the "
                    "paper: a box-height sweep and a target-velocity sweep.")
+    from parkour.ppo.checkpoint import CheckpointError
+
     try:
         written = evaluate(cfg)
-    except (FileNotFoundError, ValueError) as err:
+    except (FileNotFoundError, ValueError, KeyError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     for p in written.values():

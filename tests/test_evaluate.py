@@ -1,0 +1,198 @@
+"""Evaluation protocol: Wilson intervals, first-episode bookkeeping, trial grids, aggregation,
+and the sweeps of the zero / random policies on real MJX physics (one compiled program)."""
+
+import csv
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from parkour.config import to_dict
+from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.evaluate import (
+    HEIGHT_COLUMNS,
+    VELOCITY_COLUMNS,
+    _from_dict,
+    baseline_policy,
+    empty_record,
+    eval_env_config,
+    eval_main,
+    height_grid,
+    height_trials,
+    record_first,
+    run_trials,
+    sweep_rows,
+    velocity_trials,
+    wilson_interval,
+)
+
+# --- statistics ------------------------------------------------------------------------------
+
+
+def test_wilson_interval_hand_computed() -> None:
+    # z = 1.959964, z^2 = 3.841459.
+    # 0/4: p = 0 -> centre = half = (z^2 / 8) / (1 + z^2 / 4); upper = 0.960365 / 1.960365.
+    lo, hi = wilson_interval(0, 4)
+    assert lo == 0.0 and hi == pytest.approx(0.489891, abs=1e-6)
+    # 5/10: centre 0.5, half = z / 1.384146 * sqrt(0.025 + 0.009604) = 0.263407.
+    assert wilson_interval(5, 10) == pytest.approx((0.236593, 0.763407), abs=1e-6)
+    # 8/10: centre (0.8 + 0.192073) / 1.384146 = 0.716740, half 0.226577.
+    assert wilson_interval(8, 10) == pytest.approx((0.490163, 0.943317), abs=1e-6)
+    # 100/100: lower = 1 / (1 + z^2 / 100) = 0.963006, upper 1.
+    lo, hi = wilson_interval(100, 100)
+    assert lo == pytest.approx(0.963006, abs=1e-6) and hi == 1.0
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        wilson_interval(5, 4)
+
+
+def test_height_grid_and_trial_grids() -> None:
+    assert height_grid(10) == pytest.approx(
+        [0.02 + i * 0.43 / 9 for i in range(10)], abs=1e-6)
+    assert height_grid(1, 0.3, 0.3) == [0.3]
+    with pytest.raises(ValueError):
+        height_grid(0)
+    g = height_trials([0.1, 0.2], 3, None, (0.4, 1.0), seed=0)
+    np.testing.assert_array_equal(g.group, [0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(g.orientation, [0, 1, 0, 0, 1, 0])
+    np.testing.assert_allclose(g.height_m, [0.1, 0.1, 0.1, 0.2, 0.2, 0.2])
+    assert ((g.v_target >= 0.4) & (g.v_target <= 1.0)).all()  # never the v_t = 0 stand
+    again = height_trials([0.1, 0.2], 3, None, (0.4, 1.0), seed=0)
+    np.testing.assert_array_equal(g.v_target, again.v_target)  # seeded
+    fixed = height_trials([0.1], 2, 0.6, (0.4, 1.0), seed=0)
+    np.testing.assert_allclose(fixed.v_target, [0.6, 0.6])
+    v = velocity_trials([0.4, 0.8], 2, 0.275)
+    np.testing.assert_allclose(v.v_target, [0.4, 0.4, 0.8, 0.8])
+    np.testing.assert_allclose(v.height_m, 0.275)
+    np.testing.assert_array_equal(v.orientation, [0, 1, 0, 1])
+
+
+# --- first-episode bookkeeping -----------------------------------------------------------------
+
+
+def _step(rec, t, done, success, waypoints):
+    z = jnp.zeros(3)
+    return record_first(rec, jnp.asarray(done, jnp.float32), jnp.asarray(success, jnp.float32),
+                        jnp.asarray(waypoints), z, z, z, jnp.asarray(t), jnp.full(3, 0.2),
+                        jnp.zeros(3, jnp.int32))
+
+
+def test_only_the_first_finished_episode_counts() -> None:
+    rec = empty_record(3)
+    rec = _step(rec, 1, [0, 1, 0], [0, 1, 0], [0, 3, 0])  # env 1 succeeds at t = 1
+    rec = _step(rec, 2, [1, 1, 0], [0, 0, 0], [1, 0, 0])  # env 0 fails; env 1's 2nd: ignored
+    rec = _step(rec, 3, [0, 0, 1], [0, 0, 1], [0, 0, 3])  # env 2 succeeds
+    rec = _step(rec, 4, [1, 1, 1], [1, 1, 0], [3, 3, 0])  # later episodes: all ignored
+    np.testing.assert_array_equal(np.asarray(rec.finished), [True, True, True])
+    np.testing.assert_array_equal(np.asarray(rec.success), [0, 1, 1])
+    np.testing.assert_array_equal(np.asarray(rec.waypoints), [1, 3, 3])
+    np.testing.assert_array_equal(np.asarray(rec.steps), [2, 1, 3])
+
+
+def test_sweep_rows_hand_computed() -> None:
+    grid = height_trials([0.3], 4, 0.5, (0.4, 1.0), seed=0)  # orientations 0 1 0 1
+    rec = {
+        "finished": np.array([1, 1, 1, 0], bool),  # trial 3 never finished: a failure
+        "success": np.array([1.0, 0.0, 1.0, 1.0]),
+        "waypoints": np.array([3, 1, 3, 2]),
+        "fell": np.array([0.0, 1.0, 0.0, 0.0]),
+        "box_contact": np.zeros(4), "timeout": np.array([0.0, 0.0, 0.0, 1.0]),
+        "steps": np.array([500, 100, 600, 700]),
+    }
+    rows = sweep_rows(rec, grid, [0.3], "height_m", 0.02, {"v_target": 0.5})
+    by = {r["orientation"]: r for r in rows}
+    assert [r["orientation"] for r in rows] == ["width", "length", "all"]
+    assert (by["width"]["trials"], by["width"]["successes"]) == (2, 2)
+    assert (by["length"]["trials"], by["length"]["successes"]) == (2, 0)
+    a = by["all"]
+    assert (a["trials"], a["successes"], a["success_rate"]) == (4, 2, 0.5)
+    assert (a["ci_low"], a["ci_high"]) == pytest.approx(wilson_interval(2, 4))
+    assert a["mean_waypoints"] == pytest.approx(9 / 4)
+    assert a["fall_rate"] == 0.25 and a["timeout_rate"] == 0.25
+    assert a["mean_duration_s"] == pytest.approx(1900 / 4 * 0.02)
+    assert set(HEIGHT_COLUMNS) <= set(a)
+
+
+def test_env_config_round_trip_and_eval_config() -> None:
+    cfg = EnvConfig(episode_length_s=3.0)
+    cfg = dataclasses.replace(
+        cfg, terrain=dataclasses.replace(cfg.terrain, long_side=(1.3, 1.5)),
+        curriculum=dataclasses.replace(cfg.curriculum, variant="dr"),
+    )
+    back = _from_dict(EnvConfig(), json.loads(json.dumps(to_dict(cfg))))
+    assert back == cfg and isinstance(back.terrain.long_side, tuple)
+    with pytest.raises(ValueError, match="unknown"):
+        _from_dict(EnvConfig(), {"not_a_field": 1})
+    ev = eval_env_config(cfg, episode_length_s=1.0)
+    assert ev.curriculum.variant == "none" and ev.fixed_level == ev.curriculum.top_level
+    assert ev.episode_length_s == 1.0 and ev.terrain == cfg.terrain
+
+
+def test_bad_input_returns_2(tmp_path, capsys) -> None:
+    assert eval_main(["--policy", "trained"]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert eval_main([str(tmp_path / "missing")]) == 2
+    assert "error:" in capsys.readouterr().err
+    assert eval_main(["--policy", "zero", "--trials", "0"]) == 2
+    assert eval_main(["--policy", "zero", "--heights", "0"]) == 2
+
+
+# --- MJX: zero / random policy (one compiled program: 8 envs, 1 s time-out) ----------------------
+
+EVAL_ARGS = ["--trials", "4", "--heights", "2", "--velocities", "0.4", "0.8",
+             "--episode-length-s", "1.0", "--batch-size", "8"]
+
+
+@pytest.fixture(scope="module")
+def sweeps(tmp_path_factory):
+    out = {}
+    for pol in ("zero", "random"):
+        d = tmp_path_factory.mktemp(pol)
+        assert eval_main(["--policy", pol, *EVAL_ARGS, "--out", str(d)]) == 0
+        out[pol] = d
+    return out
+
+
+def test_eval_files_have_the_documented_columns(sweeps) -> None:
+    for d in sweeps.values():
+        for stem, cols, n_values in (("height_sweep", HEIGHT_COLUMNS, 2),
+                                     ("velocity_sweep", VELOCITY_COLUMNS, 2)):
+            doc = json.loads((d / f"{stem}.json").read_text())
+            assert list(doc["columns"]) == list(cols)
+            assert doc["protocol"]["max_steps"] == 50 and doc["protocol"]["trials"] == 4
+            with open(d / f"{stem}.csv") as f:
+                rows = list(csv.DictReader(f))
+            assert list(rows[0]) == list(cols)
+            assert len(rows) == len(doc["rows"]) == 3 * n_values
+            for r in doc["rows"]:
+                assert r["trials"] == (4 if r["orientation"] == "all" else 2)
+                assert 0 <= r["successes"] <= r["trials"]
+                assert r["ci_low"] <= r["success_rate"] <= r["ci_high"]
+        heights = [r["height_m"] for r in json.loads((d / "height_sweep.json").read_text())["rows"]]
+        assert heights == [0.02] * 3 + [0.45] * 3
+
+
+def test_zero_and_random_policies_never_succeed(sweeps) -> None:
+    # 1 s is too short to reach even waypoint 1 (>= 1.5 m away) holding q_nom or flailing.
+    for pol, d in sweeps.items():
+        for stem in ("height_sweep", "velocity_sweep"):
+            for r in json.loads((d / f"{stem}.json").read_text())["rows"]:
+                assert r["successes"] == 0 and r["mean_waypoints"] == 0.0, (pol, r)
+                assert r["mean_duration_s"] <= 1.0 + 1e-9
+
+
+def test_forced_values_recorded_and_every_trial_ends(sweeps) -> None:
+    # Same env config, policy family and batch shape as the sweeps: reuses their program.
+    env = BoxClimbEnv(eval_env_config(EnvConfig(), episode_length_s=1.0))
+    grid = height_trials([0.1, 0.4], 4, 0.5, (0.4, 1.0), seed=0)
+    rec = run_trials(env, baseline_policy("zero"), grid, jax.random.PRNGKey(3), 8)
+    assert rec["finished"].all() and (rec["steps"] <= 50).all()
+    np.testing.assert_allclose(rec["height"], grid.height_m, atol=1e-6)
+    np.testing.assert_array_equal(rec["orientation"], grid.orientation)
+    ended = (rec["fell"] + rec["box_contact"] + rec["timeout"] + rec["success"]) > 0
+    assert ended.all()
+    # a timed-out first episode lasts exactly the 50-step horizon
+    assert (rec["steps"][rec["timeout"] > 0] == 50).all()

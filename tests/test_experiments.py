@@ -1,0 +1,168 @@
+"""Ablation: results table on synthetic runs (hand-computed numbers), run status / resume
+decisions, argv handling; the full ``parkour ablate`` on a tiny budget is a slow test."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from parkour.evaluate import height_trials, sweep_rows, write_sweep
+from parkour.experiments import (
+    ablate_main,
+    beta_series,
+    collect_results,
+    expand_shorthands,
+    final_beta,
+    first_reach,
+    parse_run_name,
+    relative_improvement,
+    results_markdown,
+    run_status,
+    split_preset,
+    write_results,
+)
+
+
+def write_run(root, name, betas, step=100, success=None):
+    """A run dir with metrics rows (env_steps = step, 2 step, ...) and optionally an eval file
+    whose height-sweep success rates are ``success`` (4 trials per height)."""
+    d = root / name
+    d.mkdir(parents=True)
+    rows = [{"iteration": i + 1, "env_steps": (i + 1) * step, "curriculum/beta": b}
+            for i, b in enumerate(betas)]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if success is not None:
+        heights = [0.1, 0.4][: len(success)]
+        grid = height_trials(heights, 4, 0.5, (0.4, 1.0), seed=0)
+        ok = np.concatenate([np.arange(4) < round(4 * s) for s in success]).astype(float)
+        n = len(ok)
+        rec = {"finished": np.ones(n, bool), "success": ok, "waypoints": 3 * ok,
+               "fell": 1 - ok, "box_contact": np.zeros(n), "timeout": np.zeros(n),
+               "steps": np.full(n, 100)}
+        from parkour.evaluate import HEIGHT_COLUMNS
+
+        write_sweep(d / "eval", "height_sweep", sweep_rows(rec, grid, heights, "height_m", 0.02,
+                                                           {"v_target": 0.5}),
+                    HEIGHT_COLUMNS, {"trials": 4})
+    return d
+
+
+@pytest.fixture()
+def synthetic(tmp_path):
+    write_run(tmp_path, "none-s0", [0.0, 0.05, 0.2, 0.4, 0.6], success=[0.5, 0.0])
+    write_run(tmp_path, "none-s1", [0.0, 0.1, 0.3, 0.5, 0.8], success=[1.0, 0.5])
+    write_run(tmp_path, "dr_rp-s0", [0.1, 0.3, 0.6, 0.9, 0.9])
+    write_run(tmp_path, "dr_rp-s1", [0.2, 0.4, 0.7, 0.9, 1.0])
+    write_run(tmp_path, "rp-s0", [0.0, 0.0, 0.01, 0.02, 0.03])
+    (tmp_path / "notes").mkdir()  # ignored: not a run
+    return tmp_path
+
+
+def test_metric_helpers_hand_computed() -> None:
+    rows = [{"env_steps": 10, "curriculum/beta": 0.0}, {"env_steps": 20},
+            {"env_steps": 30, "curriculum/beta": 0.3}, {"env_steps": 40, "curriculum/beta": 0.5}]
+    steps, beta = beta_series(rows)
+    np.testing.assert_array_equal(steps, [10, 30, 40])
+    assert final_beta(rows, 2) == pytest.approx(0.4)
+    assert final_beta(rows, 100) == pytest.approx(0.8 / 3)
+    assert final_beta([], 2) is None
+    assert first_reach(steps, beta, 0.25) == 30 and first_reach(steps, beta, 0.6) is None
+    assert parse_run_name("dr_rp-s12") == ("dr_rp", 12)
+    assert parse_run_name("cpu-none-s0") is None and parse_run_name("foo-s1") is None
+
+
+def test_results_table_from_synthetic_runs(synthetic) -> None:
+    res = collect_results(synthetic, ["none", "dr", "rp", "dr_rp"], [0.1, 0.5, 0.95], 2)
+    assert list(res["variants"]) == ["none", "rp", "dr_rp"]  # dr has no runs
+    none, dr_rp = res["variants"]["none"], res["variants"]["dr_rp"]
+    # final beta = mean of the last 2 rows: none 0.5 and 0.65, dr_rp 0.9 and 0.95
+    assert none["final_beta"]["mean"] == pytest.approx(0.575)
+    assert none["final_beta"]["std"] == pytest.approx(0.075)
+    assert (none["final_beta"]["min"], none["final_beta"]["max"]) == pytest.approx((0.5, 0.65))
+    assert dr_rp["final_beta"]["mean"] == pytest.approx(0.925)
+    # first row with beta >= 0.1: none 300 and 200 steps; dr_rp 100 and 100
+    assert none["reach"]["0.1"]["steps"]["mean"] == pytest.approx(250)
+    assert dr_rp["reach"]["0.1"]["steps"]["mean"] == pytest.approx(100)
+    assert none["reach"]["0.5"] == {"reached": 2, "of": 2, "steps": pytest.approx(
+        {"mean": 450.0, "std": 50.0, "min": 400.0, "max": 500.0, "n": 2})}
+    assert dr_rp["reach"]["0.95"]["reached"] == 1
+    assert res["variants"]["rp"]["reach"]["0.1"]["reached"] == 0
+    # success: mean over heights per seed (0.25, 0.75), then over seeds
+    assert none["mean_success"]["mean"] == pytest.approx(0.5)
+    assert dr_rp["mean_success"] is None
+    assert res["improvement_dr_rp_over_none"] == pytest.approx(0.925 / 0.575 - 1)
+    md = results_markdown(res)
+    assert "| none | 2 |" in md and "not reached" in md and "(1/2 seeds)" in md
+    assert f"{100 * (0.925 / 0.575 - 1):+.1f} %" in md and "+31 %" in md
+    assert "0.575 ± 0.075 [0.500, 0.650]" in md
+    mdp, jsp = write_results(synthetic, res)
+    assert mdp.read_text() == md
+    assert json.loads(jsp.read_text())["variants"]["none"]["final_beta"]["n"] == 2
+
+
+def test_relative_improvement_missing_or_zero() -> None:
+    assert relative_improvement({"variants": {}}) is None
+    zero = {"variants": {"none": {"final_beta": {"mean": 0.0}},
+                         "dr_rp": {"final_beta": {"mean": 0.5}}}}
+    assert relative_improvement(zero) is None
+    paper = {"variants": {"none": {"final_beta": {"mean": 0.71}},
+                          "dr_rp": {"final_beta": {"mean": 0.93}}}}
+    assert relative_improvement(paper) == pytest.approx(0.31, abs=0.005)
+
+
+def test_run_status(tmp_path) -> None:
+    d = tmp_path / "none-s0"
+    assert run_status(d, 3) == "new"
+    write_run(tmp_path, "none-s0", [0.0, 0.1])  # 2 iterations, no checkpoint, no policy
+    assert run_status(d, 3) == "restart"
+    ck = d / "checkpoints" / "step_000000002"
+    (ck / "state").mkdir(parents=True)
+    (ck / "meta.json").write_text(json.dumps({"iteration": 2}))
+    (ck / "state" / "_CHECKPOINT_METADATA").write_text("{}")
+    assert run_status(d, 3) == "resume"
+    (d / "policy.npz").write_bytes(b"")
+    assert run_status(d, 3) == "resume"  # budget of 3 iterations not reached
+    assert run_status(d, 2) == "done"
+
+
+def test_argv_handling(capsys) -> None:
+    assert expand_shorthands(["--num-envs", "8", "--total_env_steps=64", "--episode-length-s",
+                              "1", "--root", "x"]) == [
+        "--ppo.num-envs", "8", "--ppo.total-env-steps=64", "--env.episode-length-s", "1",
+        "--root", "x"]
+    assert split_preset(["--preset", "paper", "--seeds", "2"]) == ("paper", ["--seeds", "2"])
+    assert split_preset(["--preset=cpu"]) == ("cpu", [])
+    assert ablate_main(["--preset", "gpu"]) == 2
+    assert "error: unknown preset" in capsys.readouterr().err
+    assert ablate_main(["--variants", "none", "bogus", "--no-eval"]) == 2
+    assert "unknown curriculum variant" in capsys.readouterr().err
+
+
+TINY = ["--variants", "none", "dr_rp", "--num-envs", "8", "--unroll-length", "8",
+        "--num-minibatches", "2", "--num-updates-per-batch", "1", "--total-env-steps", "64",
+        "--episode-length-s", "1.0", "--eval-trials", "2", "--eval-heights", "2",
+        "--eval-batch-size", "8", "--no-progress", "--last-rows", "1"]
+
+
+@pytest.mark.slow
+def test_ablate_tiny_budget_then_skip(tmp_path, capsys) -> None:
+    root = tmp_path / "ablate"
+    assert ablate_main(["--root", str(root), *TINY]) == 0
+    out = capsys.readouterr().out
+    assert out.count("training ") == 2 and out.count("evaluating ") == 2
+    for name in ("none-s0", "dr_rp-s0"):
+        assert (root / name / "policy.npz").is_file()
+        assert (root / name / "eval" / "height_sweep.json").is_file()
+        assert (root / name / "eval" / "velocity_sweep.json").is_file()
+    md = (root / "results.md").read_text()
+    assert "| none | 1 |" in md and "| dr_rp | 1 |" in md
+    for png in ("fig4_terrain", "fig5_curriculum", "fig5_success_vs_height",
+                "fig6_success_vs_velocity"):
+        assert (root / "figures" / f"{png}.png").is_file()
+    t0 = time.perf_counter()
+    assert ablate_main(["--root", str(root), *TINY]) == 0
+    again = time.perf_counter() - t0
+    out = capsys.readouterr().out
+    assert out.count("skipped ") == 4 and "training " not in out and "evaluating " not in out
+    assert again < 60

@@ -1,0 +1,146 @@
+"""Figures 4, 5, 6 from synthetic run directories: one line per variant, labelled axes with
+units, plotted values equal to the hand-computed means, PNGs written."""
+
+import json
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pytest
+
+from parkour.evaluate import (
+    HEIGHT_COLUMNS,
+    VELOCITY_COLUMNS,
+    height_trials,
+    sweep_rows,
+    velocity_trials,
+    write_sweep,
+)
+from parkour.figures import (
+    FILES,
+    discover_runs,
+    fig4_terrain,
+    fig5_curriculum,
+    fig5_success,
+    fig6_velocity,
+    mean_band,
+    plot_figures,
+    plot_figures_main,
+    scene,
+)
+
+
+def _rec(success):
+    ok = np.asarray(success, float)
+    n = len(ok)
+    return {"finished": np.ones(n, bool), "success": ok, "waypoints": 3 * ok, "fell": 1 - ok,
+            "box_contact": np.zeros(n), "timeout": np.zeros(n), "steps": np.full(n, 100)}
+
+
+def make_run(root, name, betas, h_success, v_success):
+    """metrics.jsonl (env steps 100, 200, ...) + height sweep (heights 0.1, 0.4; 2 trials each)
+    + velocity sweep (0.4, 0.8 m/s; 2 trials each) with the given per-trial successes."""
+    d = root / name
+    d.mkdir(parents=True)
+    rows = [{"iteration": i + 1, "env_steps": 100 * (i + 1), "curriculum/beta": b}
+            for i, b in enumerate(betas)]
+    (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    g = height_trials([0.1, 0.4], 2, 0.5, (0.4, 1.0), 0)
+    write_sweep(d / "eval", "height_sweep",
+                sweep_rows(_rec(h_success), g, [0.1, 0.4], "height_m", 0.02, {"v_target": 0.5}),
+                HEIGHT_COLUMNS, {})
+    g = velocity_trials([0.4, 0.8], 2, 0.275)
+    write_sweep(d / "eval", "velocity_sweep",
+                sweep_rows(_rec(v_success), g, [0.4, 0.8], "v_target_mps", 0.02,
+                           {"height_m": 0.275}), VELOCITY_COLUMNS, {})
+    return d
+
+
+@pytest.fixture()
+def ablation(tmp_path):
+    make_run(tmp_path, "none-s0", [0.0, 0.2, 0.4], [1, 1, 0, 0], [1, 0, 0, 0])
+    make_run(tmp_path, "none-s1", [0.0, 0.4, 0.6], [1, 0, 0, 0], [1, 1, 0, 0])
+    make_run(tmp_path, "dr_rp-s0", [0.1, 0.5, 0.9], [1, 1, 1, 1], [1, 1, 1, 0])
+    return tmp_path
+
+
+def test_discover_runs_groups_by_variant(ablation) -> None:
+    runs = discover_runs(ablation)
+    assert list(runs) == ["none", "dr_rp"]  # paper order
+    assert [p.name for p in runs["none"]] == ["none-s0", "none-s1"]
+    assert list(discover_runs(ablation / "dr_rp-s0")) == ["dr_rp-s0"]  # no config: dir name
+
+
+def test_mean_band_hand_computed() -> None:
+    x, m, lo, hi = mean_band([(np.array([0.0, 1, 2]), np.array([0.0, 1, 2])),
+                              (np.array([0.0, 2]), np.array([2.0, 4]))])
+    np.testing.assert_allclose(x, [0, 1, 2])
+    np.testing.assert_allclose(m, [1, 2, 3])  # second curve at x = 1 interpolates to 3
+    np.testing.assert_allclose(lo, [0, 1, 2])
+    np.testing.assert_allclose(hi, [2, 3, 4])
+
+
+def test_fig5_curriculum_one_line_per_variant(ablation) -> None:
+    fig = fig5_curriculum(discover_runs(ablation))
+    ax = fig.axes[0]
+    lines = ax.get_lines()
+    assert len(lines) == 2
+    assert "env steps" in ax.get_xlabel() and "β" in ax.get_ylabel()
+    np.testing.assert_allclose(lines[0].get_xdata(), [100, 200, 300])
+    np.testing.assert_allclose(lines[0].get_ydata(), [0.0, 0.3, 0.5])  # mean of 2 seeds
+    np.testing.assert_allclose(lines[1].get_ydata(), [0.1, 0.5, 0.9])
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["None (n=2)", "DR+RP (n=1)"]
+    assert len(ax.collections) == 1  # min-max band only where there are 2 seeds
+    plt.close(fig)
+
+
+def test_fig5_success_and_fig6_values(ablation) -> None:
+    runs = discover_runs(ablation)
+    fig = fig5_success(runs)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "box height (m)" and ax.get_ylabel() == "success rate (%)"
+    none, dr_rp = ax.get_lines()
+    np.testing.assert_allclose(none.get_xdata(), [0.1, 0.4])
+    # none: seed 0 = (100 %, 0 %), seed 1 = (50 %, 0 %) -> mean (75, 0)
+    np.testing.assert_allclose(none.get_ydata(), [75, 0])
+    np.testing.assert_allclose(dr_rp.get_ydata(), [100, 100])
+    plt.close(fig)
+    fig = fig6_velocity(runs)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "target velocity v_t (m/s)" and "(%)" in ax.get_ylabel()
+    none, dr_rp = ax.get_lines()
+    np.testing.assert_allclose(none.get_ydata(), [75, 0])
+    np.testing.assert_allclose(dr_rp.get_ydata(), [100, 50])
+    plt.close(fig)
+    # per-orientation view: trials alternate width / length -> none seed 0 width = trial 0 only
+    fig = fig5_success(runs, orientation="width")
+    np.testing.assert_allclose(fig.axes[0].get_lines()[0].get_ydata(), [100, 0])
+    plt.close(fig)
+
+
+def test_fig4_terrain_geometry_and_labels() -> None:
+    s = scene(0.5)
+    assert s.height == pytest.approx(0.235)  # 0.02 + 0.5 * 0.43
+    assert s.waypoints[0] == pytest.approx((0.0, 0.0))  # w1 on the box top centre
+    assert s.start[0] == pytest.approx(-s.half[0] - 1.2)  # start_gap before the near face
+    assert s.waypoints[1][0] == pytest.approx(s.half[0] + 0.6)
+    assert s.waypoints[2][0] == pytest.approx(s.half[0] + 1.6)
+    fig = fig4_terrain()
+    assert len(fig.axes) == 6
+    assert all("(m" in ax.get_xlabel() and "(m" in ax.get_ylabel() for ax in fig.axes)
+    titles = [ax.get_title() for ax in fig.axes[:3]]
+    assert "0.020 m" in titles[0] and "0.235 m" in titles[1] and "0.450 m" in titles[2]
+    plt.close(fig)
+
+
+def test_plot_figures_writes_pngs_and_cli(ablation, tmp_path_factory, capsys) -> None:
+    paths = plot_figures(ablation)
+    assert sorted(p.name for p in paths) == sorted(FILES.values())
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    out = tmp_path_factory.mktemp("figs")
+    assert plot_figures_main([str(ablation / "none-s0"), "--out", str(out)]) == 0
+    assert (out / FILES["fig5_success"]).is_file()
+    assert plot_figures_main([str(ablation / "missing")]) == 2
+    assert "error:" in capsys.readouterr().err
+    empty = tmp_path_factory.mktemp("empty")
+    assert plot_figures_main([str(empty)]) == 2
+    assert "no training runs" in capsys.readouterr().err
