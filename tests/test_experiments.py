@@ -7,19 +7,18 @@ import time
 import numpy as np
 import pytest
 
+from parkour.config import expand_shorthands, split_preset
 from parkour.evaluate import height_trials, sweep_rows, write_sweep
 from parkour.experiments import (
     ablate_main,
     beta_series,
     collect_results,
-    expand_shorthands,
     final_beta,
     first_reach,
     parse_run_name,
     relative_improvement,
     results_markdown,
     run_status,
-    split_preset,
     write_results,
 )
 

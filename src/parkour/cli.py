@@ -1,4 +1,4 @@
-"""The ``parkour`` command: ``parkour train`` and ``parkour plot``.
+"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim.
 
 ``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
 """
@@ -13,37 +13,18 @@ from typing import Annotated
 import tyro
 
 
-def _split_preset(argv: list[str]) -> tuple[str, list[str]]:
-    """Pull ``--preset NAME`` out of argv (it picks the defaults the rest override)."""
-    name, rest, i = "cpu", [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--preset" and i + 1 < len(argv):
-            name, i = argv[i + 1], i + 2
-            continue
-        if a.startswith("--preset="):
-            name = a.split("=", 1)[1]
-        else:
-            rest.append(a)
-        i += 1
-    return name, rest
-
-
-def _shorthands(argv: list[str]) -> list[str]:
-    """``--variant X`` -> ``--env.curriculum.variant X``; ``--seed N`` -> ``--ppo.seed N``."""
-    table = {"--variant": "--env.curriculum.variant", "--seed": "--ppo.seed"}
-    out = []
-    for a in argv:
-        key, eq, val = a.partition("=")
-        out.append(table.get(key, key) + (eq + val if eq else ""))
-    return out
-
-
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
-    from parkour.config import PRESETS, TrainConfig, preset, to_dict
+    from parkour.config import (
+        PRESETS,
+        TrainConfig,
+        expand_shorthands,
+        preset,
+        split_preset,
+        to_dict,
+    )
 
-    name, rest = _split_preset(argv)
+    name, rest = split_preset(argv)
     if name not in PRESETS:
         print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
               file=sys.stderr)
@@ -58,7 +39,7 @@ def train_main(argv: list[str]) -> int:
         no_progress: bool = False
         """Hide the progress bar."""
 
-    args = _shorthands(rest)
+    args = expand_shorthands(rest)
     cfg, flags = tyro.cli(
         tuple[  # type: ignore[misc]
             Annotated[TrainConfig, tyro.conf.arg(name="")],

@@ -13,6 +13,7 @@ Every field can be overridden on the command line (``parkour train --preset cpu
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -60,3 +61,46 @@ def to_dict(cfg: Any) -> Any:
     if isinstance(cfg, (tuple, list)):
         return [to_dict(v) for v in cfg]
     return cfg
+
+
+# Short flags of the training commands (train, ablate) for the most used config fields.
+SHORTHANDS: dict[str, str] = {
+    "--variant": "--env.curriculum.variant",
+    "--seed": "--ppo.seed",
+    "--total-env-steps": "--ppo.total-env-steps",
+    "--num-envs": "--ppo.num-envs",
+    "--unroll-length": "--ppo.unroll-length",
+    "--num-minibatches": "--ppo.num-minibatches",
+    "--num-updates-per-batch": "--ppo.num-updates-per-batch",
+    "--learning-rate": "--ppo.learning-rate",
+    "--checkpoint-every": "--ppo.checkpoint-every",
+    "--episode-length-s": "--env.episode-length-s",
+}
+
+
+def expand_shorthands(argv: Sequence[str]) -> list[str]:
+    """``--num-envs 8`` -> ``--ppo.num-envs 8`` etc. (underscores accepted too)."""
+    out = []
+    for a in argv:
+        key, eq, val = a.partition("=")
+        full = SHORTHANDS.get(key.replace("_", "-"), key) if key.startswith("--") else key
+        out.append(full + (eq + val if eq else ""))
+    return out
+
+
+def split_preset(argv: Sequence[str]) -> tuple[str, list[str]]:
+    """Pull ``--preset NAME`` out of argv (default cpu): it picks the defaults the rest
+    override."""
+    name, rest, i = "cpu", [], 0
+    argv = list(argv)
+    while i < len(argv):
+        a = argv[i]
+        if a == "--preset" and i + 1 < len(argv):
+            name, i = argv[i + 1], i + 2
+            continue
+        if a.startswith("--preset="):
+            name = a.split("=", 1)[1]
+        else:
+            rest.append(a)
+        i += 1
+    return name, rest

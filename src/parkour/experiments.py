@@ -388,45 +388,9 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     return res
 
 
-_SHORTHANDS = {
-    "--total-env-steps": "--ppo.total-env-steps", "--num-envs": "--ppo.num-envs",
-    "--unroll-length": "--ppo.unroll-length", "--num-minibatches": "--ppo.num-minibatches",
-    "--num-updates-per-batch": "--ppo.num-updates-per-batch",
-    "--learning-rate": "--ppo.learning-rate", "--checkpoint-every": "--ppo.checkpoint-every",
-    "--episode-length-s": "--env.episode-length-s",
-}
-
-
-def expand_shorthands(argv: Sequence[str]) -> list[str]:
-    """``--num-envs 8`` -> ``--ppo.num-envs 8`` etc. (underscores accepted too)."""
-    out = []
-    for a in argv:
-        key, eq, val = a.partition("=")
-        full = _SHORTHANDS.get(key.replace("_", "-"), key) if key.startswith("--") else key
-        out.append(full + (eq + val if eq else ""))
-    return out
-
-
-def split_preset(argv: Sequence[str]) -> tuple[str, list[str]]:
-    """Pull ``--preset NAME`` out of argv (default cpu)."""
-    name, rest, i = "cpu", [], 0
-    argv = list(argv)
-    while i < len(argv):
-        a = argv[i]
-        if a == "--preset" and i + 1 < len(argv):
-            name, i = argv[i + 1], i + 2
-            continue
-        if a.startswith("--preset="):
-            name = a.split("=", 1)[1]
-        else:
-            rest.append(a)
-        i += 1
-    return name, rest
-
-
 def ablate_main(argv: list[str]) -> int:
     """Train and evaluate the curriculum variants over seeds; results table and figures."""
-    from parkour.config import PRESETS, TrainConfig, preset
+    from parkour.config import PRESETS, TrainConfig, expand_shorthands, preset, split_preset
 
     name, rest = split_preset(argv)
     if name not in PRESETS:
