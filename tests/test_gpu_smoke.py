@@ -1,7 +1,7 @@
 """The GPU check runs end to end at tiny sizes on CPU: ``benchmarks/gpu_bench.py --smoke`` (in a
 subprocess, as ``benchmarks/gpu.sh`` runs it) prints only JSON lines with the common keys and
 positive finite rates, and ``benchmarks/gpu.sh`` parses. The whole ``gpu.sh --smoke`` (venv
-detection + bench + a 2-iteration ``parkour train``) is under ``-m slow``.
+detection + bench + a 3-iteration ``parkour train``) is under ``-m slow``.
 
 Cost: three MJX programs (train step, physics scan, env scan) compiled at
 ``--xla_backend_optimization_level=0``: ~1.5-2 min on the shared 2-core CPU, seconds on reruns
