@@ -1,4 +1,4 @@
-"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim.
+"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play.
 
 ``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
 """
@@ -139,6 +139,13 @@ def plot_figures_main(argv: list[str]) -> int:
     return run(argv)
 
 
+def play_main(argv: list[str]) -> int:
+    """Render a rollout of a trained policy (GIF / MP4, headless EGL or OSMesa)."""
+    from parkour.play import play_main as run
+
+    return run(argv)
+
+
 COMMANDS = {
     "train": train_main,
     "eval": eval_main,
@@ -147,6 +154,7 @@ COMMANDS = {
     "plot-figures": plot_figures_main,
     "export": export_main,
     "sim2sim": sim2sim_main,
+    "play": play_main,
 }
 
 

@@ -106,6 +106,10 @@ class EnvState:
     metrics: dict[str, jax.Array]
 
 
+# MJX data fields a reset writes (see BoxClimbEnv._fresh_data); everything else is derived.
+_RESET_DATA_FIELDS = ("qpos", "qvel", "time", "qacc_warmstart", "ctrl")
+
+
 @struct.dataclass
 class Forced:
     """Values forced on a new episode by :meth:`BoxClimbEnv.reset_with` (negative: not set)."""
@@ -208,13 +212,21 @@ class BoxClimbEnv:
             after.info.key, after.info.level, episodes=after.info.episodes, prev=after
         )
         done = after.done > 0
-        out = jax.tree.map(lambda a, b: jnp.where(done, a, b), fresh, after)
-        return out.replace(
-            reward=after.reward,
-            done=after.done,
-            truncation=after.truncation,
+        pick = lambda a, b: jnp.where(done, a, b)
+        # Only the fields a reset writes are selected: the rest of the MJX data (contacts,
+        # constraint rows, kinematics) is recomputed from qpos / qvel by the next mjx.step.
+        data = after.data.replace(**{
+            k: pick(getattr(fresh.data, k), getattr(after.data, k)) for k in _RESET_DATA_FIELDS
+        })
+        return after.replace(
+            data=data,
+            params=jax.tree.map(pick, fresh.params, after.params),
+            pd=jax.tree.map(pick, fresh.pd, after.pd),
+            box=jax.tree.map(pick, fresh.box, after.box),
+            commands=jax.tree.map(pick, fresh.commands, after.commands),
+            info=jax.tree.map(pick, fresh.info, after.info),
+            obs=jax.tree.map(pick, fresh.obs, after.obs),
             final_obs=after.obs,
-            metrics=after.metrics,
         )
 
     # --- episode start -------------------------------------------------------------------
@@ -303,7 +315,7 @@ class BoxClimbEnv:
         )
 
     def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array):
-        """Data for a new episode: positions and velocities set, solver warm start cleared.
+        """Data for a new episode: the fields in ``_RESET_DATA_FIELDS`` rewritten.
 
         Derived quantities (xpos, contacts) are recomputed by the first ``mjx.step``, so no
         ``mjx.forward`` is needed here; observations at reset are computed from qpos directly.
