@@ -192,3 +192,14 @@ def test_relative_run_dir_checkpoints_and_resumes(tmp_path, monkeypatch):
     more = toy_ppo_config(total_env_steps=3 * ITER, checkpoint_every=1, keep_checkpoints=0)
     res = train(PointMassEnv(), more, "runs/rel", resume=True, progress=False)
     assert res.iterations == 3
+
+
+def test_zero_size_arrays_round_trip(tmp_path):
+    """MJX data carries zero-size arrays (e.g. ``act`` for a model without activations), which
+    orbax cannot write: they are stored as placeholders and rebuilt from the template."""
+    tree = {"act": jnp.zeros((0,), jnp.float32), "q": jnp.arange(3.0), "e": jnp.zeros((4, 0))}
+    save_checkpoint(tmp_path, 1, tree, {})
+    back = restore_checkpoint(tmp_path / "step_000000001", tree)
+    assert back["act"].shape == (0,) and back["e"].shape == (4, 0)
+    assert back["act"].dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(back["q"]), [0.0, 1.0, 2.0])

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from pathlib import Path
 from typing import Annotated
 
 import tyro
@@ -21,7 +20,6 @@ def train_main(argv: list[str]) -> int:
         expand_shorthands,
         preset,
         split_preset,
-        to_dict,
     )
 
     name, rest = split_preset(argv)
@@ -58,18 +56,12 @@ def train_main(argv: list[str]) -> int:
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    from parkour.env import BoxClimbEnv
-    from parkour.plots import plot_curves
     from parkour.ppo.checkpoint import CheckpointError
-    from parkour.ppo.train import train
+    from parkour.training import run_dir_of, train_from_config
 
-    run_dir = Path(cfg.runs_dir) / cfg.resolved_run_name()
-    env = BoxClimbEnv(cfg.env)
     try:
-        result = train(
-            env, cfg.ppo, run_dir, resume=flags.resume, overwrite=flags.overwrite,
-            extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))},
-            progress=not flags.no_progress,
+        result = train_from_config(
+            cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
         )
     except (FileExistsError, FileNotFoundError, CheckpointError, ValueError) as err:
         # existing run without --resume/--overwrite, resume of a missing/corrupt run, or a
@@ -77,8 +69,7 @@ def train_main(argv: list[str]) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     if cfg.plot:
-        png = plot_curves(run_dir)
-        print(f"curves: {png}")
+        print(f"curves: {run_dir_of(cfg) / 'curves.png'}")
     print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
           f"{result.policy_path})")
     return 0

@@ -75,13 +75,11 @@ class Info:
     qd_prev: jax.Array  # [12]
     air_time: jax.Array  # [4] s
     foot_pos_prev: jax.Array  # [4, 3]
-    contacts: jax.Array  # [4] float
     dr_scale: jax.Array  # []
     penalty_scale: jax.Array  # []
     delay_prob: jax.Array  # []
     push_scale: jax.Array  # []
     episode_noise: ob.EpisodeNoise
-    episode_return: jax.Array  # []
     # last finished episode (for evaluation): waypoints, success, fell, timed out
     last_waypoints: jax.Array  # [] int32
     last_success: jax.Array  # [] float
@@ -286,13 +284,11 @@ class BoxClimbEnv:
             qd_prev=init.joint_vel,
             air_time=zeros4,
             foot_pos_prev=jnp.zeros((4, 3)),
-            contacts=zeros4,
             dr_scale=jnp.asarray(s_dr, jnp.float32),
             penalty_scale=jnp.asarray(s_rp, jnp.float32),
             delay_prob=sample.delay_prob,
             push_scale=sample.push_scale,
             episode_noise=noise,
-            episode_return=jnp.zeros((), jnp.float32),
             last_waypoints=jnp.asarray(0, jnp.int32),
             last_success=jnp.zeros((), jnp.float32),
             last_height=box.height,
@@ -498,8 +494,7 @@ class BoxClimbEnv:
         ok_success = success & ~terminated
         info = info.replace(
             key=key, step=step, level=level, last_action=action, qd_prev=qvel[6:],
-            air_time=air, foot_pos_prev=foot_pos, contacts=feet_contact,
-            episode_return=info.episode_return + reward,
+            air_time=air, foot_pos_prev=foot_pos,
             last_waypoints=jnp.where(done, commands.index, info.last_waypoints),
             last_success=jnp.where(done, ok_success.astype(jnp.float32), info.last_success),
             last_height=jnp.where(done, box.height, info.last_height),

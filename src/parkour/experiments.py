@@ -307,24 +307,17 @@ def run_status(run_dir: Path, num_iterations: int) -> str:
 
 def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
     """Train (or resume, or skip) one run; returns its status before this call."""
-    from parkour.config import to_dict
-    from parkour.env import BoxClimbEnv
-    from parkour.plots import plot_curves
-    from parkour.ppo.train import train
+    from parkour.training import run_dir_of, train_from_config
 
-    run_dir = Path(cfg.runs_dir) / cfg.resolved_run_name()
+    run_dir = run_dir_of(cfg)
     status = run_status(run_dir, cfg.ppo.num_iterations)
     if status == "done":
         log(f"skipped {run_dir}: trained ({cfg.ppo.num_iterations} iterations)")
         return status
     log(f"{'resuming' if status == 'resume' else 'training'} {run_dir}")
-    train(
-        BoxClimbEnv(cfg.env), cfg.ppo, run_dir, resume=status == "resume",
-        overwrite=status == "restart",
-        extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))}, progress=progress,
+    train_from_config(
+        cfg, resume=status == "resume", overwrite=status == "restart", progress=progress
     )
-    if cfg.plot:
-        plot_curves(run_dir)
     return status
 
 

@@ -10,7 +10,7 @@ variants, 1 otherwise); it never touches the tracking term or the reached-goal r
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
@@ -211,8 +211,3 @@ def compute_rewards(
             terms[name] = w * raw
     total = sum(terms.values())
     return jnp.asarray(total, jnp.float32), terms
-
-
-def coefficient_table(c: RewardConfig) -> dict[str, float]:
-    """{name: coefficient} for the docs and the resolved config."""
-    return {f.name: getattr(c, f.name) for f in fields(c) if f.name in TERMS}

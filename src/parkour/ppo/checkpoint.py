@@ -94,7 +94,7 @@ def _to_savable(tree: Any) -> Any:
         if _is_typed_key(x):
             return jax.random.key_data(x)
         if getattr(x, "size", 1) == 0:
-            return np.zeros((), np.int8)
+            return jnp.zeros((), jnp.int8)
         return x
 
     return jax.tree.map(out, tree)

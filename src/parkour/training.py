@@ -1,0 +1,33 @@
+"""Train one run from a :class:`parkour.config.TrainConfig`: the path shared by ``parkour
+train`` and ``parkour ablate``."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from parkour.config import TrainConfig, to_dict
+from parkour.env import BoxClimbEnv
+from parkour.plots import plot_curves
+from parkour.ppo.train import TrainResult, train
+
+
+def run_dir_of(cfg: TrainConfig) -> Path:
+    """``runs_dir / run_name`` of a config."""
+    return Path(cfg.runs_dir) / cfg.resolved_run_name()
+
+
+def train_from_config(
+    cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, progress: bool = True
+) -> TrainResult:
+    """Build the env, train (the run directory records the whole config under ``extra.train``),
+    and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.train.train`
+    raises (existing run, missing / corrupt checkpoint, changed config on resume)."""
+    run_dir = run_dir_of(cfg)
+    result = train(
+        BoxClimbEnv(cfg.env), cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
+        extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))}, progress=progress,
+    )
+    if cfg.plot:
+        plot_curves(run_dir)
+    return result
