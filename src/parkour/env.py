@@ -482,15 +482,12 @@ class BoxClimbEnv:
         reward = jnp.where(finite, reward, 0.0)
 
         # Curriculum (eq. 4 / 5) on the finished episode; pinned levels never move.
-        new_level, promoted, demoted = cur.update_level(
-            info.level, commands.index, commands.progress, commands.path_length, timeout,
+        level, promoted, demoted = cur.update_on_done(
+            info.level, done, commands.index, commands.progress, commands.path_length, timeout,
             commands.v_target, box.at_max_height, cfg.curriculum,
         )
         if cfg.fixed_level is not None:
-            new_level = info.level
-        level = jnp.where(done, new_level, info.level)
-        promoted = promoted & done
-        demoted = demoted & done
+            level = info.level
         ok_success = success & ~terminated
         info = info.replace(
             key=key, step=step, level=level, last_action=action, qd_prev=qvel[6:],

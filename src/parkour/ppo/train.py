@@ -506,8 +506,8 @@ def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
     if non_empty:
         if not overwrite:
             raise FileExistsError(
-                f"run dir {run_dir} is not empty; resume it (--resume, resume=True) or delete it "
-                "and start over (--overwrite, overwrite=True)"
+                f"run dir {run_dir} is not empty; pass resume=True (--resume) to continue that "
+                "run or overwrite=True (--overwrite) to delete it and start over"
             )
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
