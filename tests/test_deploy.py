@@ -5,6 +5,7 @@ transport (motor order, torque-limited targets, tilt stop, dry run), pose source
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import time
 import types
@@ -256,17 +257,25 @@ SDK_NAMES = [f"{leg}_{j}_joint" for leg in ("FR", "FL", "RR", "RL")
 
 
 class FakeTransport:
-    """Returns scripted low states (SDK order) in turn and records every command."""
+    """Returns scripted low states (SDK order) in turn, each with the next ms tick (as a live
+    ``rt/lowstate`` stream), and records every command. From read ``stale_from`` on it keeps
+    returning the last message it returned (a dead stream), like ``UnitreeSdkTransport``."""
 
-    def __init__(self, states):
+    def __init__(self, states, stale_from: int | None = None):
         self.states = list(states)
         self.i = 0
+        self.stale_from = stale_from
+        self.last = None
         self.written: list[Go2LowCmd] = []
 
     def read(self):
+        if self.stale_from is not None and self.i >= self.stale_from and self.last is not None:
+            self.i += 1
+            return self.last
         s = self.states[min(self.i, len(self.states) - 1)]
+        self.last = dataclasses.replace(s, tick=s.tick + 20 * self.i)
         self.i += 1
-        return s
+        return self.last
 
     def write(self, c):
         self.written.append(c)
@@ -398,6 +407,100 @@ def test_lost_pose_stops(params):
     np.testing.assert_array_equal(tr_.written[-1].kp, np.zeros(12))
 
 
+def test_stale_lowstate_stops_with_damping(params):
+    """A dead rt/lowstate stream (the transport repeats its last message): the controller
+    latches the stop and sends damping at the last known q instead of running the policy."""
+    q = (go2.Q_NOM + np.linspace(-0.05, 0.05, 12)).astype(np.float32)
+    tr_ = FakeTransport([_sdk_state(q)], stale_from=3)
+    clock = FakeClock()
+    ctl, robot = _dds_controller(tr_, params, clock)
+    recs = []
+    for _ in range(12):  # 0.24 s; stale from t = 0.06 s, limit 0.1 s
+        recs.append(ctl.step())
+        robot.step_time(0.02)
+    stopped = [r.stopped for r in recs]
+    first = stopped.index(True)
+    # reads 0-2 fresh (t = 0, 0.02, 0.04); read 2's tick is repeated from t = 0.06 on and is
+    # 'unchanged for > 0.1 s' at t = 0.16 (step 8)
+    assert first == 8 and all(stopped[first:]) and not any(stopped[:first])
+    assert "stale" in ctl.stop_reason and "tick" in ctl.stop_reason
+    assert np.isnan(recs[first].tilt) and recs[first].obs.size == 0
+    assert len(tr_.written) == 12  # a command every step, the stop included
+    for c in tr_.written[first:]:
+        np.testing.assert_array_equal(c.kp, np.zeros(12))
+        np.testing.assert_array_equal(c.kd, np.full(12, 1.0))
+        np.testing.assert_allclose(from_sdk_order(c.q), q)  # the last known q
+    assert not np.all(tr_.written[first - 1].kp == 0)  # the policy ran until then
+
+
+def test_no_lowstate_at_all_still_sends_damping(params):
+    """No message ever arrives: read_state raises after state_timeout_s, and the damping
+    command (kp = 0, q_nom as its unused target) still goes out."""
+
+    class Silent(FakeTransport):
+        def read(self):
+            return None
+
+    tr_ = Silent([])
+    clock = FakeClock()
+    ctl, robot = _dds_controller(tr_, params, clock)
+    rec = ctl.step()
+    assert rec.stopped and "no rt/lowstate message" in ctl.stop_reason
+    assert clock.t > 0.5  # waited the timeout
+    assert len(tr_.written) == 1
+    np.testing.assert_array_equal(tr_.written[0].kp, np.zeros(12))
+    np.testing.assert_allclose(from_sdk_order(tr_.written[0].q), go2.Q_NOM)
+
+
+def test_stale_state_error_direct():
+    from parkour.deploy.dds import StaleStateError
+
+    tr_ = FakeTransport([_sdk_state(go2.Q_NOM)], stale_from=1)
+    clock = FakeClock()
+    robot = Go2DdsRobot(tr_, clock=clock, sleep=clock.sleep, stale_after_s=0.05)
+    robot.read_state()
+    clock.t = 0.05
+    robot.read_state()  # exactly at the limit: still accepted
+    clock.t = 0.051
+    with pytest.raises(StaleStateError, match="unchanged for 0.051 s"):
+        robot.read_state()
+    assert isinstance(StaleStateError("x"), RuntimeError)
+    with pytest.raises(ValueError):
+        Go2DdsRobot(tr_, stale_after_s=0.0)
+
+
+def test_dds_robot_for_params_uses_the_sidecar_limits(params):
+    limits = np.full(12, 5.0, np.float32)
+    p = dataclasses.replace(params, torque_limits=limits)
+    tr_ = FakeTransport([_sdk_state(go2.Q_NOM)])
+    robot = Go2DdsRobot.for_params(tr_, p)
+    np.testing.assert_array_equal(robot.torque_limits, limits)
+    robot.read_state()
+    from parkour.deploy import JointCommand
+
+    robot.send_command(JointCommand(q_target=go2.Q_NOM + 1.0, kp=np.full(12, 20.0, np.float32),
+                                    kd=np.full(12, 0.5, np.float32)))
+    # 20 N m/rad * 1 rad asked; 5 N m allowed: q* - q = 5 / 20
+    np.testing.assert_allclose(from_sdk_order(tr_.written[0].q) - go2.Q_NOM, 0.25, rtol=1e-5)
+
+
+def test_state_without_orientation_is_a_clear_error(params):
+    from parkour.deploy import RobotState
+
+    class NoImu:
+        def read_state(self):
+            return RobotState(q=go2.Q_NOM, qd=np.zeros(12), gyro=np.zeros(3))
+
+        def send_command(self, cmd):
+            pass
+
+    pose = RecordedPoseSource([Pose(np.array([-1.5, 0.0, 0.28]), np.array([1.0, 0, 0, 0]))])
+    ctl = Controller(ZERO_POLICY, NoImu(), pose, MocapHeightMap(BoxPose((0, 0), (0.8, 1.4, 0.2))),
+                     WaypointCommander(WAYPOINTS, 0.6), params)
+    with pytest.raises(ValueError, match="quaternion or a projected gravity"):
+        ctl.step()
+
+
 # ------------------------------------------------------------------------------------------------
 # Pose files and sim2sim
 # ------------------------------------------------------------------------------------------------
@@ -442,6 +545,14 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert list(rows[0])[:6] == ["height_m", "v_target", "orientation", "trials", "successes",
                                  "success_rate"]
+    from parkour.evaluate import HEIGHT_COLUMNS, VELOCITY_COLUMNS
+
+    assert list(rows[0]) == list(HEIGHT_COLUMNS)  # exactly evaluate's table
+    with open(out / "velocity_sweep.csv") as f:
+        assert list(next(csv.DictReader(f))) == list(VELOCITY_COLUMNS)
+    # 0 / 1: upper = z^2 / (1 + z^2) = 3.841459 / 4.841459
+    assert rows[0]["v_target"] == "U(0.4,1.0)" and rows[0]["ci_high"] == "0.793451"
+    assert json.loads((out / "height_sweep.json").read_text())["rows"][0]["trials"] == 1
     assert [r["orientation"] for r in rows] == ["width", "all"]
     assert rows[0]["height_m"] == "0.1" and rows[0]["trials"] == "1"
     assert rows[0]["timeout_rate"] == "1" and rows[0]["mean_duration_s"] == "1"
@@ -452,3 +563,74 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
     assert sim2sim_main([str(onnx_policy.path), "--orientations", "diagonal"]) == 2
     assert "error:" in capsys.readouterr().err
     assert sim2sim_main([str(tmp_path / "nope")]) == 2
+    for bad in (["--velocities", "0.5", "0"], ["--velocity-height", "0"],
+                ["--velocity-height", "-0.1"]):
+        assert sim2sim_main([str(onnx_policy.path), "--out", str(tmp_path / "b"), *bad]) == 2
+        assert "must" in capsys.readouterr().err
+    assert not (tmp_path / "b").exists()
+
+
+def test_wilson_interval_is_shared():
+    from parkour import evaluate, stats
+    from parkour.deploy import sim2sim
+
+    assert sim2sim.wilson_interval is evaluate.wilson_interval is stats.wilson_interval
+    assert sim2sim.wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_episode_setup_reads_the_configs():
+    from parkour.deploy.sim2sim import episode_setup
+
+    t = tr.TerrainConfig(long_side=(2.0, 2.0), short_side=(0.5, 0.5))
+    c = cmd.CommandConfig(start_gap=2.0, start_lateral=0.0, beyond_box=0.3, final_gap=0.7,
+                          waypoint_lateral=0.0, v_min=0.5, v_max=0.5)
+    for orient, sx in (("width", 0.5), ("length", 2.0)):
+        s = episode_setup(np.random.default_rng(0), 0.2, orient, None, terrain=t, commands=c)
+        assert s.box.size[0] == pytest.approx(sx) and s.box.size[2] == 0.2
+        assert s.start_xy == pytest.approx((-sx / 2 - 2.0, 0.0))
+        np.testing.assert_allclose(s.waypoints, [[0, 0], [sx / 2 + 0.3, 0], [sx / 2 + 1.0, 0]])
+        assert s.v_target == 0.5 and s.yaw == pytest.approx(0.0)
+    # defaults = the dataclass defaults, and the same draws as before the configs were read
+    d = episode_setup(np.random.default_rng([3, 1, 2]), 0.3, "width", None)
+    rng = np.random.default_rng([3, 1, 2])
+    long, short = rng.uniform(1.2, 1.6), rng.uniform(0.6, 1.0)
+    assert d.box.size[:2] == (short, long)
+    assert d.start_xy == (-short / 2 - 1.2, rng.uniform(-0.2, 0.2))
+    np.testing.assert_array_equal(d.waypoints[:, 1], rng.uniform(-0.1, 0.1, 3))
+    assert d.v_target == rng.uniform(0.4, 1.0)
+
+
+def test_deploy_copies_agree_with_the_training_modules():
+    """The JAX-free copies in parkour.deploy equal the training definitions."""
+    from parkour.deploy import observation as dob
+    from parkour.deploy.geometry import map_offsets
+
+    assert WaypointCommander(WAYPOINTS, 0.5).reach_radius == cmd.CommandConfig().reach_radius
+    assert dob.NUM_WAYPOINTS == cmd.NUM_WAYPOINTS
+    cfg = tr.TerrainConfig()
+    np.testing.assert_array_equal(map_offsets(cfg.map_size, cfg.map_spacing),
+                                  tr.map_offsets(cfg))
+
+
+def test_real_robot_path_does_not_import_jax():
+    import subprocess
+    import sys
+
+    code = ("import sys; import parkour.deploy, parkour.deploy.dds; "
+            "print('jax' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "False"
+
+
+def test_sim2sim_robot_uses_the_sidecar_torque_limits(params):
+    from parkour.deploy.sim2sim import EpisodeSetup, run_episode, sweep
+
+    p = dataclasses.replace(params, torque_limits=np.full(12, 1.0, np.float32))
+    rows, eps = sweep(ZERO_POLICY, p, [{"height_m": 0.1, "orientation": "width",
+                                        "v_target": 0.5}], 1, 0, 0.4)
+    assert rows[0]["trials"] == 1
+    robot = MujocoRobot(torque_limits=p.torque_limits)
+    setup = EpisodeSetup(BoxPose((0.0, 0.0), (0.8, 1.4, 0.1)), (-1.6, 0.0), 0.0, WAYPOINTS, 0.5)
+    run_episode(ZERO_POLICY, p, robot, setup, episode_s=0.1)
+    assert np.abs(robot.data.ctrl).max() <= 1.0 + 1e-9  # 1 N m cannot hold the stand

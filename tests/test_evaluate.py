@@ -196,3 +196,14 @@ def test_forced_values_recorded_and_every_trial_ends(sweeps) -> None:
     assert ended.all()
     # a timed-out first episode lasts exactly the 50-step horizon
     assert (rec["steps"][rec["timeout"] > 0] == 50).all()
+
+
+def test_policy_program_key_covers_network_and_std_eps() -> None:
+    from parkour.evaluate import policy_program_key
+
+    spec = {"network": {"hidden": [64, 64]}, "normalizer_std_eps": 1e-8,
+            "obs_layout": {"actor": [0, 45]}, "action_size": 12}
+    base = policy_program_key(spec)
+    assert base == policy_program_key(json.loads(json.dumps(spec)))
+    assert base != policy_program_key({**spec, "normalizer_std_eps": 1e-5})
+    assert base != policy_program_key({**spec, "network": {"hidden": [64, 64], "act": "elu"}})

@@ -2,6 +2,8 @@
 decisions, argv handling; the full ``parkour ablate`` on a tiny budget is a slow test."""
 
 import json
+import math
+import shutil
 import time
 
 import numpy as np
@@ -123,6 +125,51 @@ def test_run_status(tmp_path) -> None:
     (d / "policy.npz").write_bytes(b"")
     assert run_status(d, 3) == "resume"  # budget of 3 iterations not reached
     assert run_status(d, 2) == "done"
+    shutil.rmtree(ck.parent)  # finished for 2 iterations, no checkpoint: never restarted
+    assert run_status(d, 3) == "finished" and run_status(d, 2) == "done"
+    (d / "policy.npz").unlink()  # partial: no policy, no checkpoint
+    assert run_status(d, 3) == "restart" and run_status(d, 2) == "restart"
+
+
+def test_finished_run_for_a_smaller_budget_is_never_deleted(tmp_path, capsys) -> None:
+    """policy.npz + 0 of 1 budgeted iterations, no checkpoint: ablate refuses, files kept."""
+    root = tmp_path / "ablate"
+    d = write_run(root, "none-s0", [])
+    (d / "policy.npz").write_bytes(b"trained")
+    before = sorted(p.name for p in d.iterdir())
+    assert ablate_main(["--root", str(root), *TINY, "--no-eval", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to delete" in err and "policy.npz, 0 iterations" in err
+    assert "than 1 iterations" in err
+    assert sorted(p.name for p in d.iterdir()) == before
+    assert (d / "policy.npz").read_bytes() == b"trained"
+
+
+def _strict_loads(text: str):
+    def reject(name: str):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=reject)
+
+
+def test_results_json_is_strict_json(tmp_path) -> None:
+    """NaN / inf anywhere in the results become null (json never calls default for floats)."""
+    write_run(tmp_path, "none-s0", [0.2, float("nan")])  # metrics.jsonl may hold NaN
+    write_run(tmp_path, "dr_rp-s0", [0.4, 0.6])
+    res = collect_results(tmp_path, ["none", "dr_rp"], [0.5], 1)
+    assert math.isnan(res["variants"]["none"]["final_beta"]["mean"])
+    res["extra"] = {"inf": float("inf"), "np": np.float32("-inf"), "arr": np.array([1.5, np.nan]),
+                    "tuple": (1, np.int64(2)), "ok": np.float64(0.25)}
+    _, js = write_results(tmp_path, res)
+    doc = _strict_loads(js.read_text())
+    none = doc["variants"]["none"]
+    assert none["final_beta"] == {"mean": None, "std": None, "min": None, "max": None, "n": 1}
+    assert none["seeds"]["0"]["final_beta"] is None
+    assert doc["variants"]["dr_rp"]["final_beta"]["mean"] == pytest.approx(0.6)
+    assert doc["improvement_dr_rp_over_none"] is None
+    assert doc["extra"] == {"inf": None, "np": None, "arr": [1.5, None], "tuple": [1, 2],
+                            "ok": 0.25}
+    assert doc["thresholds"] == [0.5]
 
 
 def test_argv_handling(capsys) -> None:

@@ -80,6 +80,18 @@ def toy_run(tmp_path_factory):
     return run
 
 
+@pytest.fixture(scope="module")
+def toy_run_no_map(tmp_path_factory):
+    """A trained toy run without a height map (height_grid = 0: no encoder params at all)."""
+    from parkour.ppo import train
+    from parkour.toy_envs import PointMassEnv, toy_ppo_config
+
+    run = tmp_path_factory.mktemp("toy_no_map") / "run"
+    train(PointMassEnv(height_grid=0), toy_ppo_config(total_env_steps=2 * 1024), run,
+          progress=False)
+    return run
+
+
 def _obs_batch(n: int, seed: int) -> np.ndarray:
     """Go2-like raw observations: proprio at unit scale, a height map in [-0.6, 0.2] m."""
     rng = np.random.default_rng(seed)
@@ -130,6 +142,83 @@ def test_onnx_matches_independent_numpy_forward(toy_run):
     meta = json.loads(sidecar_path(res.onnx_path).read_text())
     assert meta["robot"] is None and meta["input"]["shape"] == ["batch", 13]
     assert [b["name"] for b in meta["observation"]["blocks"]] == ["proprio", "height_map"]
+
+
+def test_export_without_height_map(toy_run_no_map):
+    """No height map: no encoder branch; ONNX equals the formula in numpy and JAX."""
+    res = export_policy(toy_run_no_map, toy_run_no_map / "export")
+    policy = load_onnx_policy(toy_run_no_map / "export")
+    params, norm, spec = ckpt.read_policy_file(toy_run_no_map)
+    a, st = params["actor"], norm["actor"]
+    assert "encoder" not in a and spec["obs_layout"]["actor"] == [6, 0]
+    assert float(st["count"]) > 0
+    rng = np.random.default_rng(4)
+    x = rng.normal(0, 1, (64, 6)).astype(np.float32)
+    elu = lambda v: np.where(v > 0, v, np.expm1(np.minimum(v, 0)))
+    dense = lambda v, layer: v @ layer["kernel"] + layer["bias"]
+    h = dense((x - st["mean"]) / (np.sqrt(st["var"]) + 1e-2), a["dense_0"])
+    mu, var = h.mean(-1, keepdims=True), h.var(-1, keepdims=True)
+    h = elu((h - mu) / np.sqrt(var + 1e-6) * a["layernorm"]["scale"] + a["layernorm"]["bias"])
+    h = elu(dense(h, a["dense_1"]))
+    want = np.tanh(dense(h, a["head"])[:, :2])
+    got = policy(x)
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    apply_fn, jparams, jnorm = load_policy(toy_run_no_map, deterministic=True)
+    np.testing.assert_allclose(got, np.asarray(apply_fn(jparams, jnorm, x)), atol=TOL)
+    assert got.shape == (64, 2) and res.max_abs_diff <= TOL
+    meta = json.loads(res.sidecar_path.read_text())
+    assert meta["input"]["shape"] == ["batch", 6] and meta["output"]["shape"] == ["batch", 2]
+    assert meta["height_map"] is None and meta["robot"] is None
+    assert [(b["name"], b["start"], b["stop"]) for b in meta["observation"]["blocks"]] == [
+        ("proprio", 0, 6)]
+
+
+def _env_config_doc(**env) -> str:
+    return json.dumps({"ppo": {}, "extra": {"train": {"env": env}}})
+
+
+def test_sidecar_reads_the_run_config(go2_export, tmp_path):
+    """config.json beside policy.npz (and beside a checkpoint's run) sets the robot section."""
+    run, _ = go2_export
+    r = tmp_path / "run"
+    shutil.copytree(run, r, ignore=shutil.ignore_patterns("policy.onnx*"))
+    (r / "config.json").write_text(_env_config_doc(sim={"kp": 25.0, "kd": 0.7},
+                                                   terrain={"map_spacing": 0.05}))
+    meta = json.loads(export_policy(r, check_batch=8).sidecar_path.read_text())
+    assert (meta["robot"]["kp"], meta["robot"]["kd"]) == (25.0, 0.7)
+    assert meta["height_map"]["spacing"] == 0.05 and meta["height_map"]["size"] == 28
+    # a config.json in a folder above an unconfigured run is not the run's: defaults apply
+    inner = tmp_path / "outer" / "run"
+    shutil.copytree(run, inner, ignore=shutil.ignore_patterns("policy.onnx*"))
+    (tmp_path / "outer" / "config.json").write_text("{not json")
+    meta = json.loads(export_policy(inner, check_batch=8).sidecar_path.read_text())
+    assert (meta["robot"]["kp"], meta["robot"]["kd"]) == (20.0, 0.5)
+
+
+@pytest.mark.parametrize(
+    "config, message",
+    [
+        ("{not json", "cannot read the env config"),
+        (_env_config_doc(sim={"kp": 20.0, "kq": 1.0}), "unknown SimConfig fields.*kq"),
+        (json.dumps({"ppo": {}, "extra": None}), "no extra.train.env"),
+        (_env_config_doc(terrain={"map_spacing": 0.0}), "map_spacing > 0"),
+    ],
+)
+def test_bad_run_config_fails_cleanly_and_keeps_the_old_pair(go2_export, tmp_path, config,
+                                                            message):
+    """A config the sidecar cannot be built from is an ExportError, and nothing is replaced:
+    the previous policy.onnx + sidecar stay byte for byte (no new ONNX beside an old sidecar)."""
+    run, res = go2_export
+    r = tmp_path / "run"
+    shutil.copytree(run, r)  # holds the fixture's export pair
+    before = {f: (r / f).read_bytes() for f in ("policy.onnx", "policy.onnx.json")}
+    (r / "config.json").write_text(config)
+    with pytest.raises(ExportError, match=message):
+        export_policy(r, check_batch=8)
+    assert {f: (r / f).read_bytes() for f in before} == before
+    assert sorted(p.name for p in r.iterdir() if p.name.startswith(".")) == []  # no temp files
+    load_onnx_policy(r)  # the old pair is still consistent
+    assert export_main([str(r), "--check-batch", "8"]) == 2  # the CLI: a message, no traceback
 
 
 def test_sidecar_round_trip(go2_export):

@@ -70,6 +70,19 @@ def test_discover_runs_groups_by_variant(ablation) -> None:
     assert list(discover_runs(ablation / "dr_rp-s0")) == ["dr_rp-s0"]  # no config: dir name
 
 
+def test_single_run_label_from_its_config(ablation) -> None:
+    """A run's config.json names its variant (strict loader: unknown fields are an error)."""
+    run = ablation / "none-s0"
+    env = {"curriculum": {"variant": "rp"}}
+    (run / "config.json").write_text(json.dumps({"extra": {"train": {"env": env}}}))
+    assert discover_runs(run) == {"rp": [run]}
+    env["curriculum"]["varient"] = "dr"
+    (run / "config.json").write_text(json.dumps({"extra": {"train": {"env": env}}}))
+    with pytest.raises(ValueError, match="unknown CurriculumConfig fields.*varient"):
+        discover_runs(run)
+    assert plot_figures_main([str(run), "--out", str(ablation / "figs")]) == 2
+
+
 def test_mean_band_hand_computed() -> None:
     x, m, lo, hi = mean_band([(np.array([0.0, 1, 2]), np.array([0.0, 1, 2])),
                               (np.array([0.0, 2]), np.array([2.0, 4]))])
@@ -126,6 +139,12 @@ def test_fig4_terrain_geometry_and_labels() -> None:
     assert s.waypoints[2][0] == pytest.approx(s.half[0] + 1.6)
     fig = fig4_terrain()
     assert len(fig.axes) == 6
+    # side view path: start on the floor, w1 on the box top (0.235 m at beta 0.5), w2 / w3 on
+    # the floor behind the box
+    (path,) = [ln for ln in fig.axes[1].get_lines() if ln.get_linestyle() == ":"]
+    np.testing.assert_allclose(path.get_ydata(), [0.0, 0.235, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(path.get_xdata()[2:], [s.half[0] + 0.6, s.half[0] + 1.6],
+                               atol=1e-6)
     assert all("(m" in ax.get_xlabel() and "(m" in ax.get_ylabel() for ax in fig.axes)
     titles = [ax.get_title() for ax in fig.axes[:3]]
     assert "0.020 m" in titles[0] and "0.235 m" in titles[1] and "0.450 m" in titles[2]

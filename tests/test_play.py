@@ -206,3 +206,30 @@ def test_overlay_changes_the_frame(go2_run, gl_backend):
     # the floor points are blue: more blue-dominant pixels with the overlay
     blue = lambda im: np.mean((im[..., 2] > im[..., 0] + 60) & (im[..., 2] > 120))
     assert blue(marked) > blue(plain) + 0.005
+
+
+def test_existing_output_needs_overwrite_and_abort_leaves_nothing(tmp_path):
+    path = tmp_path / "x.gif"
+    path.write_bytes(b"old video")
+    with pytest.raises(play.VideoError, match="--overwrite"):
+        play.open_video(path, 25.0, 32, 24)
+    w = play.open_video(path, 25.0, 32, 24, overwrite=True)
+    w.add(np.zeros((24, 32, 3), np.uint8))
+    w.abort()
+    assert path.read_bytes() == b"old video"  # untouched by the aborted write
+    assert not play.partial_path(path).exists()
+    w = play.open_video(path, 25.0, 32, 24, overwrite=True)
+    for k in range(3):
+        w.add(np.full((24, 32, 3), 80 * k, np.uint8))
+    w.close()
+    assert len(_gif_frames(path)[0]) == 3 and not play.partial_path(path).exists()
+
+
+@pytest.mark.skipif(play.find_ffmpeg() is None, reason="no ffmpeg (PATH or imageio-ffmpeg)")
+def test_mp4_abort_keeps_the_old_file(tmp_path):
+    path = tmp_path / "x.mp4"
+    path.write_bytes(b"old video")
+    w = play.open_video(path, 25.0, 32, 24, overwrite=True)
+    w.add(np.zeros((24, 32, 3), np.uint8))
+    w.abort()
+    assert path.read_bytes() == b"old video" and not play.partial_path(path).exists()

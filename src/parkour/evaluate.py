@@ -24,10 +24,8 @@ action noise from ``fold_in(that, t)``, so results do not depend on the batch si
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -42,9 +40,16 @@ import tyro
 from flax import struct
 
 from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
+    COMMON_COLUMNS,
+    HEIGHT_COLUMNS,
+    VELOCITY_COLUMNS,
+    Z95,
+    wilson_interval,
+    write_sweep,
+)
+from parkour.stats import summarize as summarize_arrays
 
-Z95 = 1.959963984540054
-"""Two-sided 95 % standard-normal quantile."""
 HEIGHT_RANGE_M = (0.02, 0.45)
 VELOCITIES_MPS = (0.4, 0.5, 0.6, 0.7, 0.8)
 VELOCITY_SWEEP_HEIGHT_M = 0.275
@@ -52,57 +57,12 @@ ORIENTATIONS = ("width", "length")
 HEIGHT_FILE = "height_sweep"
 VELOCITY_FILE = "velocity_sweep"
 
-COMMON_COLUMNS: dict[str, str] = {
-    "orientation": "box orientation: width (long side across the path), length (along), all",
-    "trials": "number of trials (first episodes)",
-    "successes": "trials that reached all 3 waypoints without fall / box contact",
-    "success_rate": "successes / trials",
-    "ci_low": "Wilson 95 % interval, lower bound of the success rate",
-    "ci_high": "Wilson 95 % interval, upper bound of the success rate",
-    "mean_waypoints": "mean number of waypoints reached (0-3)",
-    "fall_rate": "fraction of trials ended by a fall (tilt, low trunk, trunk/lidar on the floor)",
-    "box_contact_rate": "fraction of trials ended by trunk/lidar contact with the box",
-    "timeout_rate": "fraction of trials that timed out (14 s) before the last waypoint",
-    "mean_duration_s": "mean length of the first episode (s)",
-}
-HEIGHT_COLUMNS: dict[str, str] = {
-    "height_m": "box height (m)",
-    "v_target": "target speed v_t: 'U(lo,hi)' sampled per trial, or the fixed value (m/s)",
-    **COMMON_COLUMNS,
-}
-VELOCITY_COLUMNS: dict[str, str] = {
-    "v_target_mps": "target speed v_t (m/s)",
-    "height_m": "box height (m)",
-    **COMMON_COLUMNS,
-}
-
 PolicyKind = Literal["trained", "random", "zero"]
 
 
 # ------------------------------------------------------------------------------------------------
 # Statistics
 # ------------------------------------------------------------------------------------------------
-def wilson_interval(successes: int, trials: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion.
-
-    With p = k / n::
-
-        centre = (p + z^2 / (2n)) / (1 + z^2 / n)
-        half   = z / (1 + z^2 / n) * sqrt(p (1 - p) / n + z^2 / (4 n^2))
-
-    returns ``(centre - half, centre + half)`` clipped to [0, 1]; ``(0, 1)`` for n = 0.
-    """
-    if trials < 0 or not 0 <= successes <= trials:
-        raise ValueError(f"need 0 <= successes <= trials, got {successes} / {trials}")
-    if trials == 0:
-        return 0.0, 1.0
-    n, p, z2 = float(trials), successes / trials, z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z / denom * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
 def height_grid(count: int, lo: float = HEIGHT_RANGE_M[0], hi: float = HEIGHT_RANGE_M[1]) -> list:
     """``count`` evenly spaced box heights (m) from ``lo`` to ``hi`` (both included)."""
     if count < 1:
@@ -265,9 +225,35 @@ def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
         one = lambda o, k: apply_fn(params["actor"], params["normalizer"], o, k)
         return jax.vmap(one)(obs, keys)
 
-    spec = json.dumps(jax.tree.map(lambda x: list(np.shape(x)), actor), sort_keys=True)
+    shapes = json.dumps(jax.tree.map(lambda x: list(np.shape(x)), actor), sort_keys=True)
     return Policy(str(source), act, {"actor": actor, "normalizer": norm},
-                  ("trained", deterministic, spec))
+                  ("trained", deterministic, shapes, *policy_program_key(policy_spec_of(source))))
+
+
+def policy_spec_of(source: str | Path) -> dict[str, Any]:
+    """The ``policy_spec`` that ``load_policy`` builds ``apply_fn`` from (same file lookup:
+    the run's ``policy.npz``, else the given or latest checkpoint)."""
+    from parkour.ppo import checkpoint as ckpt
+    from parkour.ppo.train import CHECKPOINT_DIR
+
+    path = Path(source)
+    if (path / ckpt.POLICY_FILE).is_file():
+        return json.loads((path / ckpt.POLICY_SPEC_FILE).read_text())
+    if not (path / ckpt.META_FILE).is_file():
+        latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
+        if latest is None:
+            raise FileNotFoundError(f"{path} holds neither {ckpt.POLICY_FILE} nor a complete "
+                                    "checkpoint")
+        path = latest
+    return ckpt.read_meta(path)["policy_spec"]
+
+
+def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, str, int]:
+    """What of a policy spec fixes the compiled ``apply_fn`` besides the parameter shapes: the
+    network config, the normalizer's std epsilon, the observation layout and the action size."""
+    dump = lambda x: json.dumps(x, sort_keys=True, default=str)
+    return (dump(spec.get("network")), float(spec["normalizer_std_eps"]),
+            dump(spec.get("obs_layout")), int(spec.get("action_size", -1)))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -391,17 +377,9 @@ def run_trials(
 # ------------------------------------------------------------------------------------------------
 def summarize(rec: dict[str, np.ndarray], mask: np.ndarray, dt: float) -> dict[str, Any]:
     """Success statistics over the trials in ``mask``; an unfinished trial counts as failure."""
-    n = int(mask.sum())
     ok = rec["success"][mask] * rec["finished"][mask]
-    k = int(round(float(ok.sum())))
-    lo, hi = wilson_interval(k, n)
-    mean = lambda x: float(np.mean(x[mask])) if n else float("nan")
-    return {
-        "trials": n, "successes": k, "success_rate": k / n if n else float("nan"),
-        "ci_low": lo, "ci_high": hi, "mean_waypoints": mean(rec["waypoints"]),
-        "fall_rate": mean(rec["fell"]), "box_contact_rate": mean(rec["box_contact"]),
-        "timeout_rate": mean(rec["timeout"]), "mean_duration_s": mean(rec["steps"]) * dt,
-    }
+    return summarize_arrays(ok, rec["waypoints"][mask], rec["fell"][mask],
+                            rec["box_contact"][mask], rec["timeout"][mask], rec["steps"][mask], dt)
 
 
 def sweep_rows(
@@ -418,21 +396,6 @@ def sweep_rows(
             row.update(summarize(rec, in_g & sel, dt))
             rows.append(row)
     return rows
-
-
-def write_sweep(out_dir: Path, stem: str, rows: list[dict], columns: dict[str, str],
-                protocol: dict[str, Any]) -> tuple[Path, Path]:
-    """``stem.json`` (protocol, column docs, rows) and ``stem.csv`` (the rows)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    doc = {"protocol": protocol, "columns": columns, "rows": rows}
-    jpath, cpath = out_dir / f"{stem}.json", out_dir / f"{stem}.csv"
-    jpath.write_text(json.dumps(doc, indent=1) + "\n")
-    with open(cpath, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns))
-        w.writeheader()
-        for r in rows:
-            w.writerow({c: r[c] for c in columns})
-    return jpath, cpath
 
 
 def read_sweep(path: str | Path) -> dict[str, Any]:

@@ -7,7 +7,9 @@ written to ``ROOT/results.md`` / ``ROOT/results.json`` with the figures under ``
 
 Resumable: a run whose directory holds ``policy.npz`` and whose ``metrics.jsonl`` reached the
 budget (its iteration count) is skipped; a run with a checkpoint continues with
-``train(..., resume=True)``; a non-empty run directory without a checkpoint starts over. An
+``train(..., resume=True)``; a partial run directory (neither ``policy.npz`` nor a checkpoint)
+is deleted and starts over (logged). Finished work is never deleted: a run with ``policy.npz``
+trained to a smaller budget and without a checkpoint stops ``ablate`` with an error. An
 evaluation is skipped when its files exist and were written with the same settings for the same
 number of trained env steps.
 
@@ -60,17 +62,13 @@ def parse_run_name(name: str) -> tuple[str, int] | None:
 # Metrics -> numbers (pure)
 # ------------------------------------------------------------------------------------------------
 def read_rows(run_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl`` (a torn last line is skipped); [] when missing."""
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.is_file():
+    """The rows of ``metrics.jsonl`` (:func:`parkour.plots.read_metrics`: a line that is not
+    valid JSON is a ValueError naming it); [] when the file is missing."""
+    from parkour.plots import read_metrics
+
+    if not (Path(run_dir) / "metrics.jsonl").is_file():
         return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return rows
+    return read_metrics(run_dir)
 
 
 def beta_series(rows: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
@@ -232,13 +230,25 @@ def write_results(root: str | Path, res: dict[str, Any]) -> tuple[Path, Path]:
     root.mkdir(parents=True, exist_ok=True)
     md, js = root / "results.md", root / "results.json"
     md.write_text(results_markdown(res))
-    js.write_text(json.dumps(res, indent=1, default=_json_default) + "\n")
+    js.write_text(json.dumps(json_safe(res), indent=1, allow_nan=False) + "\n")
     return md, js
 
 
-def _json_default(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
+def json_safe(x: Any) -> Any:
+    """``x`` with NaN / inf (Python or numpy floats) replaced by None, numpy scalars / arrays
+    as Python values, tuples as lists and other objects as ``str``: strict JSON."""
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return json_safe(x.tolist())
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, bool) or x is None or isinstance(x, (int, str)):
+        return x
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
     return str(x)
 
 
@@ -290,31 +300,59 @@ def run_config(base: Any, root: str | Path, variant: str, seed: int) -> Any:
 
 
 def run_status(run_dir: Path, num_iterations: int) -> str:
-    """``done`` (policy.npz and the budget reached), ``resume`` (has a checkpoint),
-    ``restart`` (non-empty without a checkpoint) or ``new``."""
+    """What to do with one run directory:
+
+    * ``new``: missing or empty;
+    * ``done``: policy.npz and ``metrics.jsonl`` reached the budget (``num_iterations``);
+    * ``resume``: a complete checkpoint (continued with ``train(..., resume=True)``);
+    * ``finished``: policy.npz, fewer iterations than the budget and no checkpoint: finished
+      work for a smaller budget that cannot be resumed (:func:`train_run` refuses it);
+    * ``restart``: neither policy.npz nor a checkpoint (a partial run: started over).
+    """
     from parkour.ppo.checkpoint import latest_checkpoint
 
     if not run_dir.is_dir() or not any(run_dir.iterdir()):
         return "new"
-    rows = read_rows(run_dir)
-    last = max((int(r.get("iteration", 0)) for r in rows), default=0)
-    if (run_dir / "policy.npz").is_file() and last >= num_iterations:
+    has_policy = (run_dir / "policy.npz").is_file()
+    if has_policy and trained_iterations(run_dir) >= num_iterations:
         return "done"
     if latest_checkpoint(run_dir / "checkpoints") is not None:
         return "resume"
-    return "restart"
+    return "finished" if has_policy else "restart"
+
+
+def trained_iterations(run_dir: Path) -> int:
+    """The last ``iteration`` in ``metrics.jsonl`` (0 without rows)."""
+    return max((int(r.get("iteration", 0)) for r in read_rows(run_dir)), default=0)
 
 
 def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
-    """Train (or resume, or skip) one run; returns its status before this call."""
+    """Train (or resume, or skip) one run; returns its status before this call.
+
+    Finished work is never deleted: a run with policy.npz trained to a smaller budget and
+    without a checkpoint is a ValueError; only a partial run (no policy.npz, no checkpoint) is
+    deleted and started over, and that is logged.
+    """
     from parkour.training import run_dir_of, train_from_config
 
     run_dir = run_dir_of(cfg)
-    status = run_status(run_dir, cfg.ppo.num_iterations)
+    budget = cfg.ppo.num_iterations
+    status = run_status(run_dir, budget)
     if status == "done":
-        log(f"skipped {run_dir}: trained ({cfg.ppo.num_iterations} iterations)")
+        log(f"skipped {run_dir}: trained ({budget} iterations)")
         return status
-    log(f"{'resuming' if status == 'resume' else 'training'} {run_dir}")
+    if status == "finished":
+        raise ValueError(
+            f"{run_dir} holds a finished policy (policy.npz, {trained_iterations(run_dir)} "
+            f"iterations) trained to a smaller budget than {budget} iterations and no "
+            "checkpoint to resume from; refusing to delete it: move it away, use another "
+            "--root, or train with a checkpoint (--ppo.checkpoint-every) to extend runs"
+        )
+    if status == "restart":
+        log(f"restarting {run_dir}: a partial run without policy.npz or a checkpoint "
+            "(its files are deleted)")
+    else:
+        log(f"{'resuming' if status == 'resume' else 'training'} {run_dir}")
     train_from_config(
         cfg, resume=status == "resume", overwrite=status == "restart", progress=progress
     )

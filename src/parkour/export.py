@@ -7,6 +7,7 @@ The exported graph is the deterministic policy of ``parkour.ppo.train.load_polic
     height  = x[:, P:]                                            (passed through)
     latent  = Dense(ELU(Dense(ELU(Dense(height)))))               (the actor's height encoder)
     z = concat(proprio, latent) -> Dense LayerNorm ELU -> Dense ELU -> Dense ELU -> Dense(2A)
+                                  (H = 0, no height map: no encoder branch, z from proprio alone)
     actions = tanh(z[:, :A])                                      (tanh of the mean)
 
 Input ``"obs"`` [batch, P + H] float32, output ``"actions"`` [batch, A] float32. Two builders
@@ -17,8 +18,10 @@ records the largest difference in the sidecar.
 
 Sidecar ``<name>.onnx.json``: the sha256 of the ONNX file, input/output names and shapes, the
 observation layout (every block's name and index range, the qd_max used for the joint-velocity
-block), the height-map grid, and for the Go2 the low-level control constants (q_nom, action
-scale, PD gains, torque limits, joint names/order and ranges, control and physics dt).
+block), and for the Go2 the height-map grid and the low-level control constants (q_nom, action
+scale, PD gains, torque limits, joint names/order and ranges, control and physics dt), taken from
+the run's ``config.json`` (:func:`env_settings`). The sidecar is built in memory first; then both
+files are written to temp files and replaced, so a failed export leaves the previous pair.
 """
 
 from __future__ import annotations
@@ -26,7 +29,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -95,15 +97,17 @@ def actor_arrays(
     """Pull the actor's layers out of its flax params (``networks.ObsMLP`` naming)."""
     proprio, height = (int(v) for v in spec["obs_layout"]["actor"])
     net = spec["network"]
-    enc = actor_params.get("encoder", {}) if height > 0 else {}
-    encoder = tuple(_dense(enc[f"Dense_{i}"]) for i in range(len(net["encoder_hidden"]) + 1))
+    encoder: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+    if height > 0:  # a run without a height map has no encoder params at all
+        enc = actor_params["encoder"]
+        encoder = tuple(_dense(enc[f"Dense_{i}"]) for i in range(len(net["encoder_hidden"]) + 1))
     mlp = tuple(_dense(actor_params[f"dense_{i}"]) for i in range(len(net["actor_hidden"])))
     ln = None
     if net.get("actor_layernorm", False):
         p = actor_params["layernorm"]
         ln = (np.asarray(p["scale"], np.float32), np.asarray(p["bias"], np.float32))
     return ActorArrays(
-        encoder=encoder if height > 0 else (),
+        encoder=encoder,
         mlp=mlp,
         layernorm=ln,
         head=_dense(actor_params["head"]),
@@ -136,34 +140,28 @@ def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
     return ckpt.read_meta(path)["policy_spec"]
 
 
-def _run_config(run_dir_or_ckpt: Path) -> dict[str, Any]:
-    """The ``config.json`` of the run (looked up beside a checkpoint too); {} if absent."""
-    for d in (run_dir_or_ckpt, *list(run_dir_or_ckpt.parents)[:2]):
-        f = d / "config.json"
-        if f.is_file():
-            try:
-                return json.loads(f.read_text())
-            except json.JSONDecodeError:
-                return {}
-    return {}
-
-
 def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
-    """(SimConfig, TerrainConfig) the run trained with: its ``config.json`` ``extra.train.env``
-    values where present, the defaults otherwise."""
+    """(SimConfig, TerrainConfig) the run trained with, read strictly from its ``config.json``
+    (``parkour.evaluate.load_env_config``: ``extra.train.env``).
+
+    The run dir is ``run_dir_or_ckpt`` itself or, for a checkpoint ``RUN/checkpoints/step_N``,
+    ``RUN``. Only a run without any ``config.json`` gets the defaults (``SimConfig()``,
+    ``TerrainConfig()``); a ``config.json`` that is not valid JSON, lacks ``extra.train.env`` or
+    holds unknown fields raises :class:`ExportError`.
+    """
+    from parkour.evaluate import load_env_config, run_dir_of
     from parkour.sim import SimConfig
     from parkour.terrain import TerrainConfig
 
-    env = (_run_config(Path(run_dir_or_ckpt)).get("extra") or {}).get("train", {}) or {}
-    env = env.get("env", {}) or {}
-
-    def build(cls, values: Mapping[str, Any]):
-        names = {f.name for f in dataclasses.fields(cls)}
-        kept = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in names}
-        return cls(**kept)
-
-    sim = build(SimConfig, env.get("sim", {}) or {})
-    return sim, build(TerrainConfig, env.get("terrain", {}) or {})
+    try:
+        run = run_dir_of(run_dir_or_ckpt)
+    except FileNotFoundError:
+        return SimConfig(), TerrainConfig()
+    try:
+        env = load_env_config(run)
+    except (OSError, ValueError, TypeError) as err:
+        raise ExportError(f"cannot read the env config of {run}: {err}") from err
+    return env.sim, env.terrain
 
 
 # ------------------------------------------------------------------------------------------------
@@ -330,8 +328,15 @@ def height_map_section(terrain_cfg: Any, sim_cfg: Any) -> dict[str, Any]:
     }
 
 
+def is_go2_layout(arrays: ActorArrays) -> bool:
+    """The Go2 actor (45 proprio + height map -> 12 joints): its sidecar gets the robot section
+    and the lidar height-map section, both from the run's SimConfig / TerrainConfig."""
+    return arrays.proprio_dim == GO2_PROPRIO and arrays.action_size == 12
+
+
 def make_sidecar(
-    onnx_path: Path,
+    onnx_name: str,
+    onnx_bytes: bytes,
     arrays: ActorArrays,
     sim_cfg: Any,
     terrain_cfg: Any,
@@ -341,8 +346,12 @@ def make_sidecar(
     max_abs_diff: float,
     check_batch: int,
 ) -> dict[str, Any]:
-    """The sidecar document for an exported ONNX file."""
-    go2_like = arrays.proprio_dim == GO2_PROPRIO and arrays.action_size == 12
+    """The sidecar document for the ONNX file ``onnx_name`` holding ``onnx_bytes``.
+
+    ``sim_cfg`` / ``terrain_cfg`` are read only for a Go2 layout (:func:`is_go2_layout`); any
+    other layout (the toy envs) gets ``robot = height_map = None`` and may pass None for them.
+    """
+    go2_like = is_go2_layout(arrays)
     from parkour.robot import go2
 
     obs: dict[str, Any] = {
@@ -359,8 +368,8 @@ def make_sidecar(
     return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "onnx_file": onnx_path.name,
-        "sha256": sha256_file(onnx_path),
+        "onnx_file": onnx_name,
+        "sha256": hashlib.sha256(onnx_bytes).hexdigest(),
         "source": source,
         "builder": builder,
         "opset": OPSET,
@@ -368,7 +377,8 @@ def make_sidecar(
         "output": {"name": OUTPUT_NAME, "shape": ["batch", arrays.action_size],
                    "dtype": "float32", "meaning": "deterministic action tanh(mean) in [-1, 1]"},
         "observation": obs,
-        "height_map": height_map_section(terrain_cfg, sim_cfg) if arrays.height_dim else None,
+        "height_map": (height_map_section(terrain_cfg, sim_cfg)
+                       if go2_like and arrays.height_dim else None),
         "robot": robot_section(sim_cfg) if go2_like else None,
         "parity": {"max_abs_diff": max_abs_diff, "batch": check_batch, "tolerance": PARITY_TOL,
                    "reference": "parkour.ppo.train.load_policy(deterministic=True)"},
@@ -421,7 +431,8 @@ def export_policy(
 
     ``out_dir`` defaults to ``run_dir_or_ckpt``. The ONNX outputs are compared with JAX's
     ``apply_fn`` on ``check_batch`` random observations; a difference above ``tolerance``
-    raises :class:`ExportError` (nothing is left behind then).
+    raises :class:`ExportError`, and so does a run config the sidecar cannot be built from
+    (nothing is written then: an existing export in ``out_dir`` stays as it was).
     """
     import jax.numpy as jnp
 
@@ -452,20 +463,57 @@ def export_policy(
     if not diff <= tolerance:
         raise ExportError(f"ONNX and JAX disagree by {diff:.3g} > {tolerance:g}")
 
+    doc = _sidecar_for(src, data, arrays, builder=builder, max_abs_diff=diff,
+                       check_batch=check_batch)
     out = Path(out_dir) if out_dir is not None else src
-    out.mkdir(parents=True, exist_ok=True)
     onnx_path = out / ONNX_FILE
-    tmp = onnx_path.with_name(f".{onnx_path.name}.tmp")
-    tmp.write_bytes(data)
-    tmp.replace(onnx_path)
-    sim_cfg, terrain_cfg = env_settings(src)
-    doc = make_sidecar(
-        onnx_path, arrays, sim_cfg, terrain_cfg, source=str(src.resolve()), builder=builder,
-        max_abs_diff=diff, check_batch=check_batch,
-    )
     side = sidecar_path(onnx_path)
-    side.write_text(json.dumps(doc, indent=1) + "\n")
+    _write_pair(onnx_path, data, side, json.dumps(doc, indent=1) + "\n")
     return ExportResult(onnx_path, side, diff, builder)
+
+
+def _sidecar_for(
+    src: Path, data: bytes, arrays: ActorArrays, *, builder: str, max_abs_diff: float,
+    check_batch: int,
+) -> dict[str, Any]:
+    """The sidecar of ``data`` exported from ``src``; every failure is an :class:`ExportError`
+    (raised before anything is written)."""
+    sim_cfg = terrain_cfg = None
+    if is_go2_layout(arrays):
+        sim_cfg, terrain_cfg = env_settings(src)
+    try:
+        return make_sidecar(
+            ONNX_FILE, data, arrays, sim_cfg, terrain_cfg, source=str(src.resolve()),
+            builder=builder, max_abs_diff=max_abs_diff, check_batch=check_batch,
+        )
+    except ExportError:
+        raise
+    except (ValueError, TypeError, KeyError, RuntimeError, OSError) as err:  # build_model, ...
+        raise ExportError(
+            f"cannot build the sidecar of {src} ({type(err).__name__}: {err}); nothing written"
+        ) from err
+
+
+def _write_pair(onnx_path: Path, data: bytes, side: Path, side_text: str) -> None:
+    """Write the ONNX file and its sidecar to temp files, then rename both into place: a
+    failure while writing (disk full, permissions) leaves the previous pair (or nothing) as it
+    was; only the two renames lie between the old pair and the new one."""
+    try:
+        onnx_path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ExportError(f"cannot create {onnx_path.parent}: {err}") from err
+    tmp_onnx = onnx_path.with_name(f".{onnx_path.name}.tmp")
+    tmp_side = side.with_name(f".{side.name}.tmp")
+    try:
+        tmp_onnx.write_bytes(data)
+        tmp_side.write_text(side_text)
+        tmp_onnx.replace(onnx_path)
+        tmp_side.replace(side)
+    except OSError as err:
+        raise ExportError(f"cannot write {onnx_path} / {side}: {err}") from err
+    finally:
+        tmp_onnx.unlink(missing_ok=True)
+        tmp_side.unlink(missing_ok=True)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -598,4 +646,4 @@ def export_main(argv: list[str]) -> int:
     diff = res.max_abs_diff
     print(f"onnx: {res.onnx_path}\nsidecar: {res.sidecar_path}\n"
           f"max |onnx - jax| = {diff:.3g} over {a.check_batch} observations ({res.builder})")
-    return 0 if math.isfinite(diff) else 1
+    return 0

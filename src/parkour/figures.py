@@ -19,6 +19,7 @@ import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -30,7 +31,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from parkour.curriculum import VARIANTS  # noqa: E402
-from parkour.experiments import beta_series, parse_run_name, read_rows  # noqa: E402
+from parkour.experiments import beta_series, parse_run_name  # noqa: E402
+from parkour.plots import read_metrics  # noqa: E402
 
 LABELS = {"none": "None", "dr": "DR", "rp": "RP", "dr_rp": "DR+RP"}
 COLORS = {"none": "tab:gray", "dr": "tab:blue", "rp": "tab:orange", "dr_rp": "tab:green"}
@@ -58,12 +60,13 @@ def _color(name: str, i: int) -> str:
 # Finding runs
 # ------------------------------------------------------------------------------------------------
 def _run_variant(run: Path) -> str:
-    """The curriculum variant recorded in a run's config.json (else the directory name)."""
-    try:
-        doc = json.loads((run / "config.json").read_text())
-        return doc["extra"]["train"]["env"]["curriculum"]["variant"]
-    except (OSError, KeyError, TypeError, json.JSONDecodeError):
+    """The curriculum variant of a run's ``config.json`` (``parkour.evaluate.load_env_config``:
+    an invalid config is a ValueError); the directory name when the run has no config.json."""
+    from parkour.evaluate import load_env_config
+
+    if not (run / "config.json").is_file():
         return run.name
+    return load_env_config(run).curriculum.variant
 
 
 def discover_runs(path: str | Path) -> Runs:
@@ -109,7 +112,7 @@ def fig5_curriculum(runs: Runs) -> Figure:
     """Mean curriculum coefficient beta vs training env steps, one line per variant."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
     for i, (name, dirs) in enumerate(runs.items()):
-        series = [s for s in (beta_series(read_rows(d)) for d in dirs) if s[0].size]
+        series = [s for s in (beta_series(read_metrics(d)) for d in dirs) if s[0].size]
         if not series:
             continue
         x, mean, lo, hi = mean_band(series)
@@ -187,6 +190,8 @@ class Scene:
     waypoints: tuple[tuple[float, float], ...]
     reach_radius: float
     start_height: float
+    box: Any = dataclasses.field(repr=False, compare=False)
+    """The ``parkour.terrain.Box`` itself (heights come from ``terrain.height_at``)."""
 
 
 def scene(beta: float, orientation: int = 0) -> Scene:
@@ -211,13 +216,17 @@ def scene(beta: float, orientation: int = 0) -> Scene:
         beta=float(beta), height=h, half=(float(half[0]), float(half[1])),
         start=tuple(float(v) for v in np.asarray(c.start)),
         waypoints=tuple(tuple(float(v) for v in w) for w in np.asarray(c.waypoints)),
-        reach_radius=ccfg.reach_radius, start_height=env.start_height,
+        reach_radius=ccfg.reach_radius, start_height=env.start_height, box=box,
     )
 
 
-def _terrain_z(s: Scene, x: float, y: float) -> float:
-    inside = abs(x) <= s.half[0] and abs(y) <= s.half[1]
-    return s.height if inside else 0.0
+def _terrain_z(s: Scene, xy: Sequence[tuple[float, float]]) -> np.ndarray:
+    """Terrain height (m) at xy points [n, 2] (``parkour.terrain.height_at``)."""
+    import jax.numpy as jnp
+
+    from parkour.terrain import height_at
+
+    return np.asarray(height_at(jnp.asarray(xy, jnp.float32), s.box), float)
 
 
 def _draw_side(ax, s: Scene) -> None:
@@ -229,7 +238,8 @@ def _draw_side(ax, s: Scene) -> None:
     ax.add_patch(Rectangle((x0 - 0.19, z0 - 0.05), 0.38, 0.1, color="tab:red", alpha=0.8))
     for dx in (-0.17, 0.17):
         ax.plot([x0 + dx, x0 + dx], [0.0, z0 - 0.05], color="tab:red", lw=2)
-    pts = [(s.start[0], 0.0)] + [(w[0], _terrain_z(s, *w)) for w in s.waypoints]
+    wz = _terrain_z(s, s.waypoints)
+    pts = [(s.start[0], 0.0)] + [(w[0], float(z)) for w, z in zip(s.waypoints, wz, strict=True)]
     ax.plot(*zip(*pts, strict=True), "k:", lw=1)
     for k, (x, z) in enumerate(pts[1:], 1):
         ax.plot(x, z + 0.02, "b*", ms=11)

@@ -172,18 +172,14 @@ def waypoint_markers(waypoints: np.ndarray, index: int, box: Any) -> list[Marker
 
 def height_map_points(pose: Any, box: Any, params: Any) -> np.ndarray:
     """World positions [size^2, 3] of the height-map grid for the trunk at ``pose``: xy as in
-    ``mocap_height_map`` (the grid centred at the lidar site, rotated by the trunk yaw), z the
-    terrain height there (``mocap_height_map`` with ``relative_to_trunk=False``)."""
-    from parkour.deploy.geometry import F32, go2_lidar_offset, map_offsets, yaw_of
-    from parkour.deploy.observation import lidar_xy, mocap_height_map
+    ``mocap_height_map`` (``map_world_points``: the grid centred at the lidar site, rotated by
+    the trunk yaw), z the terrain height there (``box_height_at``, i.e. ``mocap_height_map``
+    with ``relative_to_trunk=False``)."""
+    from parkour.deploy.observation import box_height_at, map_world_points
 
-    offset = params.lidar_offset if params.lidar_offset is not None else go2_lidar_offset()
-    yaw = F32(yaw_of(pose.quat))
-    c, s = F32(np.cos(yaw)), F32(np.sin(yaw))
-    rot = np.array([[c, -s], [s, c]], F32)
-    xy = lidar_xy(pose, offset) + map_offsets(params.map_size, params.map_spacing) @ rot.T
-    z = mocap_height_map(pose, box, size=params.map_size, spacing=params.map_spacing,
-                         relative_to_trunk=False, lidar_offset=offset)
+    xy = map_world_points(pose, size=params.map_size, spacing=params.map_spacing,
+                          lidar_offset=params.lidar_offset)
+    z = box_height_at(xy, box)
     return np.concatenate([xy, z[:, None]], axis=1).astype(np.float32)
 
 
@@ -306,11 +302,24 @@ def find_ffmpeg() -> str | None:
         return None
 
 
+def partial_path(path: Path) -> Path:
+    """The temporary file a writer fills before renaming it to ``path`` (same folder and
+    suffix, so the format is still inferred from it)."""
+    return path.with_name(f".{path.stem}.partial{path.suffix}")
+
+
+def _discard(path: Path) -> None:
+    path.unlink(missing_ok=True)
+
+
 class GifWriter:
     """Collects frames as palette images and writes an animated GIF on :meth:`close`.
 
-    GIF stores frame durations in 1/100 s; Pillow merges identical consecutive frames (adding
-    their durations), so the playback time is exact but the file may hold fewer frames."""
+    GIF stores frame durations in whole 1/100 s, so each frame lasts round(100 / fps) / 100 s
+    (at least 0.02 s in most viewers): the playback time is exact only when 100 / fps is a
+    whole number (25 fps: 4/100 s), otherwise it is off by the rounding. Pillow merges
+    identical consecutive frames (adding their durations), so the file may hold fewer frames.
+    The file is written to :func:`partial_path` and renamed to ``path`` when complete."""
 
     def __init__(self, path: Path, fps: float):
         self.path, self.fps = path, fps
@@ -325,23 +334,34 @@ class GifWriter:
         if not self._frames:
             raise VideoError("no frames to write")
         first, *rest = self._frames
-        first.save(self.path, save_all=True, append_images=rest, loop=0,
-                   duration=max(10, int(round(1000 / self.fps))))
-        self._frames = []
+        tmp = partial_path(self.path)
+        try:
+            first.save(tmp, save_all=True, append_images=rest, loop=0,
+                       duration=max(10, int(round(1000 / self.fps))))
+            os.replace(tmp, self.path)
+        except BaseException:
+            _discard(tmp)
+            raise
+        finally:
+            self._frames = []
 
     def abort(self) -> None:
         self._frames = []
+        _discard(partial_path(self.path))
 
 
 class FfmpegWriter:
-    """Pipes raw RGB frames to ``ffmpeg`` (H.264, yuv420p, padded to even sizes)."""
+    """Pipes raw RGB frames to ``ffmpeg`` (H.264, yuv420p, padded to even sizes) writing
+    :func:`partial_path`; :meth:`close` renames it to ``path`` once ffmpeg succeeded,
+    :meth:`abort` (or a failure) deletes it, so ``path`` never holds a truncated video."""
 
     def __init__(self, path: Path, fps: float, width: int, height: int, exe: str):
         self.path = path
+        self._tmp = partial_path(path)
         cmd = [exe, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24",
                "-s", f"{width}x{height}", "-r", f"{fps:g}", "-i", "-",
                "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264",
-               "-pix_fmt", "yuv420p", str(path)]
+               "-pix_fmt", "yuv420p", str(self._tmp)]
         self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stderr=subprocess.PIPE)
 
     def add(self, frame: np.ndarray) -> None:
@@ -354,19 +374,27 @@ class FfmpegWriter:
     def close(self) -> None:
         _, err = self._proc.communicate()
         if self._proc.returncode != 0:
+            _discard(self._tmp)
             raise VideoError(f"ffmpeg failed ({self._proc.returncode}): "
                              f"{err.decode(errors='replace').strip()}")
+        os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
         self._proc.kill()
         self._proc.communicate()
+        _discard(self._tmp)
 
 
-def open_video(path: Path, fps: float, width: int, height: int) -> GifWriter | FfmpegWriter:
-    """A writer for ``path`` by its suffix (.gif always; .mp4 needs ffmpeg)."""
+def open_video(path: Path, fps: float, width: int, height: int,
+               overwrite: bool = False) -> GifWriter | FfmpegWriter:
+    """A writer for ``path`` by its suffix (.gif always; .mp4 needs ffmpeg). An existing
+    ``path`` is an error unless ``overwrite`` (it is replaced only once the new file is
+    complete)."""
     suffix = path.suffix.lower()
     if suffix not in VIDEO_SUFFIXES:
         raise VideoError(f"{path}: the output must end in .gif or .mp4")
+    if path.exists() and not overwrite:
+        raise VideoError(f"{path} already exists; pass --overwrite to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".gif":
         return GifWriter(path, fps)
@@ -442,7 +470,8 @@ def make_rollout(policy: Any, params: Any, cfg: PlayConfig,
 
     setup = episode_setup(np.random.default_rng(cfg.seed), cfg.box_height, cfg.orientation,
                           cfg.v_target)
-    robot = MujocoRobot(setup.box, sim_cfg=sim_config(params, mujoco_opts))
+    robot = MujocoRobot(setup.box, sim_cfg=sim_config(params, mujoco_opts),
+                        torque_limits=params.torque_limits)
     robot.reset(setup.start_xy, setup.yaw)
     hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
                           params.map_relative_to_trunk, params.lidar_offset)
@@ -457,7 +486,7 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
     """Run the policy for ``cfg.seconds`` and hand each frame to ``write``. The controller's
     tilt stop (damping) stays on, as on the robot; falls and box contacts (the sim2sim
     criteria) are reported, not acted on."""
-    from parkour.deploy.geometry import tilt_angle
+    from parkour.deploy.sim2sim import failure_events
 
     robot, ctl = make_rollout(policy, params, cfg, mujoco_opts)
     schedule = frame_steps(cfg.seconds, cfg.fps, params.control_dt)
@@ -470,13 +499,11 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
                 robot.step_time(params.control_dt)
                 step += 1
                 ctl.commander.advance(robot.base_pose().position[:2])
-                box_hit, floor_hit = robot.body_contacts()
+                fell, box_hit = failure_events(robot, fall_tilt, fall_height)
                 t = step * params.control_dt
                 if box_at is None and box_hit:
                     box_at = t
-                if fell_at is None and (
-                        tilt_angle(robot.read_state().gravity) > fall_tilt
-                        or robot.height_above_terrain() < fall_height or floor_hit):
+                if fell_at is None and fell:
                     fell_at = t
             write(draw_frame(renderer, robot, ctl, cfg.camera, cfg.overlay))
         used = renderer.backend
@@ -523,6 +550,8 @@ def play_main(argv: list[str]) -> int:
         """Camera azimuth (deg)."""
         elevation: float = -20.0
         """Camera elevation (deg)."""
+        overwrite: bool = False
+        """Replace an existing output file (default: refuse)."""
 
     a = tyro.cli(Args, args=argv, prog="parkour play",
                  description="Render a rollout of an exported policy to a GIF or MP4 (headless: "
@@ -548,7 +577,7 @@ def play_main(argv: list[str]) -> int:
                      v_target=a.v_target, width=a.width, height=a.height, fps=a.fps,
                      seed=a.seed, overlay=a.overlay,
                      camera=CameraSpec(a.distance, a.azimuth, a.elevation))
-    return _render_to_file(run, out, cfg)
+    return _render_to_file(run, out, cfg, a.overwrite)
 
 
 def _mujoco_import_problem() -> str | None:
@@ -563,13 +592,14 @@ def _mujoco_import_problem() -> str | None:
     return None
 
 
-def _render_to_file(run: Path, out: Path, cfg: PlayConfig) -> int:
+def _render_to_file(run: Path, out: Path, cfg: PlayConfig, overwrite: bool = False) -> int:
+    from parkour.commands import NUM_WAYPOINTS
     from parkour.deploy.controller import ControlParams
     from parkour.deploy.sim2sim import _resolve_policy
     from parkour.export import ExportError
 
     try:
-        writer = open_video(out, cfg.fps, cfg.width, cfg.height)
+        writer = open_video(out, cfg.fps, cfg.width, cfg.height, overwrite)
     except VideoError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -585,7 +615,10 @@ def _render_to_file(run: Path, out: Path, cfg: PlayConfig) -> int:
         writer.abort()
         print(f"error: {err}", file=sys.stderr)
         return 2
-    events = [f"waypoints reached {res.waypoints}/3"]
+    except BaseException:  # e.g. Ctrl-C: no partial file left behind
+        writer.abort()
+        raise
+    events = [f"waypoints reached {res.waypoints}/{NUM_WAYPOINTS}"]
     if res.fell_at_s is not None:
         events.append(f"fell at {res.fell_at_s:.2f} s")
     if res.box_contact_at_s is not None:

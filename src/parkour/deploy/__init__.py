@@ -1,7 +1,13 @@
 """Deployment of an exported (ONNX) policy: the 50 Hz controller loop, robot interfaces (plain
 MuJoCo for sim-to-sim, the Unitree Go2 over DDS), pose sources and the motion-capture height map.
 
-Everything here is numpy + onnxruntime + MuJoCo C; nothing imports JAX at run time.
+The real-robot path (``controller``, ``dds``, ``observation``, ``geometry``, ``pose``,
+``safety``, ``interfaces`` and this package's imports) is numpy + onnxruntime (+ MuJoCo C for
+``ControlParams.default`` and the packaged model's lidar offset) and does not import JAX.
+The sim-to-sim side does: ``mujoco_robot`` and ``sim2sim`` build the training model through
+``parkour.sim`` / ``parkour.terrain`` and read ``parkour.commands``, which import JAX.
+``geometry.map_offsets`` therefore repeats ``parkour.terrain.map_offsets`` (numpy, but its module
+imports JAX); a test checks the two grids are equal.
 """
 
 from parkour.deploy.controller import (

@@ -4,8 +4,10 @@ One :meth:`Controller.step`:
 
     1. read proprioception (robot) and the trunk pose (pose source);
     2. advance the waypoint command; h_t in the yaw frame;
-    3. safety: tilt = arccos(-g_z) beyond ``tilt_limit``, or a pose source that raises
-       RuntimeError (lost / stale tracking), latches the damping stop;
+    3. safety: tilt = arccos(-g_z) beyond ``tilt_limit``, a robot whose state cannot be read
+       (RuntimeError: no / stale ``rt/lowstate``; the damping command then holds the last known
+       q) or a pose source that raises RuntimeError (lost / stale tracking) latches the damping
+       stop;
     4. build the raw actor observation (``actor_observation``) and run the policy;
     5. q* = q_nom + action_scale * clip(a, -1, 1), clamped into the joint ranges;
     6. send (kp, kd, q*) unless ``dry_run`` (the command is still computed and returned).
@@ -35,6 +37,16 @@ from parkour.deploy.observation import WaypointCommander, actor_observation
 from parkour.deploy.safety import clamp_targets, damping_command
 
 Policy = Callable[[np.ndarray], np.ndarray]
+
+
+def state_gravity(state: RobotState) -> np.ndarray:
+    """The projected gravity of a state: given, or from its quaternion."""
+    if state.gravity is not None:
+        return np.asarray(state.gravity, np.float32)
+    if state.quat is None:
+        raise ValueError("the robot state needs a quaternion or a projected gravity "
+                         "(RobotState.quat and RobotState.gravity are both None)")
+    return projected_gravity(state.quat)
 
 
 @dataclass(frozen=True)
@@ -132,6 +144,7 @@ class Controller:
     stopped: bool = False
     stop_reason: str = ""
     sent_commands: int = 0
+    last_state: RobotState | None = None
 
     def reset(self, commander: WaypointCommander | None = None) -> None:
         self.last_action = np.zeros(12, np.float32)
@@ -160,11 +173,23 @@ class Controller:
             self.height_map(pose), self.params.q_nom, self.params.qd_max,
         )
 
+    def read_state(self) -> RobotState | None:
+        """The robot state, or None after latching the stop when it cannot be read (RuntimeError:
+        no / stale ``rt/lowstate``)."""
+        try:
+            state = self.robot.read_state()
+        except RuntimeError as err:
+            self.stop(f"no robot state: {err}")
+            return None
+        self.last_state = state
+        return state
+
     def step(self) -> StepRecord:
         t0 = time.perf_counter()
-        state = self.robot.read_state()
-        gravity = state.gravity if state.gravity is not None else projected_gravity(state.quat)
-        tilt = tilt_angle(gravity)
+        state = self.read_state()
+        if state is None:
+            return self._send_stop(t0)
+        tilt = tilt_angle(state_gravity(state))
         if tilt > self.cfg.tilt_limit:
             self.stop(f"tilt {tilt:.2f} rad > {self.cfg.tilt_limit:.2f} rad")
         try:
@@ -179,6 +204,18 @@ class Controller:
             action = np.clip(np.asarray(self.policy(obs), np.float32).reshape(-1), -1.0, 1.0)
             cmd = self.target_command(action)
             self.last_action = action
+        return self._send(cmd, obs, action, tilt, t0)
+
+    def _send_stop(self, t0: float) -> StepRecord:
+        """The damping command at the last known q (q_nom before any state: kp = 0, so the
+        target only matters for logging)."""
+        q = self.last_state.q if self.last_state is not None else self.params.q_nom
+        cmd = damping_command(q, self.cfg.damping_kd)
+        return self._send(cmd, np.zeros(0, np.float32), np.zeros(12, np.float32), float("nan"),
+                          t0)
+
+    def _send(self, cmd: JointCommand, obs: np.ndarray, action: np.ndarray, tilt: float,
+              t0: float) -> StepRecord:
         sent = not self.cfg.dry_run
         if sent:
             self.robot.send_command(cmd)

@@ -8,7 +8,8 @@ RR, so the mapping swaps the legs of each pair (an involution).
 
 The PD law runs on the motor drivers (q*, kp, kd), so the torque limit is enforced on the
 host by moving q* such that kp (q* - q) - kd qd equals the clipped torque at the latest state
-(``safety.torque_limited_target``); the firmware's own limits stay in force.
+(``safety.torque_limited_target``); the firmware's own limits stay in force. A dead or frozen
+``rt/lowstate`` stream (tick not advancing) raises :class:`StaleStateError` in ``read_state``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -99,9 +100,19 @@ def to_robot_state(msg: Go2LowState) -> RobotState:
     )
 
 
+class StaleStateError(RuntimeError):
+    """``rt/lowstate`` delivered nothing new for too long (the stream is dead or frozen)."""
+
+
 class Go2DdsRobot:
     """:class:`RobotInterface` of the real Go2. ``step_time`` keeps the control rate by
-    sleeping to the next deadline (``clock``/``sleep`` are injectable for tests)."""
+    sleeping to the next deadline (``clock``/``sleep`` are injectable for tests).
+
+    :meth:`read_state` raises :class:`StaleStateError` (a RuntimeError, which stops the
+    :class:`~parkour.deploy.controller.Controller` in damping mode) when no message has arrived
+    within ``state_timeout_s``, or when the message's ``tick`` (the robot's ms counter) has not
+    advanced for more than ``stale_after_s``: a transport that keeps returning its last message
+    after the stream died would otherwise feed the policy frozen q / qd."""
 
     def __init__(
         self,
@@ -110,7 +121,10 @@ class Go2DdsRobot:
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
         state_timeout_s: float = 0.5,
+        stale_after_s: float = 0.1,
     ):
+        if not (state_timeout_s > 0 and stale_after_s > 0):
+            raise ValueError("state_timeout_s and stale_after_s must be > 0")
         self.transport = transport
         self.torque_limits = np.asarray(
             go2.TORQUE_LIMITS if torque_limits is None else torque_limits, np.float32
@@ -118,22 +132,53 @@ class Go2DdsRobot:
         self._clock, self._sleep = clock, sleep
         self._deadline: float | None = None
         self._timeout = state_timeout_s
+        self._stale_after = stale_after_s
+        self._tick: int | None = None
+        self._tick_since = 0.0
         self._last: RobotState | None = None
         self.overruns = 0
+
+    @classmethod
+    def for_params(cls, transport: Go2Transport, params: Any, **kwargs: Any) -> Go2DdsRobot:
+        """The robot with the torque limits of an exported policy (``ControlParams``)."""
+        return cls(transport, torque_limits=params.torque_limits, **kwargs)
+
+    @property
+    def last_state(self) -> RobotState | None:
+        """The last state :meth:`read_state` returned (None before the first)."""
+        return self._last
 
     def read_state(self) -> RobotState:
         t0 = self._clock()
         msg = self.transport.read()
         while msg is None:
             if self._clock() - t0 > self._timeout:
-                raise RuntimeError(f"no rt/lowstate message within {self._timeout} s")
+                raise StaleStateError(f"no rt/lowstate message within {self._timeout} s")
             self._sleep(0.001)
             msg = self.transport.read()
+        self._check_fresh(int(msg.tick))
         self._last = to_robot_state(msg)
         return self._last
 
+    def _check_fresh(self, tick: int) -> None:
+        now = self._clock()
+        if tick != self._tick:
+            self._tick, self._tick_since = tick, now
+            return
+        age = now - self._tick_since
+        if age > self._stale_after:
+            raise StaleStateError(f"rt/lowstate is stale: tick {tick} unchanged for {age:.3f} s "
+                                  f"(limit {self._stale_after} s)")
+
     def send_command(self, cmd: JointCommand) -> None:
-        state = self._last if self._last is not None else self.read_state()
+        """Send ``cmd`` torque-limited at the last state read. A damping command (kp = 0) is
+        sent even when no state could be read (the stop must get out)."""
+        state = self._last
+        if state is None:
+            if cmd.damping or not np.any(np.asarray(cmd.kp) > 0):
+                self.transport.write(to_low_cmd(cmd))
+                return
+            state = self.read_state()
         limited = torque_limited_target(cmd, state.q, state.qd, self.torque_limits)
         self.transport.write(to_low_cmd(limited))
 
@@ -172,6 +217,7 @@ class UnitreeSdkTransport:
         self._crc = CRC()
         self._make_cmd = unitree_go_msg_dds__LowCmd_
         self._latest: Go2LowState | None = None
+        self.received_at: float | None = None  # time.monotonic() of the latest message
         self._pub = ChannelPublisher("rt/lowcmd", LowCmd_)
         self._pub.Init()
         self._sub = ChannelSubscriber("rt/lowstate", LowState_)
@@ -186,8 +232,11 @@ class UnitreeSdkTransport:
             gyro=np.array(msg.imu_state.gyroscope, np.float32),
             tick=int(msg.tick),
         )
+        self.received_at = time.monotonic()
 
     def read(self) -> Go2LowState | None:
+        """The latest message, also when it is old: ``Go2DdsRobot`` detects a dead stream by
+        its ``tick`` not advancing; ``received_at`` tells when it arrived."""
         return self._latest
 
     def write(self, cmd: Go2LowCmd) -> None:

@@ -29,7 +29,7 @@ from parkour.deploy.geometry import (
 )
 from parkour.deploy.interfaces import BoxPose, Pose, PoseSource, RobotState
 
-NUM_WAYPOINTS = 3
+NUM_WAYPOINTS = 3  # parkour.commands.NUM_WAYPOINTS (JAX-free copy; a test checks they agree)
 
 
 def actor_observation(
@@ -77,6 +77,23 @@ def box_height_at(points: np.ndarray, box: BoxPose) -> np.ndarray:
     return np.where(inside, F32(box.size[2]), F32(0)).astype(F32)
 
 
+def map_world_points(
+    robot_pose: Pose,
+    *,
+    size: int = 28,
+    spacing: float = 0.06,
+    lidar_offset: Sequence[float] | None = None,
+) -> np.ndarray:
+    """World xy [size^2, 2] of the height-map grid: centred at the lidar site, rotated by the
+    trunk yaw (``terrain.map_points``); ``lidar_offset`` None: the packaged Go2's."""
+    offsets = map_offsets(size, spacing)
+    centre = lidar_xy(robot_pose, go2_lidar_offset() if lidar_offset is None else lidar_offset)
+    yaw = F32(yaw_of(robot_pose.quat))
+    c, s = F32(np.cos(yaw)), F32(np.sin(yaw))
+    rot = np.array([[c, -s], [s, c]], F32)
+    return (centre + offsets @ rot.T).astype(F32)
+
+
 def mocap_height_map(
     robot_pose: Pose,
     box: BoxPose,
@@ -87,12 +104,7 @@ def mocap_height_map(
     lidar_offset: Sequence[float] | None = None,
 ) -> np.ndarray:
     """The flattened height map [size^2] from the trunk pose and the box pose/size."""
-    offsets = map_offsets(size, spacing)
-    centre = lidar_xy(robot_pose, go2_lidar_offset() if lidar_offset is None else lidar_offset)
-    yaw = F32(yaw_of(robot_pose.quat))
-    c, s = F32(np.cos(yaw)), F32(np.sin(yaw))
-    rot = np.array([[c, -s], [s, c]], F32)
-    pts = centre + offsets @ rot.T
+    pts = map_world_points(robot_pose, size=size, spacing=spacing, lidar_offset=lidar_offset)
     h = box_height_at(pts, box)
     if relative_to_trunk:
         h = h - F32(robot_pose.position[2])
@@ -127,7 +139,9 @@ class MocapHeightMap:
 class WaypointCommander:
     """The waypoint command of ``parkour.commands``: the index moves on when the trunk is within
     ``reach_radius`` of the current waypoint (at most one per tick); h_t points at the current
-    waypoint (the last one once all are reached)."""
+    waypoint (the last one once all are reached). ``reach_radius`` defaults to
+    ``CommandConfig.reach_radius`` (0.25 m; repeated here to keep this module JAX-free, a test
+    checks they agree); sim2sim passes the run's value."""
 
     waypoints: np.ndarray  # [3, 2]
     v_target: float

@@ -1,24 +1,27 @@
 """Sim-to-sim evaluation: the exported policy in plain MuJoCo through the deployment loop.
 
-Episodes follow ``BoxClimbEnv`` without randomization: the box at the arena centre (long side
-U(1.2, 1.6) m, short side U(0.6, 1.0) m, laid 'width' = long side across the walking direction,
-or 'length' = along it), the robot 1.2 m before the box's near face (lateral U(-0.2, 0.2) m) at
-z = 0.32 m in q_nom facing waypoint 1; waypoints on the box top centre, 0.6 m past the far face
-and 1.0 m further (lateral U(-0.1, 0.1) m). Success: all 3 waypoints within 14 s without a fall
-(tilt > 1 rad, trunk < 0.12 m above the terrain under it, trunk/lidar touching the floor) or
-trunk/lidar contact with the box.
+Episodes follow ``BoxClimbEnv`` without randomization, laid out from the run's
+``TerrainConfig`` / ``CommandConfig`` (the dataclass defaults when the policy has no run
+directory): the box at the arena centre (long side U(long_side), default U(1.2, 1.6) m, short
+side U(short_side), default U(0.6, 1.0) m, laid 'width' = long side across the walking direction,
+or 'length' = along it), the robot start_gap (1.2 m) before the box's near face (lateral
+U(+-start_lateral), 0.2 m) at z = 0.32 m in q_nom facing waypoint 1; waypoints on the box top
+centre, beyond_box (0.6 m) past the far face and final_gap (1.0 m) further (lateral
+U(+-waypoint_lateral), 0.1 m), each reached within reach_radius (0.25 m). Success: all 3
+waypoints within 14 s without a fall (tilt > 1 rad, trunk < 0.12 m above the terrain under it,
+trunk/lidar touching the floor) or trunk/lidar contact with the box.
 
 Two sweeps: box height (each height x orientation; v_t sampled U(0.4, 1.0) m/s unless fixed)
 and target speed (each v_t x orientation at one height). Output: ``sim2sim.json`` (config,
-tables, every episode) and ``height_sweep.csv`` / ``velocity_sweep.csv`` with the columns of
-``parkour.evaluate`` (height_m or v_target_mps, ..., orientation width / length / all, trials,
-successes, success_rate, Wilson 95 % ci_low / ci_high, mean_waypoints, fall / box-contact /
-timeout rates, mean_duration_s), so the two tables can be put side by side.
+tables, every episode) and ``height_sweep.{json,csv}`` / ``velocity_sweep.{json,csv}``
+written by ``parkour.stats.write_sweep`` with the columns of ``parkour.evaluate`` (height_m or
+v_target_mps, ..., orientation width / length / all, trials, successes, success_rate, Wilson
+95 % ci_low / ci_high, mean_waypoints, fall / box-contact / timeout rates, mean_duration_s), so
+the two tables can be put side by side.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import sys
@@ -31,13 +34,17 @@ from typing import Any
 import numpy as np
 import tyro
 
+from parkour.commands import NUM_WAYPOINTS, CommandConfig
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose
 from parkour.deploy.mujoco_robot import MujocoRobot
-from parkour.deploy.observation import NUM_WAYPOINTS, MocapHeightMap, WaypointCommander
+from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.deploy.pose import SimPoseSource
 from parkour.sim import SimConfig
+from parkour.stats import HEIGHT_COLUMNS, VELOCITY_COLUMNS, summarize, write_sweep
+from parkour.stats import wilson_interval as wilson_interval
+from parkour.terrain import TerrainConfig
 
 ORIENTATIONS = ("width", "length")
 
@@ -64,26 +71,45 @@ class EpisodeResult:
 
 def episode_setup(
     rng: np.random.Generator, height: float, orientation: str, v_target: float | None,
-    v_range: tuple[float, float] = (0.4, 1.0),
+    v_range: tuple[float, float] | None = None, terrain: TerrainConfig | None = None,
+    commands: CommandConfig | None = None,
 ) -> EpisodeSetup:
-    """One episode like ``sample_box`` + ``sample_commands`` with the height forced."""
+    """One episode like ``sample_box`` + ``sample_commands`` with the height forced: box sides
+    from ``terrain`` (long_side, short_side), start and waypoints from ``commands`` (start_gap,
+    start_lateral, beyond_box, final_gap, waypoint_lateral), v_t ~ U(v_range) (default
+    (commands.v_min, commands.v_max)) unless fixed. Defaults: the dataclass defaults."""
     if orientation not in ORIENTATIONS:
         raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
-    long, short = rng.uniform(1.2, 1.6), rng.uniform(0.6, 1.0)
+    t = terrain or TerrainConfig()
+    c = commands or CommandConfig()
+    long, short = rng.uniform(*t.long_side), rng.uniform(*t.short_side)
     sx, sy = (long, short) if orientation == "length" else (short, long)
     hx = sx / 2
-    start = (-hx - 1.2, rng.uniform(-0.2, 0.2))
-    lat = rng.uniform(-0.1, 0.1, 3)
-    far = hx + 0.6
-    wps = np.stack([[0.0, far, far + 1.0], lat], axis=-1)
+    start = (-hx - c.start_gap, rng.uniform(-c.start_lateral, c.start_lateral))
+    lat = rng.uniform(-c.waypoint_lateral, c.waypoint_lateral, NUM_WAYPOINTS)
+    far = hx + c.beyond_box
+    wps = np.stack([[0.0, far, far + c.final_gap], lat], axis=-1)
     yaw = float(np.arctan2(wps[0, 1] - start[1], wps[0, 0] - start[0]))
-    v = float(rng.uniform(*v_range)) if v_target is None else float(v_target)
+    lo, hi = (c.v_min, c.v_max) if v_range is None else v_range
+    v = float(rng.uniform(lo, hi)) if v_target is None else float(v_target)
     return EpisodeSetup(BoxPose((0.0, 0.0), (sx, sy, height)), start, yaw, wps, v)
+
+
+def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
+                   fall_height: float = 0.12) -> tuple[bool, bool]:
+    """(fell, box contact) of the robot's current state, the env's criteria: a fall is tilt >
+    ``fall_tilt`` rad, the trunk < ``fall_height`` m above the terrain under it, or trunk/lidar
+    on the floor; box contact is trunk/lidar touching the box."""
+    box_hit, floor_hit = robot.body_contacts()
+    fell = (tilt_angle(robot.read_state().gravity) > fall_tilt
+            or robot.height_above_terrain() < fall_height or floor_hit)
+    return bool(fell), bool(box_hit)
 
 
 def run_episode(
     policy: Policy, params: ControlParams, robot: MujocoRobot, setup: EpisodeSetup,
     episode_s: float = 14.0, fall_tilt: float = 1.0, fall_height: float = 0.12,
+    reach_radius: float = CommandConfig.reach_radius,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the time limit."""
     robot.set_box(setup.box)
@@ -91,7 +117,7 @@ def run_episode(
     hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
                           params.map_relative_to_trunk, params.lidar_offset)
     ctl = Controller(policy, robot, SimPoseSource(robot), hmap,
-                     WaypointCommander(setup.waypoints, setup.v_target), params,
+                     WaypointCommander(setup.waypoints, setup.v_target, reach_radius), params,
                      ControllerConfig(tilt_limit=np.inf))
     n_steps = int(round(episode_s / params.control_dt))
     fell = box_hit = False
@@ -101,10 +127,7 @@ def run_episode(
         steps += 1
         lat.append(ctl.step().latency_s)
         robot.step_time(params.control_dt)
-        state = robot.read_state()
-        box_hit, floor_hit = robot.body_contacts()
-        fell = (tilt_angle(state.gravity) > fall_tilt
-                or robot.height_above_terrain() < fall_height or floor_hit)
+        fell, box_hit = failure_events(robot, fall_tilt, fall_height)
         ctl.commander.advance(robot.base_pose().position[:2])
         if fell or box_hit or ctl.commander.done:
             break
@@ -119,30 +142,12 @@ def run_episode(
     )
 
 
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """Wilson score 95 % interval of k successes in n trials."""
-    if n == 0:
-        return float("nan"), float("nan")
-    p = k / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    lo = 0.0 if k == 0 else max(0.0, centre - half)
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return float(lo), float(hi)
-
-
 def _table_row(trials: list[EpisodeResult], dt: float, **keys: Any) -> dict[str, Any]:
-    """The statistics columns of ``parkour.evaluate`` for a list of episodes."""
-    n = len(trials)
-    k = sum(r.success for r in trials)
-    lo, hi = wilson_interval(k, n)
-    mean = lambda f: float(np.mean([f(r) for r in trials])) if n else float("nan")
-    return {
-        **keys, "trials": n, "successes": k, "success_rate": k / n if n else float("nan"),
-        "ci_low": lo, "ci_high": hi, "mean_waypoints": mean(lambda r: r.waypoints),
-        "fall_rate": mean(lambda r: r.fell), "box_contact_rate": mean(lambda r: r.box_contact),
-        "timeout_rate": mean(lambda r: r.timeout), "mean_duration_s": mean(lambda r: r.steps) * dt,
-    }
+    """The statistics columns of ``parkour.evaluate`` (``parkour.stats.summarize``)."""
+    col = lambda f: np.array([f(r) for r in trials], np.float64)
+    return {**keys, **summarize(col(lambda r: r.success), col(lambda r: r.waypoints),
+                                col(lambda r: r.fell), col(lambda r: r.box_contact),
+                                col(lambda r: r.timeout), col(lambda r: r.steps), dt)}
 
 
 def sim_config(params: ControlParams, mujoco_opts: dict[str, Any] | None = None) -> SimConfig:
@@ -155,53 +160,65 @@ def sim_config(params: ControlParams, mujoco_opts: dict[str, Any] | None = None)
     )
 
 
+@dataclass(frozen=True)
+class Layout:
+    """The episode layout configs: box sides (terrain) and waypoints / speeds (commands)."""
+
+    terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
+    commands: CommandConfig = dataclasses.field(default_factory=CommandConfig)
+
+
+def layout_of(run: Path) -> Layout:
+    """The run's terrain and command configs when ``run`` is (or sits in) a ``parkour train``
+    run directory, else the defaults."""
+    from parkour.evaluate import load_env_config, run_dir_of
+
+    for cand in (run, run.parent) if run.is_file() else (run,):
+        try:
+            env = load_env_config(run_dir_of(cand))
+        except (FileNotFoundError, ValueError):
+            continue
+        return Layout(env.terrain, env.commands)
+    return Layout()
+
+
 def sweep(
     policy: Policy, params: ControlParams, cells: Sequence[dict[str, Any]], trials: int,
     seed: int, episode_s: float, mujoco_opts: dict[str, Any] | None = None,
+    layout: Layout | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run ``trials`` episodes per cell {height_m, orientation, v_target (None: sampled)};
     returns (table rows, episode records). Episode k of a cell uses seed (seed, cell, k)."""
-    robot = MujocoRobot(sim_cfg=sim_config(params, mujoco_opts))
+    lay = layout or Layout()
+    robot = MujocoRobot(sim_cfg=sim_config(params, mujoco_opts), terrain_cfg=lay.terrain,
+                        torque_limits=params.torque_limits)
     rows, episodes = [], []
     by_value: dict[tuple, list[EpisodeResult]] = {}
     for ci, cell in enumerate(cells):
         results = []
         for k in range(trials):
             rng = np.random.default_rng([seed, ci, k])
-            setup = episode_setup(rng, cell["height_m"], cell["orientation"], cell["v_target"])
-            res = run_episode(policy, params, robot, setup, episode_s)
+            setup = episode_setup(rng, cell["height_m"], cell["orientation"], cell["v_target"],
+                                  terrain=lay.terrain, commands=lay.commands)
+            res = run_episode(policy, params, robot, setup, episode_s,
+                              reach_radius=lay.commands.reach_radius)
             results.append(res)
             episodes.append({**cell, "trial": k, "v_target": setup.v_target,
                              "box_size": list(setup.box.size), **dataclasses.asdict(res)})
-        rows.append(_table_row(results, params.control_dt, **_keys(cell)))
+        rows.append(_table_row(results, params.control_dt, **_keys(cell, lay.commands)))
         value = (cell["height_m"], cell["v_target"])
         by_value.setdefault(value, []).extend(results)
         if ci + 1 == len(cells) or (cells[ci + 1]["height_m"], cells[ci + 1]["v_target"]) != value:
-            keys = {**_keys(cell), "orientation": "all"}
+            keys = {**_keys(cell, lay.commands), "orientation": "all"}
             rows.append(_table_row(by_value[value], params.control_dt, **keys))
     return rows, episodes
 
 
-def _keys(cell: dict[str, Any]) -> dict[str, Any]:
+def _keys(cell: dict[str, Any], commands: CommandConfig) -> dict[str, Any]:
     v = cell["v_target"]
+    sampled = f"U({commands.v_min},{commands.v_max})"  # as parkour.evaluate writes it
     return {"height_m": cell["height_m"], "orientation": cell["orientation"],
-            "v_target": "U(0.4,1.0)" if v is None else v}
-
-
-def write_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str]) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(columns), extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{r[k]:.4g}" if isinstance(r[k], float) else r[k]) for k in columns})
-
-
-STAT_COLUMNS = ("orientation", "trials", "successes", "success_rate", "ci_low", "ci_high",
-                "mean_waypoints", "fall_rate", "box_contact_rate", "timeout_rate",
-                "mean_duration_s")
-# the column order of ``parkour.evaluate`` (height_sweep.csv / velocity_sweep.csv)
-HEIGHT_COLUMNS = ("height_m", "v_target", *STAT_COLUMNS)
-VELOCITY_COLUMNS = ("v_target_mps", "height_m", *STAT_COLUMNS)
+            "v_target": sampled if v is None else v}
 
 
 def _resolve_policy(run: Path):
@@ -247,10 +264,10 @@ def sim2sim_main(argv: list[str]) -> int:
 
     a = tyro.cli(Args, args=argv, prog="parkour sim2sim",
                  description="Box-height and target-speed sweeps in plain MuJoCo.")
-    bad = [o for o in a.orientations if o not in ORIENTATIONS]
-    if bad or a.trials < 1 or a.episode_s <= 0 or any(h <= 0 for h in a.heights):
-        print(f"error: need orientations in {ORIENTATIONS} (got {list(a.orientations)}), "
-              "trials >= 1, episode_s > 0 and heights > 0", file=sys.stderr)
+    problem = _argument_problem(a.orientations, a.trials, a.episode_s, a.heights, a.velocities,
+                                a.velocity_height)
+    if problem:
+        print(f"error: {problem}", file=sys.stderr)
         return 2
     run = Path(a.run)
     if not run.exists():
@@ -267,26 +284,59 @@ def sim2sim_main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     doc: dict[str, Any] = {"policy": str(policy.path), "config": dataclasses.asdict(a)}
     opts = (policy.robot or {}).get("mujoco")
+    layout = layout_of(run)
+    proto = {"policy": str(policy.path), "simulator": "plain MuJoCo (parkour sim2sim)",
+             "trials": a.trials, "seed": a.seed, "episode_length_s": a.episode_s}
     if not a.no_height_sweep:
         cells = [{"height_m": h, "orientation": o, "v_target": a.v_target}
                  for h in a.heights for o in a.orientations]
-        rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts)
-        write_csv(out / "height_sweep.csv", rows, HEIGHT_COLUMNS)
+        rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts, layout)
+        write_sweep(out, "height_sweep", rows, HEIGHT_COLUMNS,
+                    {**proto, "sweep": "box height", "heights_m": list(a.heights)})
         doc["height_sweep"], doc["height_episodes"] = rows, eps
         _print_table("box height sweep", rows, HEIGHT_COLUMNS)
     if not a.no_velocity_sweep:
         cells = [{"height_m": a.velocity_height, "orientation": o, "v_target": v}
                  for v in a.velocities for o in a.orientations]
-        rows, eps = sweep(policy, params, cells, a.trials, a.seed + 1, a.episode_s, opts)
-        for r in rows:
-            r["v_target_mps"] = r.pop("v_target")
-        write_csv(out / "velocity_sweep.csv", rows, VELOCITY_COLUMNS)
+        rows, eps = sweep(policy, params, cells, a.trials, a.seed + 1, a.episode_s, opts,
+                          layout)
+        rows = [_velocity_row(r) for r in rows]
+        write_sweep(out, "velocity_sweep", rows, VELOCITY_COLUMNS,
+                    {**proto, "sweep": "target velocity", "velocities_mps": list(a.velocities),
+                     "height_m": a.velocity_height})
         doc["velocity_sweep"], doc["velocity_episodes"] = rows, eps
         _print_table("target speed sweep", rows, VELOCITY_COLUMNS)
     doc["wall_s"] = time.perf_counter() - t0
     (out / "sim2sim.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"results: {out} ({doc['wall_s']:.1f} s)")
     return 0
+
+
+def _velocity_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A velocity-sweep row with ``v_target`` renamed to ``v_target_mps`` (evaluate's name)."""
+    out = {k: v for k, v in row.items() if k != "v_target"}
+    return {"v_target_mps": row["v_target"], **out}
+
+
+def _argument_problem(
+    orientations: Sequence[str], trials: int, episode_s: float, heights: Sequence[float],
+    velocities: Sequence[float], velocity_height: float,
+) -> str | None:
+    """What is wrong with the sweep arguments, or None."""
+    positive = lambda x: bool(np.isfinite(x)) and x > 0
+    if any(o not in ORIENTATIONS for o in orientations):
+        return f"orientations must be in {ORIENTATIONS}, got {list(orientations)}"
+    if trials < 1:
+        return f"--trials must be >= 1, got {trials}"
+    if not positive(episode_s):
+        return f"--episode-s must be > 0, got {episode_s}"
+    if not all(positive(h) for h in heights):
+        return f"--heights must all be > 0, got {list(heights)}"
+    if not all(positive(v) for v in velocities):
+        return f"--velocities must all be > 0, got {list(velocities)}"
+    if not positive(velocity_height):
+        return f"--velocity-height must be > 0, got {velocity_height}"
+    return None
 
 
 def _print_table(title: str, rows: list[dict[str, Any]], columns: Sequence[str]) -> None:
