@@ -16,19 +16,16 @@ import time
 
 import jax
 import jax.numpy as jnp
+from bench_timing import time_calls
 
 
 def _rate(fn, state, steps: int, n: int, repeats: int) -> tuple[float, float]:
     run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (fn(c), None), s, None, length=steps)[0])
     t0 = time.perf_counter()
-    state = jax.block_until_ready(run(state))
+    compiled = run.lower(state).compile()
     compile_s = time.perf_counter() - t0
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        state = jax.block_until_ready(run(state))
-        best = min(best, time.perf_counter() - t0)
-    return steps * n / best, compile_s
+    _, times = time_calls(compiled, state, repeats)
+    return steps * n / min(times), compile_s
 
 
 def main() -> None:

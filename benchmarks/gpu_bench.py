@@ -49,6 +49,7 @@ from typing import Any, TextIO
 import jax
 import jax.numpy as jnp
 import numpy as np
+from bench_timing import time_calls
 
 jax.config.update("jax_enable_x64", False)
 
@@ -219,16 +220,6 @@ def make_scan(env: Any, num_envs: int, steps: int, physics_only: bool) -> Callab
         return jax.lax.scan(body, carry, None, length=steps)[0]
 
     return jax.jit(run, donate_argnums=0)
-
-
-def time_calls(compiled: Callable, carry: Any, repeats: int) -> tuple[Any, list[float]]:
-    carry = jax.block_until_ready(compiled(carry))  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        carry = jax.block_until_ready(compiled(carry))
-        times.append(time.perf_counter() - t0)
-    return carry, times
 
 
 def bench_env(rep: Reporter, backend: str, num_envs: int, steps: int, repeats: int) -> None:

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from bench_timing import time_calls
 
 from parkour import terrain as tr
 from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig  # imports mjx quietly
@@ -157,12 +158,7 @@ def run_case(
     t0 = time.perf_counter()
     compiled = rollout.lower(carry).compile()
     compile_s = time.perf_counter() - t0
-    carry = jax.block_until_ready(compiled(carry))  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        carry = jax.block_until_ready(compiled(carry))
-        times.append(time.perf_counter() - t0)
+    carry, times = time_calls(compiled, carry, repeats)
     qpos = np.asarray(carry[0].qpos)
     if not np.isfinite(qpos).all():
         log("  warning: non-finite qpos after the rollout")
