@@ -424,6 +424,10 @@ class PlayConfig:
     camera: CameraSpec = CameraSpec()
 
 
+# The command-line defaults of `parkour play` are the PlayConfig defaults.
+_PLAY = PlayConfig()
+
+
 def frame_steps(seconds: float, fps: float, control_dt: float) -> np.ndarray:
     """For frame k (time k / fps; n = round(seconds * fps) frames, at least one, halves
     rounded up) the number of control steps done before it is drawn: round(k / (fps *
@@ -529,26 +533,26 @@ def play_main(argv: list[str]) -> int:
         """policy.onnx, a directory holding it, or a run directory (exported first)."""
         out: str | None = None
         """Output .gif (always available) or .mp4 (needs ffmpeg); default RUN/play.gif."""
-        seconds: float = 10.0
+        seconds: float = _PLAY.seconds
         """Length of the rollout (s)."""
-        box_height: float = 0.25
+        box_height: float = _PLAY.box_height
         """Box height (m)."""
-        orientation: str = "width"
+        orientation: str = _PLAY.orientation
         """'width' (long side across the walking direction) or 'length' (along it)."""
-        v_target: float | None = None
+        v_target: float | None = _PLAY.v_target
         """Target speed (m/s); default U(0.4, 1.0) from the seed."""
-        width: int = 640
-        height: int = 480
-        fps: float = 25.0
-        seed: int = 0
+        width: int = _PLAY.width
+        height: int = _PLAY.height
+        fps: float = _PLAY.fps
+        seed: int = _PLAY.seed
         """Seed of the episode layout (box sides, start, waypoints, speed)."""
-        overlay: bool = True
+        overlay: bool = _PLAY.overlay
         """Draw the waypoints and height-map points (--no-overlay hides them)."""
-        distance: float = 3.5
+        distance: float = _PLAY.camera.distance
         """Camera distance to the trunk (m)."""
-        azimuth: float = 60.0
+        azimuth: float = _PLAY.camera.azimuth
         """Camera azimuth (deg)."""
-        elevation: float = -20.0
+        elevation: float = _PLAY.camera.elevation
         """Camera elevation (deg)."""
         overwrite: bool = False
         """Replace an existing output file (default: refuse)."""
