@@ -185,13 +185,16 @@ def bad_dtypes(tree: Any) -> list[str]:
 # ------------------------------------------------------------------------------------------------
 # env / physics throughput
 # ------------------------------------------------------------------------------------------------
-def make_env(backend: str) -> Any:
+def make_env(backend: str, leg_collision: str | None = None) -> Any:
+    """The paper preset's env on ``backend`` (leg capsules as the preset, or ``leg_collision``)."""
     from parkour.config import preset
     from parkour.env import BoxClimbEnv
 
     env_cfg = preset("paper").env
-    env_cfg = dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, backend=backend))
-    return BoxClimbEnv(env_cfg)
+    sim = dataclasses.replace(env_cfg.sim, backend=backend)
+    if leg_collision is not None:
+        sim = dataclasses.replace(sim, leg_collision=leg_collision)
+    return BoxClimbEnv(dataclasses.replace(env_cfg, sim=sim))
 
 
 def make_scan(env: Any, num_envs: int, steps: int, physics_only: bool) -> Callable:
@@ -222,9 +225,11 @@ def make_scan(env: Any, num_envs: int, steps: int, physics_only: bool) -> Callab
     return jax.jit(run, donate_argnums=0)
 
 
-def bench_env(rep: Reporter, backend: str, num_envs: int, steps: int, repeats: int) -> None:
-    log(f"[env/{backend}] building env ...")
-    env = make_env(backend)
+def bench_env(
+    rep: Reporter, backend: str, num_envs: int, steps: int, repeats: int, legs: str
+) -> None:
+    log(f"[env/{backend}/legs {legs}] building env ...")
+    env = make_env(backend, legs)
     t0 = time.perf_counter()
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
     state0 = jax.block_until_ready(jax.jit(jax.vmap(env.reset))(keys))
@@ -245,11 +250,14 @@ def bench_env(rep: Reporter, backend: str, num_envs: int, steps: int, repeats: i
                 bench, backend, num_envs, statistics.median(rates), "env_steps/s", rates,
                 best=max(rates), steps=steps, repeats=repeats, compile_s=compile_s,
                 reset_compile_s=reset_s, finite_fraction=float(np.isfinite(qpos).all(-1).mean()),
-                bad_dtypes=bad_dtypes(carry[0]),
+                bad_dtypes=bad_dtypes(carry[0]), leg_collision=legs,
             )
             del carry, compiled
         except Exception as err:  # report and go on with the other cases
-            rep.emit(bench, backend, num_envs, None, "env_steps/s", **_error_extra(err))
+            rep.emit(
+                bench, backend, num_envs, None, "env_steps/s", leg_collision=legs,
+                **_error_extra(err),
+            )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -367,6 +375,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--backends", nargs="+", choices=["jax", "warp"], default=["jax", "warp"],
                    help="MJX backends of the physics / env cases")
     p.add_argument("--benches", nargs="+", choices=["train", "env"], default=["train", "env"])
+    p.add_argument("--leg-collision", nargs="+", choices=["off", "box", "all"], default=["box"],
+                   help="SimConfig.leg_collision values of the physics / env cases (the train "
+                   "case uses the preset's, 'box')")
     p.add_argument("--steps", type=int, default=None,
                    help="control steps per timed env call (default 20)")
     p.add_argument("--repeats", type=int, default=None, help="timed env calls (default 5)")
@@ -420,8 +431,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     if not ok:
                         rep.emit("physics+env", "warp", None, None, "env_steps/s", skipped=why)
                         continue
-                for n in args.envs:
-                    bench_env(rep, backend, n, args.steps, args.repeats)
+                for legs in args.leg_collision:
+                    for n in args.envs:
+                        bench_env(rep, backend, n, args.steps, args.repeats, legs)
         peak = peak_bytes()
         stats: dict[str, Any] | None = None
         with contextlib.suppress(Exception):

@@ -199,6 +199,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--case", nargs="+", choices=["physics", "physics+terrain"],
         default=["physics", "physics+terrain"],
     )
+    p.add_argument(
+        "--leg-collision", nargs="+", choices=["off", "box", "all"], default=["box"],
+        help="SimConfig.leg_collision values to compare (thigh / shin capsules)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smoke", action="store_true", help="8 envs, 2 steps, box only, 1 repeat")
     args = p.parse_args(argv)
@@ -214,16 +218,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parse_args(argv)
     log(f"jax {jax.__version__} on {jax.devices()[0]}, {os.cpu_count()} CPUs")
     for terrain_name in args.terrain:
-        sim = Sim(SimConfig(backend="jax", terrain=terrain_name), tr.TerrainConfig())
         env_counts = args.envs
         if terrain_name == "hfield" and args.hfield_envs is not None:
             env_counts = args.hfield_envs
-        for num_envs in env_counts:
-            for case in args.case:
-                result = run_case(
-                    sim, num_envs, args.steps, args.repeats, case == "physics+terrain", args.seed
-                )
-                print(json.dumps(result), flush=True)
+        for legs in args.leg_collision:
+            sim_cfg = SimConfig(backend="jax", terrain=terrain_name, leg_collision=legs)
+            sim = Sim(sim_cfg, tr.TerrainConfig())
+            for num_envs in env_counts:
+                for case in args.case:
+                    result = run_case(
+                        sim, num_envs, args.steps, args.repeats, case == "physics+terrain",
+                        args.seed,
+                    )
+                    print(json.dumps({**result, "leg_collision": legs}), flush=True)
 
 
 if __name__ == "__main__":

@@ -170,3 +170,57 @@ def test_box_climb_train_step_compiles_once_and_donates() -> None:
     assert int(state.iteration) == 3
     assert xla_compiles(messages, STEP_NAME) == 1, [m[:120] for m in messages]
     assert traces(messages, STEP_NAME) == 1
+
+
+HOST_PRIMITIVES = ("callback", "infeed", "outfeed")  # pure/io/debug callbacks, in/outfeed
+
+
+def primitives(jaxpr: Any) -> set[str]:
+    """Names of every primitive in a (closed) jaxpr, nested ones (scan, cond, shard_map,
+    custom_vjp, pjit bodies) included."""
+    jaxpr = getattr(jaxpr, "jaxpr", jaxpr)
+    names: set[str] = set()
+    for eqn in jaxpr.eqns:
+        names.add(eqn.primitive.name)
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                if hasattr(sub, "eqns") or hasattr(getattr(sub, "jaxpr", None), "eqns"):
+                    names |= primitives(sub)
+    return names
+
+
+def host_round_trips(names: set[str]) -> list[str]:
+    return sorted(n for n in names if any(h in n for h in HOST_PRIMITIVES))
+
+
+def test_host_primitive_finder_sees_a_callback() -> None:
+    """Control: a debug callback nested in a scan inside a jit is found."""
+
+    def body(c: jax.Array, _: None) -> tuple[jax.Array, None]:
+        jax.debug.callback(lambda v: None, c)
+        return c + 1.0, None
+
+    f = jax.jit(lambda x: jax.lax.scan(body, x, None, length=2)[0])
+    assert host_round_trips(primitives(jax.make_jaxpr(f)(jnp.zeros(())))) == ["debug_callback"]
+
+
+def test_box_climb_train_step_has_no_host_round_trips() -> None:
+    """The whole iteration (rollout scan over MJX physics, GAE, epochs of minibatch updates)
+    is one device program: no callback, infeed or outfeed anywhere in it."""
+    trainer = _tiny_box_trainer()
+    state = jax.eval_shape(trainer._init, jax.random.PRNGKey(0))
+    names = primitives(jax.make_jaxpr(trainer.make_train_step())(state))
+    assert "scan" in names and "while" in names  # the rollout and MJX's solver loops are in it
+    assert host_round_trips(names) == []
+
+
+def test_toy_train_step_runs_under_disallowed_transfers() -> None:
+    """Two iterations with implicit host <-> device transfers disallowed."""
+    trainer = make_trainer(PointMassEnv(), toy_ppo_config())
+    state = trainer.init_state()
+    step = trainer.make_train_step()
+    state, _ = step(state)  # compile outside the guard (constants may be transferred then)
+    with jax.transfer_guard("disallow"):
+        state, metrics = step(state)
+        jax.block_until_ready((state, metrics))
+    assert int(state.iteration) == 2

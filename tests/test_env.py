@@ -259,3 +259,34 @@ def test_variant_scales_and_dr_spread_follow_beta(variant) -> None:
         dm = np.asarray(s.params.body_mass[:, e.ids.base_body]) - 6.921
         assert np.abs(dm).max() <= 2.0 * s_dr + 1e-4
         assert np.asarray(s.box.height).max() == pytest.approx(0.02 + 0.43 * beta, abs=1e-6)
+
+
+def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
+    """Depth of every penalized geom, checked against MuJoCo C's geom frames by hand."""
+    import mujoco
+    from mujoco import mjx
+
+    m = env.sim.mj_model
+    ids = env.ids
+    d = mujoco.MjData(m)
+    d.qpos[:3] = [-2.0, 0.0, 0.16]  # 0.11 m lower than the stance: knees and shins in the floor
+    d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+    d.qpos[7:] = np.asarray(env._q_nom)
+    mujoco.mj_forward(m, d)
+    geoms = [*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, *ids.leg_geoms]
+    box = make_box(jnp.asarray(0.3), jnp.asarray(1.4), jnp.asarray(0.8), jnp.asarray(ORIENT_WIDTH))
+    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    depth = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
+    # Robot 2 m from the box centre: flat floor, depth = max(r - z_low, 0), z_low the lower end.
+    for k, g in enumerate(geoms):
+        half = m.geom_size[g, 1] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
+        z_low = d.geom_xpos[g, 2] - half * abs(d.geom_xmat[g, 8])
+        assert depth[k] == pytest.approx(max(m.geom_size[g, 0] - z_low, 0.0), abs=1e-5)
+    shins = depth[-8:][1::2]
+    assert (shins > 0.01).all()  # the shins reach into the floor
+    # The same pose with the robot over the 0.3 m box top: every depth grows by 0.3 m where > 0.
+    d.qpos[0] = 0.0
+    mujoco.mj_forward(m, d)
+    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    over = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
+    np.testing.assert_allclose(over[depth > 0], depth[depth > 0] + 0.3, atol=1e-5)

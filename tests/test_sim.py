@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from parkour.robot import go2
-from parkour.sim import PDParams, Sim, SimConfig, pd_torque
+from parkour.sim import PDParams, Sim, SimConfig, build_model, pd_torque
 from parkour.terrain import ORIENT_LENGTH, ORIENT_WIDTH, TerrainConfig, box_geom_fields, make_box
 
 
@@ -36,7 +36,10 @@ def test_model_mass_limits_and_ids(sim: Sim) -> None:
     # Only robot-terrain pairs can collide: robot geoms contype 0, terrain conaffinity 0.
     robot = [ids.trunk_geom, ids.lidar_geom, *ids.foot_geoms]
     assert (m.geom_contype[robot] == 0).all() and (m.geom_conaffinity[robot] == 1).all()
-    assert (m.geom_contype[list(ids.terrain_geoms)] == 1).all()
+    assert m.geom_contype[ids.floor_geom] == 1 and m.geom_contype[ids.box_geom] == 3
+    # Leg capsules (default leg_collision='box'): conaffinity 2 meets the box (3) only.
+    assert (m.geom_contype[list(ids.leg_geoms)] == 0).all()
+    assert (m.geom_conaffinity[list(ids.leg_geoms)] == 2).all()
     # The lidar sphere sits at the L1 position (x 0.28945 m, z -0.046825 m in the base frame).
     np.testing.assert_allclose(m.geom_pos[ids.lidar_geom], [0.28945, 0, -0.046825], atol=1e-6)
     assert np.all(np.isin(robot, np.arange(m.ngeom)))
@@ -153,3 +156,80 @@ def test_mujoco_c_agrees_on_standing_height(sim: Sim) -> None:
         d.ctrl[:] = np.asarray(tau)
         mujoco.mj_step(m, d)
     assert 0.24 < d.qpos[2] < 0.32
+
+
+def _pair_contacts(m: mujoco.MjModel, d: mujoco.MjData, a: int, b: int) -> list[float]:
+    """Distances of the contacts between geoms a and b (either order)."""
+    return [
+        float(d.contact.dist[i]) for i in range(d.ncon)
+        if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {a, b}
+    ]
+
+
+def _shin_tip(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> np.ndarray:
+    """The shin capsule's segment end with the largest x (world), from the geom frame."""
+    ends = [d.geom_xpos[g] + s * m.geom_size[g, 1] * d.geom_xmat[g].reshape(3, 3)[:, 2]
+            for s in (1.0, -1.0)]
+    return max(ends, key=lambda e: e[0])
+
+
+@pytest.mark.parametrize("mode", ["off", "box", "all"])
+def test_leg_capsules_touch_box_and_floor_by_mode(mode: str) -> None:
+    """A shin 5 mm short of the box face (r 15 mm) penetrates 10 mm; the floor only in 'all'."""
+    m = build_model(SimConfig(leg_collision=mode), TerrainConfig())
+    ids = go2.lookup_ids(m)
+    shin, box, floor = ids.leg_geoms[1], ids.box_geom, ids.floor_geom  # FL shin
+    d = mujoco.MjData(m)
+    d.qpos[:3] = [0.0, 0.0, 0.40]  # feet ~0.13 m above the floor
+    d.qpos[7:] = go2.Q_NOM
+    mujoco.mj_forward(m, d)
+    tip = _shin_tip(m, d, shin)
+    r = m.geom_size[shin, 0]
+    assert r == pytest.approx(0.015)
+    # Box face 5 mm in front of the shin's front end; 1 m deep, 2 m wide, 0.45 m tall.
+    face = tip[0] + 0.005
+    m.geom_size[box] = [0.5, 1.0, 0.225]
+    m.geom_pos[box] = [face + 0.5, 0.0, 0.225]
+    m.geom_rbound[box] = float(np.linalg.norm(m.geom_size[box]))
+    mujoco.mj_forward(m, d)
+    dist = _pair_contacts(m, d, shin, box)
+    if mode == "off":
+        assert dist == []
+    else:
+        # dist = -(tip_x + r - face) = -(0.015 - 0.005) = -0.010 m
+        assert min(dist) == pytest.approx(-0.010, abs=5e-4)
+    # Lower the robot until the shins reach 3 cm into the floor (box moved out of the way).
+    m.geom_pos[box] = [5.0, 0.0, 0.225]
+    d.qpos[2] = 0.40 - (tip[2] - r) - 0.03 - 0.13
+    mujoco.mj_forward(m, d)
+    lowest = min(
+        d.geom_xpos[shin][2] - abs(m.geom_size[shin, 1] * d.geom_xmat[shin].reshape(3, 3)[2, 2]),
+        tip[2],
+    )
+    assert lowest < r  # the capsule surface is below the floor
+    assert bool(_pair_contacts(m, d, shin, floor)) == (mode == "all")
+
+
+def test_mjx_leg_capsule_contact_agrees_with_c() -> None:
+    """MJX (jax impl) reports the same shin-box penetration as MuJoCo C."""
+    from mujoco import mjx
+
+    m = build_model(SimConfig(leg_collision="box"), TerrainConfig())
+    ids = go2.lookup_ids(m)
+    shin, box = ids.leg_geoms[1], ids.box_geom
+    d = mujoco.MjData(m)
+    d.qpos[:3] = [0.0, 0.0, 0.40]
+    d.qpos[7:] = go2.Q_NOM
+    mujoco.mj_forward(m, d)
+    face = _shin_tip(m, d, shin)[0] + 0.005
+    m.geom_size[box] = [0.5, 1.0, 0.225]
+    m.geom_pos[box] = [face + 0.5, 0.0, 0.225]
+    m.geom_rbound[box] = float(np.linalg.norm(m.geom_size[box]))
+    mujoco.mj_forward(m, d)
+    c_dist = min(_pair_contacts(m, d, shin, box))
+    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    con = dx._impl.contact
+    g1, g2, dist = (np.asarray(x) for x in (con.geom1, con.geom2, con.dist))
+    pair = ((g1 == shin) & (g2 == box)) | ((g1 == box) & (g2 == shin))
+    assert pair.any()
+    assert float(dist[pair].min()) == pytest.approx(c_dist, abs=5e-4)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 from flax import struct
 
@@ -159,7 +160,14 @@ class BoxClimbEnv:
         self._vel_limit = jnp.asarray(go2.VELOCITY_LIMITS)
         self._q_nom = jnp.asarray(go2.Q_NOM)
         self._jrange = jnp.asarray(self.ids.joint_range)
-        self._collide = np.array([*self.ids.foot_geoms, self.ids.trunk_geom, self.ids.lidar_geom])
+        # Geoms whose depth below the terrain the below-ground term penalizes: feet, trunk, lidar
+        # and the leg capsules (penalized even when SimConfig.leg_collision leaves them inert).
+        self._collide = np.array(
+            [*self.ids.foot_geoms, self.ids.trunk_geom, self.ids.lidar_geom, *self.ids.leg_geoms]
+        )
+        self._capsule = jnp.asarray(
+            m.geom_type[self._collide] == mujoco.mjtGeom.mjGEOM_CAPSULE, jnp.float32
+        )  # [14] 1 for capsules (depth taken at both ends of the segment)
         n = self.cfg.terrain.num_map_points
         self._layout = {"actor": (ob.ACTOR_PROPRIO, n), "critic": (ob.CRITIC_PROPRIO, n)}
 
@@ -419,6 +427,21 @@ class BoxClimbEnv:
         floor_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.floor_geom])) for g in body]))
         return feet, box_hit, floor_hit
 
+    def _geom_depth(self, data, geom_size: jax.Array, box: tr.Box) -> jax.Array:
+        """Depth [G] of each penalized geom below the terrain under it (m, >= 0).
+
+        depth_g = max over the segment ends e of max(h(e_xy) - (e_z - r_g), 0), where the ends are
+        c_g +- l_g * z_g (centre, half-length l and axis z of a capsule; a sphere's ends are its
+        centre). A geom pushed a few mm into the box side keeps its ends outside the footprint.
+        """
+        centre = data.geom_xpos[self._collide]  # [G, 3]
+        axis = data.geom_xmat[self._collide][:, :, 2]  # [G, 3]
+        size = geom_size[self._collide]  # [G, 3]
+        half = (size[:, 1] * self._capsule)[:, None]  # [G, 1]
+        ends = jnp.stack([centre + half * axis, centre - half * axis])  # [2, G, 3]
+        depth = tr.height_at(ends[..., :2], box) - (ends[..., 2] - size[:, 0])  # [2, G]
+        return jnp.maximum(depth.max(axis=0), 0.0)
+
     def _physics_step(self, state: EnvState, action: jax.Array) -> EnvState:
         cfg = self.cfg
         info = state.info
@@ -451,10 +474,7 @@ class BoxClimbEnv:
         foot_speed = jnp.linalg.norm(foot_pos[:, :2] - info.foot_pos_prev[:, :2], axis=-1) / self.dt
         foot_speed = jnp.where(info.step == 0, 0.0, foot_speed)
         air = jnp.where(feet_contact > 0, 0.0, info.air_time + self.dt)
-        # Penetration of every collision geom below the terrain under its centre.
-        gpos = jnp.where(finite, data.geom_xpos[self._collide], 0.0)  # [6, 3]
-        grad = state.params.geom_size[self._collide, 0]
-        depth = jnp.maximum(tr.height_at(gpos[:, :2], box) - (gpos[:, 2] - grad), 0.0)
+        depth = jnp.where(finite, self._geom_depth(data, state.params.geom_size, box), 0.0)
         ground = tr.height_at(qpos[:2], box)
         height = qpos[2] - ground
         fwd = rot[:2, 0] / jnp.maximum(jnp.linalg.norm(rot[:2, 0]), 1e-6)

@@ -58,7 +58,16 @@ class SimConfig:
     """Friction cone. Elliptic (with impratio 10) stops the slow foot creep of soft contacts but
     measured 1.8x slower in MJX on CPU (2.2k vs 3.9k env-steps/s at 1,024 envs)."""
 
+    leg_collision: Literal["off", "box", "all"] = "box"
+    """Thigh and shin capsules (4 + 4): 'box' collides them with the box only (a shin or knee
+    hitting the box edge is real contact, the legs never meet the floor in a stance), 'all' with
+    the floor too, 'off' leaves feet, trunk and lidar as the only collision geoms."""
+
     def __post_init__(self) -> None:
+        if self.leg_collision not in ("off", "box", "all"):
+            raise ValueError(
+                f"leg_collision must be 'off', 'box' or 'all', got {self.leg_collision!r}"
+            )
         if self.backend not in ("jax", "warp"):
             raise ValueError(f"backend must be 'jax' or 'warp', got {self.backend!r}")
         if self.terrain not in ("box", "hfield"):
@@ -93,6 +102,11 @@ def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
     if cfg.cone == "elliptic":
         spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
         spec.option.impratio = 10.0
+    # Contact bits: floor contype 1, box contype 3 (bits 1 + 2), robot geoms conaffinity 1 (touch
+    # both). Leg capsules get conaffinity 2 (box only) or 1 (floor and box), or stay inert.
+    leg_affinity = {"off": 0, "box": 2, "all": 1}[cfg.leg_collision]
+    for name in go2.LEG_GEOMS:
+        spec.geom(name).conaffinity = leg_affinity
     box = spec.geom("box")
     half = terrain.max_half_extent
     box.size = [half, half, terrain.max_height / 2]
@@ -114,7 +128,7 @@ def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
             name="terrain_hfield",
             type=mujoco.mjtGeom.mjGEOM_HFIELD,
             hfieldname="terrain",
-            contype=1,
+            contype=3,
             conaffinity=0,
             condim=3,
             friction=cls_friction,

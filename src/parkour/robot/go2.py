@@ -16,6 +16,7 @@ LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINT_KINDS: tuple[str, ...] = ("hip", "thigh", "calf")
 JOINT_NAMES: tuple[str, ...] = tuple(f"{leg}_{k}_joint" for leg in LEGS for k in JOINT_KINDS)
 FOOT_GEOMS: tuple[str, ...] = LEGS  # foot spheres are named after their leg
+LEG_GEOMS: tuple[str, ...] = tuple(f"{leg}_{part}" for leg in LEGS for part in ("thigh", "shin"))
 FOOT_SITES: tuple[str, ...] = tuple(f"{leg}_foot" for leg in LEGS)
 NUM_JOINTS = 12
 
@@ -51,6 +52,7 @@ class Go2Ids:
     trunk_geom: int
     lidar_geom: int
     foot_geoms: tuple[int, ...]  # [4]
+    leg_geoms: tuple[int, ...]  # [8] thigh, shin per leg (FL, FR, RL, RR)
     imu_site: int
     lidar_site: int
     foot_sites: tuple[int, ...]  # [4]
@@ -82,6 +84,7 @@ def lookup_ids(m: mujoco.MjModel) -> Go2Ids:
         trunk_geom=get(g, "trunk"),
         lidar_geom=get(g, "lidar"),
         foot_geoms=tuple(get(g, n) for n in FOOT_GEOMS),
+        leg_geoms=tuple(get(g, n) for n in LEG_GEOMS),
         imu_site=get(mujoco.mjtObj.mjOBJ_SITE, "imu"),
         lidar_site=get(mujoco.mjtObj.mjOBJ_SITE, "lidar"),
         foot_sites=tuple(get(mujoco.mjtObj.mjOBJ_SITE, n) for n in FOOT_SITES),

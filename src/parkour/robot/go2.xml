@@ -1,9 +1,12 @@
 <!--
   Unitree Go2, written for curriculum-parkour from the numbers in shared/go2_facts.md
   (parameters from Unitree go2_description / MuJoCo Menagerie, BSD-3-Clause, Unitree Robotics).
-  Primitive collision geoms only: four foot spheres, a trunk capsule, a lidar sphere.
-  Robot geoms have contype 0 / conaffinity 1 and terrain geoms contype 1 / conaffinity 0, so the
-  robot only ever touches the terrain (no self-collision pairs are generated).
+  Primitive collision geoms only: four foot spheres, a trunk capsule, a lidar sphere, and a thigh
+  and a shin capsule per leg (class "leg", switched on by parkour.sim.build_model).
+  Robot geoms have contype 0 / conaffinity 1 and terrain geoms contype 1 (box 3) / conaffinity 0,
+  so the robot only ever touches the terrain (no self-collision pairs are generated).
+  Leg capsules: thigh r 0.017 over the 0.213 m link (go2_facts 5a: box 0.0245 x 0.034); shin
+  r 0.015 from the knee to the lower shin (upper + lower shin cylinders, r 0.011-0.013).
   The box geom is compiled at its largest size; each environment shrinks it through the batched
   model fields geom_size / geom_pos (see parkour.terrain).
 -->
@@ -25,6 +28,11 @@
       <default class="foot">
         <geom type="sphere" size="0.022" priority="1" condim="3" friction="0.8 0.02 0.01"/>
       </default>
+      <default class="leg">
+        <!-- Thigh and shin capsules. Inert as compiled (contype = conaffinity = 0);
+             parkour.sim.build_model switches them on (SimConfig.leg_collision). -->
+        <geom type="capsule" contype="0" conaffinity="0" condim="3" friction="0.8 0.02 0.01"/>
+      </default>
       <default class="terrain">
         <geom contype="1" conaffinity="0" condim="3" friction="0.8 0.02 0.01" group="0"/>
       </default>
@@ -40,7 +48,7 @@
     <!-- 6 m x 6 m arena; the plane collides everywhere, its size only sets the drawing. -->
     <geom name="floor" class="terrain" type="plane" size="3 3 0.05" material="grid"/>
     <!-- Box: half sizes at the largest footprint (0.8 m x 0.8 m) and height 0.45 m. -->
-    <geom name="box" class="terrain" type="box" size="0.8 0.8 0.225" pos="1.5 0 0.225"
+    <geom name="box" class="terrain" contype="3" type="box" size="0.8 0.8 0.225" pos="1.5 0 0.225"
           rgba="0.55 0.55 0.6 1"/>
     <body name="base" pos="0 0 0.33" childclass="go2">
       <freejoint name="root"/>
@@ -65,11 +73,13 @@
                     diaginertia="0.00594973 0.00584149 0.000878787"/>
           <joint name="FL_thigh_joint" axis="0 1 0" range="-1.5708 3.4907"/>
           <geom class="visual" type="capsule" size="0.015" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="FL_thigh" class="leg" size="0.017" fromto="0 0 -0.02 0 0 -0.2"/>
           <body name="FL_calf" pos="0 0 -0.213">
             <inertial pos="0.00629595 -0.000622121 -0.141417" mass="0.241352"
                       quat="0.710672 0.00154099 -0.00450087 0.703508" diaginertia="0.0014901 0.00146356 5.31397e-05"/>
             <joint name="FL_calf_joint" axis="0 1 0" range="-2.7227 -0.83776"/>
             <geom class="visual" type="capsule" size="0.012" fromto="0 0 0 -0.002 0 -0.2"/>
+            <geom name="FL_shin" class="leg" size="0.015" fromto="0.002 0 -0.01 0.02 0 -0.17"/>
             <geom name="FL" class="foot" pos="-0.002 0 -0.213"/>
             <site name="FL_foot" pos="-0.002 0 -0.213"/>
           </body>
@@ -87,11 +97,13 @@
                     diaginertia="0.00594973 0.00584149 0.000878787"/>
           <joint name="FR_thigh_joint" axis="0 1 0" range="-1.5708 3.4907"/>
           <geom class="visual" type="capsule" size="0.015" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="FR_thigh" class="leg" size="0.017" fromto="0 0 -0.02 0 0 -0.2"/>
           <body name="FR_calf" pos="0 0 -0.213">
             <inertial pos="0.00629595 0.000622121 -0.141417" mass="0.241352"
                       quat="0.703508 -0.00450087 0.00154099 0.710672" diaginertia="0.0014901 0.00146356 5.31397e-05"/>
             <joint name="FR_calf_joint" axis="0 1 0" range="-2.7227 -0.83776"/>
             <geom class="visual" type="capsule" size="0.012" fromto="0 0 0 -0.002 0 -0.2"/>
+            <geom name="FR_shin" class="leg" size="0.015" fromto="0.002 0 -0.01 0.02 0 -0.17"/>
             <geom name="FR" class="foot" pos="-0.002 0 -0.213"/>
             <site name="FR_foot" pos="-0.002 0 -0.213"/>
           </body>
@@ -109,11 +121,13 @@
                     diaginertia="0.00594973 0.00584149 0.000878787"/>
           <joint name="RL_thigh_joint" axis="0 1 0" range="-0.5236 4.5379"/>
           <geom class="visual" type="capsule" size="0.015" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="RL_thigh" class="leg" size="0.017" fromto="0 0 -0.02 0 0 -0.2"/>
           <body name="RL_calf" pos="0 0 -0.213">
             <inertial pos="0.00629595 -0.000622121 -0.141417" mass="0.241352"
                       quat="0.710672 0.00154099 -0.00450087 0.703508" diaginertia="0.0014901 0.00146356 5.31397e-05"/>
             <joint name="RL_calf_joint" axis="0 1 0" range="-2.7227 -0.83776"/>
             <geom class="visual" type="capsule" size="0.012" fromto="0 0 0 -0.002 0 -0.2"/>
+            <geom name="RL_shin" class="leg" size="0.015" fromto="0.002 0 -0.01 0.02 0 -0.17"/>
             <geom name="RL" class="foot" pos="-0.002 0 -0.213"/>
             <site name="RL_foot" pos="-0.002 0 -0.213"/>
           </body>
@@ -131,11 +145,13 @@
                     diaginertia="0.00594973 0.00584149 0.000878787"/>
           <joint name="RR_thigh_joint" axis="0 1 0" range="-0.5236 4.5379"/>
           <geom class="visual" type="capsule" size="0.015" fromto="0 0 0 0 0 -0.213"/>
+          <geom name="RR_thigh" class="leg" size="0.017" fromto="0 0 -0.02 0 0 -0.2"/>
           <body name="RR_calf" pos="0 0 -0.213">
             <inertial pos="0.00629595 0.000622121 -0.141417" mass="0.241352"
                       quat="0.703508 -0.00450087 0.00154099 0.710672" diaginertia="0.0014901 0.00146356 5.31397e-05"/>
             <joint name="RR_calf_joint" axis="0 1 0" range="-2.7227 -0.83776"/>
             <geom class="visual" type="capsule" size="0.012" fromto="0 0 0 -0.002 0 -0.2"/>
+            <geom name="RR_shin" class="leg" size="0.015" fromto="0.002 0 -0.01 0.02 0 -0.17"/>
             <geom name="RR" class="foot" pos="-0.002 0 -0.213"/>
             <site name="RR_foot" pos="-0.002 0 -0.213"/>
           </body>
