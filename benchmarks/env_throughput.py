@@ -2,8 +2,10 @@
 
 The physics-only case runs ``Sim.step`` on the same per-env model fields the env carries; the
 full case runs ``BoxClimbEnv.step`` (DR-delayed action, physics, pushes, contacts, commands,
-rewards, terminations, curriculum, observations with noise and both height maps, auto-reset).
-Prints one JSON line with both rates and their ratio (goal: full / physics cost <= 1.3).
+rewards, terminations, curriculum, observations with noise and both height maps, auto-reset)
+vmapped (a new episode drawn for every env every step), and ``BoxClimbEnv.step_batch`` (the
+trainer's path: new episodes drawn for the done envs only). Prints one JSON line with the rates
+and the cost ratios (goal: full / physics cost <= 1.3).
 """
 
 from __future__ import annotations
@@ -52,10 +54,15 @@ def main() -> None:
     phys, c_phys = _rate(physics, state, a.steps, n, a.repeats)
     print(f"full env at {n} envs ...", file=sys.stderr)
     full, c_full = _rate(lambda s: jax.vmap(env.step)(s, zeros), state, a.steps, n, a.repeats)
+    print(f"batched env step at {n} envs ...", file=sys.stderr)
+    batch, c_batch = _rate(lambda s: env.step_batch(s, zeros), state, a.steps, n, a.repeats)
     print(json.dumps({
         "bench": "env_throughput", "num_envs": n, "physics_steps_per_s": round(phys, 1),
         "env_steps_per_s": round(full, 1), "env_cost_ratio": round(phys / full, 3),
-        "compile_s": {"physics": round(c_phys, 1), "env": round(c_full, 1)},
+        "env_batch_steps_per_s": round(batch, 1), "env_batch_cost_ratio": round(phys / batch, 3),
+        "leg_collision": env.cfg.sim.leg_collision,
+        "compile_s": {"physics": round(c_phys, 1), "env": round(c_full, 1),
+                      "env_batch": round(c_batch, 1)},
         "jax": jax.__version__, "cpu_count": os.cpu_count(),
         "device": jax.devices()[0].platform,
     }))

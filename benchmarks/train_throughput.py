@@ -115,7 +115,11 @@ def measure(env_factory: Callable[[], Any], cfg: PPOConfig, iterations: int = 3)
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default=DEFAULT_ENV, help="module:callable returning an env")
-    parser.add_argument("--env-kwargs", default=DEFAULT_ENV_KWARGS, help="JSON kwargs")
+    parser.add_argument(
+        "--env-kwargs", default=None,
+        help=f"JSON kwargs of the env callable (default: {DEFAULT_ENV_KWARGS} for the default "
+        "env, none for any other)",
+    )
     parser.add_argument("--config", choices=("cpu", "paper"), default="cpu")
     parser.add_argument("--num-envs", type=int)
     parser.add_argument("--unroll-length", type=int)
@@ -133,6 +137,8 @@ def main(argv: list[str] | None = None) -> dict:
     }
     cfg = dataclasses.replace(cfg, **{k: v for k, v in overrides.items() if v is not None})
     factory = load_factory(args.env)
+    if args.env_kwargs is None:
+        args.env_kwargs = DEFAULT_ENV_KWARGS if args.env == DEFAULT_ENV else ""
     kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
     result = measure(lambda: factory(**kwargs), cfg, args.iterations)
     result["config"] = args.config

@@ -290,3 +290,39 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
     over = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
     np.testing.assert_allclose(over[depth > 0], depth[depth > 0] + 0.3, atol=1e-5)
+
+
+def test_step_batch_equals_vmapped_step_on_both_branches(env, step4) -> None:
+    """4 envs -> 1 reset slot: one done env takes the gather / scatter branch, three the
+    all-envs branch, none the gather branch with padding only; each equals vmap(step)."""
+    assert int(np.ceil(env.cfg.reset_fraction * 4)) == 1
+    batch = jax.jit(env.step_batch)
+    s0 = _batch(env, seed=7)
+    flipped = jnp.array([0.0, 1.0, 0.0, 0.0])
+    for down in ([], [2], [0, 1, 3]):
+        q = s0.data.qpos
+        for i in down:
+            q = q.at[i, 3:7].set(flipped)
+        s = s0.replace(data=s0.data.replace(qpos=q))
+        a = jax.random.uniform(jax.random.PRNGKey(len(down)), (4, 12), minval=-1, maxval=1)
+        want, got = step4(s, a), batch(s, a)
+        np.testing.assert_array_equal(np.flatnonzero(np.asarray(got.done)), down)
+        for (path, x), y in zip(
+            jax.tree_util.tree_leaves_with_path(want), jax.tree.leaves(got), strict=True
+        ):
+            x, y = np.asarray(x), np.asarray(y)
+            if x.dtype.kind == "f":
+                np.testing.assert_allclose(y, x, rtol=1e-6, atol=1e-6,
+                                           err_msg=jax.tree_util.keystr(path))
+            else:
+                np.testing.assert_array_equal(y, x, err_msg=jax.tree_util.keystr(path))
+        # The done envs started new episodes: step counter 0, upright.
+        assert (np.asarray(got.info.step)[down] == 0).all()
+        quat = np.asarray(got.data.qpos)[down, 3:7]
+        up_z = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)  # body z . world z
+        assert (up_z > 0.9).all()
+
+
+def test_reset_fraction_is_checked() -> None:
+    with pytest.raises(ValueError, match="reset_fraction"):
+        EnvConfig(reset_fraction=0.0)

@@ -40,6 +40,9 @@ def test_model_mass_limits_and_ids(sim: Sim) -> None:
     # Leg capsules (default leg_collision='box'): conaffinity 2 meets the box (3) only.
     assert (m.geom_contype[list(ids.leg_geoms)] == 0).all()
     assert (m.geom_conaffinity[list(ids.leg_geoms)] == 2).all()
+    # Frictionless (condim 1) and priority 1, so the leg's condim sets the contact's.
+    assert (m.geom_condim[list(ids.leg_geoms)] == 1).all()
+    assert (m.geom_priority[list(ids.leg_geoms)] == 1).all()
     # The lidar sphere sits at the L1 position (x 0.28945 m, z -0.046825 m in the base frame).
     np.testing.assert_allclose(m.geom_pos[ids.lidar_geom], [0.28945, 0, -0.046825], atol=1e-6)
     assert np.all(np.isin(robot, np.arange(m.ngeom)))
@@ -198,6 +201,9 @@ def test_leg_capsules_touch_box_and_floor_by_mode(mode: str) -> None:
     else:
         # dist = -(tip_x + r - face) = -(0.015 - 0.005) = -0.010 m
         assert min(dist) == pytest.approx(-0.010, abs=5e-4)
+        dims = {int(d.contact.dim[i]) for i in range(d.ncon)
+                if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {shin, box}}
+        assert dims == {1}  # frictionless: one constraint row per contact
     # Lower the robot until the shins reach 3 cm into the floor (box moved out of the way).
     m.geom_pos[box] = [5.0, 0.0, 0.225]
     d.qpos[2] = 0.40 - (tip[2] - r) - 0.03 - 0.13

@@ -50,8 +50,14 @@ class EnvConfig:
     """Initial trunk height above the floor (m)."""
     fixed_level: int | None = None
     """Pin every env to this curriculum level (evaluation); None = the curriculum decides."""
+    reset_fraction: float = 1 / 16
+    """Batched step (``step_batch``): the new episodes are drawn only for up to this share of
+    the envs, those that are done; when more are done in one step all are drawn. The result is
+    the same either way (1.0 draws a new episode for every env every step, like ``vmap(step)``)."""
 
     def __post_init__(self) -> None:
+        if not 0.0 < self.reset_fraction <= 1.0:
+            raise ValueError(f"reset_fraction must lie in (0, 1], got {self.reset_fraction}")
         if self.episode_length_s <= 0:
             raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
         cur.get_variant(self.curriculum.variant)  # unknown names fail here, listing valid ones
@@ -213,7 +219,36 @@ class BoxClimbEnv:
         )
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
-        after = self._physics_step(state, action)
+        return self._auto_reset(self._physics_step(state, action))
+
+    def step_batch(self, state: EnvState, action: jax.Array) -> EnvState:
+        """``jax.vmap(step)`` over a batch [B], with the auto-reset drawn only where it is used.
+
+        ``step`` draws a whole new episode (DR sample, box, commands, noisy observations) for
+        every env and keeps it where the env is done. Here the physics runs for all B envs, then
+        the indices of the done envs are gathered into ``K = ceil(reset_fraction * B)`` slots and
+        only those K new episodes are drawn and scattered back. A step with more than K done envs
+        (e.g. a synchronized time-out) takes the all-envs branch of a ``lax.cond`` instead; both
+        branches compute the same per-env function, so the result does not depend on K.
+        """
+        after = jax.vmap(self._physics_step)(state, action)  # [B]
+        after = after.replace(final_obs=after.obs)
+        num = int(after.done.shape[0])
+        slots = min(num, max(1, int(np.ceil(self.cfg.reset_fraction * num))))
+        if slots == num:
+            return jax.vmap(self._auto_reset)(after)
+        done = after.done > 0  # [B]
+
+        def some(a: EnvState) -> EnvState:
+            # Padding repeats index 0; an env that is not done comes back unchanged.
+            (idx,) = jnp.nonzero(done, size=slots, fill_value=0)  # [K]
+            rows = jax.vmap(self._auto_reset)(jax.tree.map(lambda x: x[idx], a))
+            return jax.tree.map(lambda x, r: x.at[idx].set(r), a, rows)
+
+        return jax.lax.cond(jnp.sum(done) <= slots, some, jax.vmap(self._auto_reset), after)
+
+    def _auto_reset(self, after: EnvState) -> EnvState:
+        """The state after a step: ``after`` itself, or a new episode where ``after.done``."""
         fresh = self._new_episode(
             after.info.key, after.info.level, episodes=after.info.episodes, prev=after
         )

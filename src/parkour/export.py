@@ -124,19 +124,17 @@ def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
     """The policy spec of a run dir (``policy.json``) or checkpoint (``meta.json``), resolved
     the same way as ``load_policy``."""
     from parkour.ppo import checkpoint as ckpt
-    from parkour.ppo.train import CHECKPOINT_DIR
+    from parkour.ppo.train import policy_source
 
-    path = Path(run_dir_or_ckpt)
-    if (path / ckpt.POLICY_FILE).is_file():
+    try:
+        kind, path = policy_source(run_dir_or_ckpt)
+    except FileNotFoundError as err:
+        raise ExportError(str(err)) from err
+    if kind == "policy":
         try:
             return json.loads((path / ckpt.POLICY_SPEC_FILE).read_text())
         except (OSError, json.JSONDecodeError) as err:
             raise ExportError(f"cannot read {path / ckpt.POLICY_SPEC_FILE}: {err}") from err
-    if not (path / ckpt.META_FILE).is_file():
-        latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
-        if latest is None:
-            raise ExportError(f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint")
-        path = latest
     return ckpt.read_meta(path)["policy_spec"]
 
 

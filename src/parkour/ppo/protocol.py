@@ -41,6 +41,9 @@ Optional hooks
     steps). ``env.summary_fields(batched_state) -> {name: [B_local]}`` and
     ``env.summarize({name: [B]}) -> {name: []}``: per-env fields gathered over all devices after
     the rollout and summarized over the whole batch (min / max / histograms).
+    ``env.step_batch(batched_state, actions [B, A]) -> batched_state``: used instead of
+    ``jax.vmap(env.step)`` when present; it must compute the same function (e.g. a cheaper
+    auto-reset, :meth:`parkour.env.BoxClimbEnv.step_batch`).
 """
 
 from __future__ import annotations

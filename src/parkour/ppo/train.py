@@ -218,6 +218,13 @@ class Trainer:
     def _normalize(self, normalizer, name, obs):
         return normalize(normalizer[name], obs, self.std_eps)
 
+    def _batch_step(self, env_state, action):
+        """One step of the local env batch: ``env.step_batch`` if the env has it, else vmap."""
+        step_batch = getattr(self.env, "step_batch", None)
+        if step_batch is not None:
+            return step_batch(env_state, action)
+        return jax.vmap(self.env.step)(env_state, action)
+
     def _rollout(self, params, normalizer, env_state, episode: EpisodeStats, key):
         """Local rollout over T steps of the local envs. Returns the new env state, the new
         per-env accumulators, the Transition [T, B_l, ...] and per-step sums/means.
@@ -240,7 +247,7 @@ class Trainer:
             )
             # env outputs that do not depend on the state (constants) must still be marked
             # device-varying to match the scan carry
-            nxt = _varying(jax.vmap(self.env.step)(env_state, jnp.tanh(u)))
+            nxt = _varying(self._batch_step(env_state, jnp.tanh(u)))
             next_value = nets.value(
                 params["critic"], self._normalize(normalizer, "critic", nxt.final_obs["critic"])
             )
@@ -743,6 +750,23 @@ def _networks_from_spec(spec: dict[str, Any]) -> PPONetworks:
     return make_networks(layout, int(spec["action_size"]), NetworkConfig(**net))
 
 
+def policy_source(run_dir_or_ckpt: str | Path) -> tuple[str, Path]:
+    """Where a policy is read from: ``("policy", RUN)`` when ``RUN/policy.npz`` exists, else
+    ``("checkpoint", DIR)`` for a checkpoint directory itself or a run's latest complete
+    checkpoint. Raises ``FileNotFoundError`` when there is neither."""
+    path = Path(run_dir_or_ckpt)
+    if (path / ckpt.POLICY_FILE).is_file():
+        return "policy", path
+    if (path / ckpt.META_FILE).is_file():
+        return "checkpoint", path
+    latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
+    if latest is None:
+        raise FileNotFoundError(
+            f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint"
+        )
+    return "checkpoint", latest
+
+
 def load_policy(
     run_dir_or_ckpt: str | Path, *, deterministic: bool = True
 ) -> tuple[Callable, Any, RunningStats]:
@@ -753,17 +777,10 @@ def load_policy(
     actor_obs, key=None) -> action`` takes RAW actor observations [..., A_obs] and returns
     actions in [-1, 1] (tanh(mu) when ``deterministic``).
     """
-    path = Path(run_dir_or_ckpt)
-    if (path / ckpt.POLICY_FILE).is_file():
+    kind, path = policy_source(run_dir_or_ckpt)
+    if kind == "policy":
         params, norm, spec = ckpt.read_policy_file(path)
     else:
-        if not (path / ckpt.META_FILE).is_file():
-            latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
-            if latest is None:
-                raise FileNotFoundError(
-                    f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint"
-                )
-            path = latest
         spec = ckpt.read_meta(path)["policy_spec"]
         raw = ckpt.restore_raw(path)
         params, norm = raw["params"], raw["normalizer"]

@@ -30,8 +30,10 @@
       </default>
       <default class="leg">
         <!-- Thigh and shin capsules. Inert as compiled (contype = conaffinity = 0);
-             parkour.sim.build_model switches them on (SimConfig.leg_collision). -->
-        <geom type="capsule" contype="0" conaffinity="0" condim="3" friction="0.8 0.02 0.01"/>
+             parkour.sim.build_model switches them on (SimConfig.leg_collision). Frictionless
+             (condim 1, as every non-foot geom of the menagerie Go2), and priority 1 so that
+             their condim, not the terrain's 3, sets the contact's: 1 constraint row each. -->
+        <geom type="capsule" contype="0" conaffinity="0" condim="1" priority="1"/>
       </default>
       <default class="terrain">
         <geom contype="1" conaffinity="0" condim="3" friction="0.8 0.02 0.01" group="0"/>
