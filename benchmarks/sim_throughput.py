@@ -25,6 +25,7 @@ Output: one JSON line per case on stdout; progress on stderr. Example:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -203,6 +204,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--leg-collision", nargs="+", choices=["off", "box", "all"], default=["box"],
         help="SimConfig.leg_collision values to compare (thigh / shin capsules)",
     )
+    p.add_argument(
+        "--foot-condim", type=int, nargs="+", choices=[3, 4, 6], default=[3],
+        help="SimConfig.foot_condim values to compare",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--smoke", action="store_true", help="8 envs, 2 steps, box only, 1 repeat")
     args = p.parse_args(argv)
@@ -221,8 +226,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         env_counts = args.envs
         if terrain_name == "hfield" and args.hfield_envs is not None:
             env_counts = args.hfield_envs
-        for legs in args.leg_collision:
-            sim_cfg = SimConfig(backend="jax", terrain=terrain_name, leg_collision=legs)
+        for legs, condim in itertools.product(args.leg_collision, args.foot_condim):
+            sim_cfg = SimConfig(
+                backend="jax", terrain=terrain_name, leg_collision=legs, foot_condim=condim
+            )
             sim = Sim(sim_cfg, tr.TerrainConfig())
             for num_envs in env_counts:
                 for case in args.case:
@@ -230,7 +237,8 @@ def main(argv: Sequence[str] | None = None) -> None:
                         sim, num_envs, args.steps, args.repeats, case == "physics+terrain",
                         args.seed,
                     )
-                    print(json.dumps({**result, "leg_collision": legs}), flush=True)
+                    extra = {"leg_collision": legs, "foot_condim": condim}
+                    print(json.dumps({**result, **extra}), flush=True)
 
 
 if __name__ == "__main__":

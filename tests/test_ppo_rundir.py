@@ -203,3 +203,30 @@ def test_zero_size_arrays_round_trip(tmp_path):
     assert back["act"].shape == (0,) and back["e"].shape == (4, 0)
     assert back["act"].dtype == jnp.float32
     np.testing.assert_array_equal(np.asarray(back["q"]), [0.0, 1.0, 2.0])
+
+
+def test_ctrl_c_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
+    """A KeyboardInterrupt after iteration 3 (checkpoints every 2) saves checkpoint 3 and
+    policy.npz; --resume then ends at the same state as the uninterrupted run."""
+    run = tmp_path / "run"
+    cfg = toy_ppo_config(
+        total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0, eval_every=1
+    )
+
+    def stop_at_3(state, it):
+        if it == 3:
+            raise KeyboardInterrupt
+        return {}
+
+    with pytest.raises(KeyboardInterrupt):
+        train(PointMassEnv(), cfg, run, progress=False, eval_fn=stop_at_3,
+              extra_config={"note": "hello"})
+    assert [i for i, _ in list_checkpoints(run / "checkpoints")] == [2, 3]
+    f, p, n = load_policy(run)  # policy.npz of iteration 3, usable at once
+    assert f(p, n, jnp.zeros((1, 13))).shape == (1, 2)
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]  # iteration 3's row was being written
+    resumed = train(PointMassEnv(), cfg, run, resume=True, progress=False)
+    assert resumed.iterations == 4
+    for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(resumed.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

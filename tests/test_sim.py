@@ -239,3 +239,20 @@ def test_mjx_leg_capsule_contact_agrees_with_c() -> None:
     pair = ((g1 == shin) & (g2 == box)) | ((g1 == box) & (g2 == shin))
     assert pair.any()
     assert float(dist[pair].min()) == pytest.approx(c_dist, abs=5e-4)
+
+
+@pytest.mark.parametrize("condim", [3, 4, 6])
+def test_foot_condim_sets_the_foot_contacts(condim: int) -> None:
+    """Standing at q_nom on the floor, every foot-floor contact has the configured dimension."""
+    m = build_model(SimConfig(foot_condim=condim), TerrainConfig())
+    ids = go2.lookup_ids(m)
+    d = mujoco.MjData(m)
+    d.qpos[:3] = [-2.0, 0.0, 0.27]
+    d.qpos[7:] = go2.Q_NOM
+    mujoco.mj_forward(m, d)
+    for foot in ids.foot_geoms:
+        dims = {int(d.contact.dim[i]) for i in range(d.ncon)
+                if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {foot, ids.floor_geom}}
+        assert dims == {condim}, (foot, dims)
+    with pytest.raises(ValueError, match="foot_condim"):
+        SimConfig(foot_condim=5)  # type: ignore[arg-type]

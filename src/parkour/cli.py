@@ -164,7 +164,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}",
               file=sys.stderr)
         return 2
-    return COMMANDS[cmd](rest)
+    try:
+        return COMMANDS[cmd](rest)
+    except KeyboardInterrupt:
+        print(f"parkour {cmd}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -63,7 +63,14 @@ class SimConfig:
     hitting the box edge is real contact, the legs never meet the floor in a stance), 'all' with
     the floor too, 'off' leaves feet, trunk and lidar as the only collision geoms."""
 
+    foot_condim: Literal[3, 4, 6] = 3
+    """Contact dimensionality of the foot spheres: 3 (sliding friction; the torsional / rolling
+    friction of Table V then has no effect), 4 (+ torsional) or 6 (+ rolling). Each extra
+    dimension adds two pyramidal constraint rows per foot contact."""
+
     def __post_init__(self) -> None:
+        if self.foot_condim not in (3, 4, 6):
+            raise ValueError(f"foot_condim must be 3, 4 or 6, got {self.foot_condim!r}")
         if self.leg_collision not in ("off", "box", "all"):
             raise ValueError(
                 f"leg_collision must be 'off', 'box' or 'all', got {self.leg_collision!r}"
@@ -107,6 +114,8 @@ def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
     leg_affinity = {"off": 0, "box": 2, "all": 1}[cfg.leg_collision]
     for name in go2.LEG_GEOMS:
         spec.geom(name).conaffinity = leg_affinity
+    for name in go2.FOOT_GEOMS:  # priority 1: the foot's condim sets the contact's
+        spec.geom(name).condim = cfg.foot_condim
     box = spec.geom("box")
     half = terrain.max_half_extent
     box.size = [half, half, terrain.max_height / 2]

@@ -44,6 +44,7 @@ import functools
 import json
 import math
 import shutil
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -602,6 +603,7 @@ class _Progress:
     def close(self) -> None:
         if self._progress is not None:
             self._progress.stop()
+            self._progress = None
 
 
 def train(
@@ -718,6 +720,10 @@ def train(
                 if is_last or (cfg.checkpoint_every and n_done % cfg.checkpoint_every == 0):
                     save(n_done)
                     writer.flush()
+    except KeyboardInterrupt:
+        bar.close()
+        _save_interrupted(state, ckpt_root, run_dir, save, trainer.policy_spec())
+        raise
     finally:
         bar.close()
         writer.close()
@@ -738,6 +744,32 @@ def train(
         policy_path=policy_path,
         iterations=done_iters,
         env_steps=done_iters * batch,
+    )
+
+
+def _save_interrupted(
+    state: TrainState, ckpt_root: Path, run_dir: Path, save: Callable[[int], None],
+    policy_spec: dict[str, Any],
+) -> None:
+    """Ctrl-C during training: keep the newest state as a checkpoint and ``policy.npz`` so the
+    run can be evaluated at once and continued with ``--resume``. (The metrics row of the
+    iteration that was running may be missing.) Nothing is saved when the interrupt came while
+    the state was being handed to the jitted step (its buffers are donated then)."""
+    leaves = jax.tree.leaves(state)
+    if any(getattr(x, "is_deleted", lambda: False)() for x in leaves):
+        print("training interrupted mid-step; latest checkpoint kept as it was", file=sys.stderr)
+        return
+    it = int(state.iteration)
+    latest = ckpt.latest_checkpoint(ckpt_root)
+    if latest is None or int(ckpt.read_meta(latest)["iteration"]) < it:
+        save(it)
+    ckpt.save_policy(
+        run_dir, jax.device_get(state.params), jax.device_get(state.normalizer), policy_spec
+    )
+    print(
+        f"training interrupted at iteration {it}: checkpoint and {ckpt.POLICY_FILE} saved in "
+        f"{run_dir}; continue with --resume",
+        file=sys.stderr,
     )
 
 
