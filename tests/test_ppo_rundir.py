@@ -1,7 +1,9 @@
 """Run directory handling: files written, bitwise resume, checkpoint atomicity and errors."""
 
 import json
+import os
 import shutil
+import signal
 
 import jax
 import jax.numpy as jnp
@@ -205,8 +207,8 @@ def test_zero_size_arrays_round_trip(tmp_path):
     np.testing.assert_array_equal(np.asarray(back["q"]), [0.0, 1.0, 2.0])
 
 
-def test_ctrl_c_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
-    """A KeyboardInterrupt after iteration 3 (checkpoints every 2) saves checkpoint 3 and
+def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
+    """SIGTERM (or Ctrl-C) after iteration 3 (checkpoints every 2) saves checkpoint 3 and
     policy.npz; --resume then ends at the same state as the uninterrupted run."""
     run = tmp_path / "run"
     cfg = toy_ppo_config(
@@ -214,8 +216,8 @@ def test_ctrl_c_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
     )
 
     def stop_at_3(state, it):
-        if it == 3:
-            raise KeyboardInterrupt
+        if it == 3:  # as a scheduler preempting the job would
+            os.kill(os.getpid(), signal.SIGTERM)
         return {}
 
     with pytest.raises(KeyboardInterrupt):

@@ -44,7 +44,9 @@ import functools
 import json
 import math
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -679,6 +681,7 @@ def train(
             ckpt_root, it, state, {**meta_base, "env_steps": it * batch}, cfg.keep_checkpoints
         )
 
+    restore_sigterm = _sigterm_as_interrupt()
     try:
         step_fn = trainer.make_train_step().lower(state).compile() if start < total_iters else None
         t_start = time.perf_counter()
@@ -725,6 +728,7 @@ def train(
         _save_interrupted(state, ckpt_root, run_dir, save, trainer.policy_spec())
         raise
     finally:
+        restore_sigterm()
         bar.close()
         writer.close()
 
@@ -747,14 +751,28 @@ def train(
     )
 
 
+def _sigterm_as_interrupt() -> Callable[[], None]:
+    """While training, SIGTERM (a scheduler's preemption, ``kill``) raises KeyboardInterrupt
+    like Ctrl-C, so the newest state is saved. Returns the function restoring the old handler
+    (a no-op outside the main thread, where signal handlers cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    return lambda: signal.signal(signal.SIGTERM, old)
+
+
 def _save_interrupted(
     state: TrainState, ckpt_root: Path, run_dir: Path, save: Callable[[int], None],
     policy_spec: dict[str, Any],
 ) -> None:
-    """Ctrl-C during training: keep the newest state as a checkpoint and ``policy.npz`` so the
-    run can be evaluated at once and continued with ``--resume``. (The metrics row of the
-    iteration that was running may be missing.) Nothing is saved when the interrupt came while
-    the state was being handed to the jitted step (its buffers are donated then)."""
+    """Ctrl-C or SIGTERM during training: keep the newest state as a checkpoint and
+    ``policy.npz`` so the run can be evaluated at once and continued with ``--resume`` (the
+    metrics row of the iteration that was running may be missing). Nothing is saved when the
+    interrupt came while the state was handed to the jitted step (its buffers are donated)."""
     leaves = jax.tree.leaves(state)
     if any(getattr(x, "is_deleted", lambda: False)() for x in leaves):
         print("training interrupted mid-step; latest checkpoint kept as it was", file=sys.stderr)
