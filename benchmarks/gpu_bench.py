@@ -16,7 +16,8 @@ Cases (in this order, so that a run cut short by a timeout still has the most im
 * ``physics`` / ``env`` per MJX backend (``jax``; ``warp`` when ``mujoco_warp`` imports, else
   one ``skipped`` line saying why) and per env count: ``physics`` is the vmapped ``Sim.step``
   (4 substeps of the PD law) on the env's per-env model fields, ``env`` is the full
-  ``BoxClimbEnv.step`` (delay, physics, pushes, rewards, curriculum, observations, auto-reset).
+  ``BoxClimbEnv.step_batch`` as the trainer runs it (delay, physics, pushes, rewards,
+  curriculum, observations, batched auto-reset).
   Random actions U(-1, 1), one jitted ``lax.scan`` of ``--steps`` control steps per call, the
   carry donated; ``value`` is the median over ``--repeats`` calls after one warm-up call.
 * ``memory``: the device's ``memory_stats()['peak_bytes_in_use']`` (null where the backend has
@@ -209,7 +210,7 @@ def make_scan(env: Any, num_envs: int, steps: int, physics_only: bool) -> Callab
         return jax.vmap(one)(state, action)
 
     def full(state: Any, action: jax.Array) -> Any:
-        return jax.vmap(env.step)(state, action)
+        return env.step_batch(state, action)  # the trainer's path (batched auto-reset)
 
     step_fn = physics if physics_only else full
 
