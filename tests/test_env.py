@@ -290,6 +290,13 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
     over = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
     np.testing.assert_allclose(over[depth > 0], depth[depth > 0] + 0.3, atol=1e-5)
+    # env/leg_contact: the shins deep in the compiled box (0.8 m half sides at the origin) touch
+    # it; 2 m away, with shins in the floor, nothing touches (legs meet the box only).
+    assert bool(env._contacts(dx, box)[3])
+    d.qpos[0] = -2.0
+    mujoco.mj_forward(m, d)
+    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    assert not bool(env._contacts(dx, box)[3])
 
 
 def test_step_batch_equals_vmapped_step_on_both_branches(env, step4) -> None:

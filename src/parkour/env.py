@@ -437,8 +437,11 @@ class BoxClimbEnv:
         }
 
     # --- one control step ----------------------------------------------------------------
-    def _contacts(self, data, box: tr.Box) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """Foot contact flags [4], trunk/lidar-box contact [], trunk/lidar-ground contact []."""
+    def _contacts(
+        self, data, box: tr.Box
+    ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """Foot contact flags [4], trunk/lidar-box contact [], trunk/lidar-ground contact [],
+        and whether any thigh / shin capsule touches the terrain [] (the box, by default)."""
         con = data._impl.contact
         touching = con.dist < 0.0
         g1, g2 = con.geom1, con.geom2
@@ -452,15 +455,18 @@ class BoxClimbEnv:
             return jnp.any(hit.any(-1) & touching)
 
         feet = jnp.stack([pair(g, terrain) for g in ids.foot_geoms]).astype(jnp.float32)
+        legs = jnp.asarray(False)
+        if self.cfg.sim.leg_collision != "off":
+            legs = jnp.any(jnp.stack([pair(g, terrain) for g in ids.leg_geoms]))
         body = (ids.trunk_geom, ids.lidar_geom)
         if self.cfg.sim.terrain == "hfield":
             # One heightfield: the box is wherever the terrain is raised.
             hit = jnp.any(jnp.stack([pair(g, terrain) for g in body]))
             ground_hit = hit & (tr.height_at(data.qpos[:2], box) <= 0)
-            return feet, hit & ~ground_hit, ground_hit
+            return feet, hit & ~ground_hit, ground_hit, legs
         box_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.box_geom])) for g in body]))
         floor_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.floor_geom])) for g in body]))
-        return feet, box_hit, floor_hit
+        return feet, box_hit, floor_hit, legs
 
     def _geom_depth(self, data, geom_size: jax.Array, box: tr.Box) -> jax.Array:
         """Depth [G] of each penalized geom below the terrain under it (m, >= 0).
@@ -494,7 +500,7 @@ class BoxClimbEnv:
         qpos = jnp.where(finite, qpos, state.data.qpos)
         qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
         tau = jnp.where(finite, tau, 0.0)
-        feet_contact, box_hit, floor_hit = self._contacts(data, state.box)
+        feet_contact, box_hit, floor_hit, leg_hit = self._contacts(data, state.box)
         box = state.box
         commands, reached = cmd.advance(state.commands, qpos[:2], cfg.commands)
 
@@ -567,6 +573,7 @@ class BoxClimbEnv:
             "episode/timeout": f(timeout),
             "episode/waypoints": f(commands.index) * f(done),
             "env/nan_resets": f(~finite),
+            "env/leg_contact": f(leg_hit & finite),
             "env/dr_scale": info.dr_scale,
             "env/penalty_scale": info.penalty_scale,
         })
@@ -601,6 +608,7 @@ class BoxClimbEnv:
         names = [f"reward/{k}" for k in rw.TERMS] + [
             "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
             "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
-            "episode/waypoints", "env/nan_resets", "env/dr_scale", "env/penalty_scale",
+            "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/dr_scale",
+            "env/penalty_scale",
         ]
         return {n: jnp.zeros((), jnp.float32) for n in names}
