@@ -167,8 +167,10 @@ def restore_checkpoint(path: Path, like: Any) -> Any:
     except Exception as err:  # orbax/tensorstore raise many types
         raise CheckpointError(
             f"could not restore checkpoint {path}: {type(err).__name__}: {err}\n"
-            "It is corrupt or was written by a different config/env (shapes or tree structure "
-            "differ). Delete that directory to resume from the previous checkpoint."
+            "It is corrupt, or was written by a different config / env or another version of "
+            "parkour (shapes or tree structure differ). A corrupt one: delete that directory to "
+            "resume from the previous checkpoint; another version: resume with that version, "
+            "or start a new run."
         ) from err
     return _from_savable(restored, like)
 
