@@ -232,3 +232,19 @@ def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
     assert resumed.iterations == 4
     for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(resumed.state), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_interrupt_before_the_first_iteration_saves_nothing(tmp_path, monkeypatch):
+    """Ctrl-C while the train step compiles (no iteration ran): no iteration-0 checkpoint and no
+    untrained policy.npz are written."""
+    from parkour.ppo.train import Trainer
+
+    def interrupted(self):
+        raise KeyboardInterrupt  # the user's Ctrl-C arriving during compilation
+
+    monkeypatch.setattr(Trainer, "make_train_step", interrupted)
+    run = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(PointMassEnv(), toy_ppo_config(total_env_steps=2 * ITER), run, progress=False)
+    assert list_checkpoints(run / "checkpoints") == []
+    assert not (run / "policy.npz").exists()

@@ -725,7 +725,7 @@ def train(
                     writer.flush()
     except KeyboardInterrupt:
         bar.close()
-        _save_interrupted(state, ckpt_root, run_dir, save, trainer.policy_spec())
+        _save_interrupted(state, start, ckpt_root, run_dir, save, trainer.policy_spec())
         raise
     finally:
         restore_sigterm()
@@ -766,7 +766,7 @@ def _sigterm_as_interrupt() -> Callable[[], None]:
 
 
 def _save_interrupted(
-    state: TrainState, ckpt_root: Path, run_dir: Path, save: Callable[[int], None],
+    state: TrainState, start: int, ckpt_root: Path, run_dir: Path, save: Callable[[int], None],
     policy_spec: dict[str, Any],
 ) -> None:
     """Ctrl-C or SIGTERM during training: keep the newest state as a checkpoint and
@@ -778,6 +778,10 @@ def _save_interrupted(
         print("training interrupted mid-step; latest checkpoint kept as it was", file=sys.stderr)
         return
     it = int(state.iteration)
+    if it <= start:  # interrupted before the first iteration of this call (e.g. compiling)
+        print(f"training interrupted before iteration {start + 1}; nothing new to save",
+              file=sys.stderr)
+        return
     latest = ckpt.latest_checkpoint(ckpt_root)
     if latest is None or int(ckpt.read_meta(latest)["iteration"]) < it:
         save(it)
