@@ -161,78 +161,67 @@ def test_mujoco_c_agrees_on_standing_height(sim: Sim) -> None:
     assert 0.24 < d.qpos[2] < 0.32
 
 
-def _pair_contacts(m: mujoco.MjModel, d: mujoco.MjData, a: int, b: int) -> list[float]:
-    """Distances of the contacts between geoms a and b (either order)."""
-    return [
-        float(d.contact.dist[i]) for i in range(d.ncon)
-        if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {a, b}
-    ]
+def _pair(d: mujoco.MjData, a: int, b: int) -> list[int]:
+    """Indices of the contacts between geoms a and b (either order)."""
+    return [i for i in range(d.ncon)
+            if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {a, b}]
 
 
-def _shin_tip(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> np.ndarray:
-    """The shin capsule's segment end with the largest x (world), from the geom frame."""
-    ends = [d.geom_xpos[g] + s * m.geom_size[g, 1] * d.geom_xmat[g].reshape(3, 3)[:, 2]
-            for s in (1.0, -1.0)]
-    return max(ends, key=lambda e: e[0])
+def _capsule_ends(m: mujoco.MjModel, d: mujoco.MjData, g: int) -> np.ndarray:
+    """The two segment ends [2, 3] (world) of capsule g, from its geom frame."""
+    axis = d.geom_xmat[g].reshape(3, 3)[:, 2]
+    return np.stack([d.geom_xpos[g] + s * m.geom_size[g, 1] * axis for s in (1.0, -1.0)])
+
+
+def _shin_before_box(mode: str) -> tuple[mujoco.MjModel, mujoco.MjData, go2.Go2Ids, int]:
+    """The robot at q_nom, trunk at 0.40 m (feet ~0.13 m above the floor), with a box face
+    (1 m deep, 2 m wide, 0.45 m tall) 5 mm in front of the FL shin's front end. Returns the
+    model, the forwarded data, the ids and the FL shin geom."""
+    m = build_model(SimConfig(leg_collision=mode), TerrainConfig())
+    ids = go2.lookup_ids(m)
+    shin, box = ids.leg_geoms[1], ids.box_geom  # FL shin
+    d = mujoco.MjData(m)
+    d.qpos[:3] = [0.0, 0.0, 0.40]
+    d.qpos[7:] = go2.Q_NOM
+    mujoco.mj_forward(m, d)
+    face = _capsule_ends(m, d, shin)[:, 0].max() + 0.005
+    m.geom_size[box] = [0.5, 1.0, 0.225]
+    m.geom_pos[box] = [face + 0.5, 0.0, 0.225]
+    m.geom_rbound[box] = float(np.linalg.norm(m.geom_size[box]))
+    mujoco.mj_forward(m, d)
+    return m, d, ids, shin
 
 
 @pytest.mark.parametrize("mode", ["off", "box", "all"])
 def test_leg_capsules_touch_box_and_floor_by_mode(mode: str) -> None:
     """A shin 5 mm short of the box face (r 15 mm) penetrates 10 mm; the floor only in 'all'."""
-    m = build_model(SimConfig(leg_collision=mode), TerrainConfig())
-    ids = go2.lookup_ids(m)
-    shin, box, floor = ids.leg_geoms[1], ids.box_geom, ids.floor_geom  # FL shin
-    d = mujoco.MjData(m)
-    d.qpos[:3] = [0.0, 0.0, 0.40]  # feet ~0.13 m above the floor
-    d.qpos[7:] = go2.Q_NOM
-    mujoco.mj_forward(m, d)
-    tip = _shin_tip(m, d, shin)
+    m, d, ids, shin = _shin_before_box(mode)
+    box, floor = ids.box_geom, ids.floor_geom
     r = m.geom_size[shin, 0]
     assert r == pytest.approx(0.015)
-    # Box face 5 mm in front of the shin's front end; 1 m deep, 2 m wide, 0.45 m tall.
-    face = tip[0] + 0.005
-    m.geom_size[box] = [0.5, 1.0, 0.225]
-    m.geom_pos[box] = [face + 0.5, 0.0, 0.225]
-    m.geom_rbound[box] = float(np.linalg.norm(m.geom_size[box]))
-    mujoco.mj_forward(m, d)
-    dist = _pair_contacts(m, d, shin, box)
+    hits = _pair(d, shin, box)
     if mode == "off":
-        assert dist == []
+        assert hits == []
     else:
         # dist = -(tip_x + r - face) = -(0.015 - 0.005) = -0.010 m
-        assert min(dist) == pytest.approx(-0.010, abs=5e-4)
-        dims = {int(d.contact.dim[i]) for i in range(d.ncon)
-                if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {shin, box}}
-        assert dims == {1}  # frictionless: one constraint row per contact
+        assert min(d.contact.dist[hits]) == pytest.approx(-0.010, abs=5e-4)
+        assert set(d.contact.dim[hits]) == {1}  # frictionless: one constraint row per contact
     # Lower the robot until the shins reach 3 cm into the floor (box moved out of the way).
+    low_end = _capsule_ends(m, d, shin)[:, 2].min()
     m.geom_pos[box] = [5.0, 0.0, 0.225]
-    d.qpos[2] = 0.40 - (tip[2] - r) - 0.03 - 0.13
+    d.qpos[2] -= (low_end - r) + 0.03
     mujoco.mj_forward(m, d)
-    lowest = min(
-        d.geom_xpos[shin][2] - abs(m.geom_size[shin, 1] * d.geom_xmat[shin].reshape(3, 3)[2, 2]),
-        tip[2],
-    )
-    assert lowest < r  # the capsule surface is below the floor
-    assert bool(_pair_contacts(m, d, shin, floor)) == (mode == "all")
+    assert _capsule_ends(m, d, shin)[:, 2].min() < r  # the capsule surface is below the floor
+    assert bool(_pair(d, shin, floor)) == (mode == "all")
 
 
 def test_mjx_leg_capsule_contact_agrees_with_c() -> None:
     """MJX (jax impl) reports the same shin-box penetration as MuJoCo C."""
     from mujoco import mjx
 
-    m = build_model(SimConfig(leg_collision="box"), TerrainConfig())
-    ids = go2.lookup_ids(m)
-    shin, box = ids.leg_geoms[1], ids.box_geom
-    d = mujoco.MjData(m)
-    d.qpos[:3] = [0.0, 0.0, 0.40]
-    d.qpos[7:] = go2.Q_NOM
-    mujoco.mj_forward(m, d)
-    face = _shin_tip(m, d, shin)[0] + 0.005
-    m.geom_size[box] = [0.5, 1.0, 0.225]
-    m.geom_pos[box] = [face + 0.5, 0.0, 0.225]
-    m.geom_rbound[box] = float(np.linalg.norm(m.geom_size[box]))
-    mujoco.mj_forward(m, d)
-    c_dist = min(_pair_contacts(m, d, shin, box))
+    m, d, ids, shin = _shin_before_box("box")
+    box = ids.box_geom
+    c_dist = min(d.contact.dist[_pair(d, shin, box)])
     dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
     con = dx._impl.contact
     g1, g2, dist = (np.asarray(x) for x in (con.geom1, con.geom2, con.dist))
@@ -251,8 +240,7 @@ def test_foot_condim_sets_the_foot_contacts(condim: int) -> None:
     d.qpos[7:] = go2.Q_NOM
     mujoco.mj_forward(m, d)
     for foot in ids.foot_geoms:
-        dims = {int(d.contact.dim[i]) for i in range(d.ncon)
-                if {int(d.contact.geom1[i]), int(d.contact.geom2[i])} == {foot, ids.floor_geom}}
+        dims = set(d.contact.dim[_pair(d, foot, ids.floor_geom)])
         assert dims == {condim}, (foot, dims)
     with pytest.raises(ValueError, match="foot_condim"):
         SimConfig(foot_condim=5)  # type: ignore[arg-type]
