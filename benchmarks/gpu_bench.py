@@ -13,7 +13,7 @@ Cases (in this order, so that a run cut short by a timeout still has the most im
   (``first_iteration_s``) and excluded; ``value`` is batch_size / mean(timed iteration s).
   Goal: >= 300,000 env steps/s on one H100 (3e9 env steps in < 3 h).
 * ``rollout`` (only with ``--rollout``): the trainer's rollout alone (policy + env, no update).
-* ``physics`` / ``env`` per MJX backend (``jax``; ``warp`` when ``mujoco_warp`` imports, else
+* ``physics`` / ``env`` per MJX backend (``jax``; ``warp`` when MJX's warp backend is usable, else
   one ``skipped`` line saying why) and per env count: ``physics`` is the vmapped ``Sim.step``
   (4 substeps of the PD law) on the env's per-env model fields, ``env`` is the full
   ``BoxClimbEnv.step_batch`` as the trainer runs it (delay, physics, pushes, rewards,
@@ -83,13 +83,14 @@ def _dist_version(name: str) -> str | None:
 
 
 def warp_status() -> tuple[bool, str]:
-    """(importable, reason) for ``mujoco_warp`` (an optional GPU extra)."""
-    try:
-        with contextlib.redirect_stdout(sys.stderr):
-            import mujoco_warp  # noqa: F401
-    except Exception as err:  # ImportError, or a CUDA/driver error raised at import
-        return False, f"mujoco_warp is not importable ({type(err).__name__}: {err})"
-    return True, "ok"
+    """(usable, reason) of MJX's warp implementation (``parkour.sim.warp_available``: warp-lang,
+    the optional GPU extra, and the MuJoCo Warp that mujoco-mjx ships)."""
+    from parkour.sim import WARP_IMPORT_MESSAGE, warp_available
+
+    if warp_available():
+        return True, "ok"
+    said = "; ".join(WARP_IMPORT_MESSAGE.splitlines()) or "no import message"
+    return False, f"MJX's warp backend is not usable ({said})"
 
 
 def device_info() -> dict[str, Any]:
@@ -112,7 +113,7 @@ def versions() -> dict[str, Any]:
         "jaxlib": _dist_version("jaxlib"),
         "mujoco": mujoco.__version__,
         "mujoco_mjx": _dist_version("mujoco-mjx"),
-        "mujoco_warp": _dist_version("mujoco-warp") or _dist_version("mujoco_warp"),
+        "mujoco_warp": "vendored in mujoco-mjx " + str(_dist_version("mujoco-mjx")),
         "warp": _dist_version("warp-lang"),
         "python": platform.python_version(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -410,9 +411,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # a CPU). Read when the backend starts, i.e. at the first jax.devices() below.
         os.environ["XLA_FLAGS"] = SMOKE_XLA_FLAGS
     json_stream = sys.stdout
-    # Libraries print to stdout (mujoco.mjx: "Failed to import warp"); keep stdout JSON-only.
+    # Libraries print to stdout; keep stdout JSON-only. parkour.sim imports MJX and keeps its
+    # "Failed to import warp" lines for the warp case's skip reason.
     with contextlib.redirect_stdout(sys.stderr):
-        from mujoco import mjx  # noqa: F401
+        import parkour.sim  # noqa: F401
 
         log(f"jax.devices(): {jax.devices()}")
         log(f"jax {jax.__version__}, backend {jax.default_backend()}, {os.cpu_count()} CPUs")

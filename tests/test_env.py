@@ -130,7 +130,25 @@ def _batch(env, n=4, seed=0):
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(seed), n))
 
 
-def test_terminations_fall_box_contact_nan_and_auto_reset(env, step4) -> None:
+@pytest.fixture(scope="module")
+def env_terminal() -> BoxClimbEnv:
+    """The env with trunk / lidar contact with the box ending the episode (as evaluation)."""
+    return BoxClimbEnv(EnvConfig(terminate_on_box_contact=True))
+
+
+def test_box_contact_is_a_penalty_by_default(env, step4) -> None:
+    s = _batch(env, seed=5)
+    q = s.data.qpos.at[2, 0:3].set(jnp.array([0.0, 0.0, 0.0])).at[2, 2].set(
+        s.box.half[2, 2] * 2 - 0.02)  # env 2: trunk inside the box top
+    out = step4(s.replace(data=s.data.replace(qpos=q)), jnp.zeros((4, 12)))
+    m = jax.device_get(out.metrics)
+    assert float(out.done[2]) == 0.0 and m["episode/box_contact"][2] == 0.0
+    assert m["env/box_contact"][2] == 1.0 and m["env/box_contact"][[0, 1, 3]].sum() == 0.0
+
+
+def test_terminations_fall_box_contact_nan_and_auto_reset(env_terminal) -> None:
+    env = env_terminal
+    step4 = jax.jit(jax.vmap(env.step))
     s = _batch(env)
     q = s.data.qpos
     # env 1: upside down (quat (0, 1, 0, 0)); env 2: trunk inside the box top;
@@ -333,3 +351,23 @@ def test_step_batch_equals_vmapped_step_on_both_branches(env, step4) -> None:
 def test_reset_fraction_is_checked() -> None:
     with pytest.raises(ValueError, match="reset_fraction"):
         EnvConfig(reset_fraction=0.0)
+
+
+def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4) -> None:
+    """Level 200 (beta 1): penalty scale 1 under dr_rp. Holding q_nom (a = 0) earns no
+    tracking reward and pays torque / heading / base-height penalties, so the raw step total is
+    negative; with the clip (the default) every step reward is >= 0, and exactly
+    max(raw, 0)."""
+    assert env.cfg.rewards.clip_negative
+    keys = jax.random.split(jax.random.PRNGKey(11), 4)
+    s = jax.jit(jax.vmap(env.reset))(keys, jnp.full(4, 200))
+    np.testing.assert_array_equal(np.asarray(s.info.penalty_scale), 1.0)
+    raws, rewards = [], []
+    for _ in range(40):
+        s = step4(s, jnp.zeros((4, 12)))
+        raws.append(sum(np.asarray(s.metrics[f"reward/{k}"]) for k in rw.TERMS))
+        rewards.append(np.asarray(s.reward))
+    raw, reward = np.stack(raws), np.stack(rewards)
+    assert (reward >= 0.0).all()
+    assert (raw < 0.0).mean() > 0.9  # the clip is what keeps them at 0
+    np.testing.assert_allclose(reward, np.maximum(raw, 0.0), atol=1e-7)

@@ -92,18 +92,15 @@ def test_smoke_train_line(smoke) -> None:
 
 
 def test_smoke_warp_line(smoke) -> None:
-    """Warp is measured where mujoco_warp imports, else one line says why it was skipped."""
+    """Warp is measured where MJX's warp backend is usable, else one line says why it was
+    skipped."""
+    from parkour.sim import warp_available
+
     rows, _, _ = smoke
     warp = [r for r in rows if r["backend"] == "warp"]
     assert warp
-    try:
-        import mujoco_warp  # noqa: F401
-
-        has_warp = True
-    except Exception:
-        has_warp = False
-    if not has_warp:
-        assert len(warp) == 1 and "mujoco_warp" in warp[0]["skipped"]
+    if not warp_available():
+        assert len(warp) == 1 and "warp backend is not usable" in warp[0]["skipped"]
         assert warp[0]["value"] is None
 
 

@@ -115,6 +115,12 @@ def test_existing_run_dir_needs_resume_or_overwrite(tmp_path):
     cfg = toy_ppo_config(total_env_steps=ITER, eval_every=1)
     with pytest.raises(FileExistsError, match="resume=True .* overwrite=True"):
         train(PointMassEnv(), cfg, run, progress=False)
+    # --overwrite deletes only a run dir of this tool: a folder of other files stays as it is
+    with pytest.raises(ValueError, match="not a parkour run directory"):
+        train(PointMassEnv(), cfg, run, overwrite=True, progress=False)
+    assert sorted(p.name for p in run.iterdir()) == ["something.txt"]  # not even a lock file
+    assert (run / "something.txt").read_text() == "x"
+    (run / ".parkour-run").write_text("")  # now it is one (as every run the trainer writes)
     calls = []
 
     def eval_fn(state, iteration):
@@ -142,14 +148,15 @@ def test_resume_errors(straight, tmp_path):
     cfg = toy_ppo_config(total_env_steps=8 * ITER, checkpoint_every=2, keep_checkpoints=0)
     with pytest.raises(CheckpointError, match="no complete checkpoint"):
         train(PointMassEnv(), cfg, run, resume=True, progress=False)
-    # corrupt latest checkpoint: array data gone
+    # every checkpoint corrupt (array data gone): the newest one's reason
     run = tmp_path / "corrupt"
     shutil.copytree(straight.run_dir, run)
-    state_dir = run / "checkpoints" / "step_000000004" / "state"
-    for p in state_dir.iterdir():
-        if p.name not in ("_CHECKPOINT_METADATA",):
-            shutil.rmtree(p) if p.is_dir() else p.unlink()
-    with pytest.raises(CheckpointError, match="corrupt"):
+    for step in ("step_000000002", "step_000000004"):
+        state_dir = run / "checkpoints" / step / "state"
+        for p in state_dir.iterdir():
+            if p.name not in ("_CHECKPOINT_METADATA",):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+    with pytest.raises(CheckpointError, match="(?s)step_000000004.*corrupt"):
         train(PointMassEnv(), cfg, run, resume=True, progress=False)
 
 

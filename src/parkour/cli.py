@@ -1,4 +1,5 @@
-"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play.
+"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play,
+rewards.
 
 ``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
 """
@@ -10,6 +11,8 @@ import sys
 from typing import Annotated
 
 import tyro
+
+from parkour.cliargs import parse as parse_cli
 
 
 def train_main(argv: list[str]) -> int:
@@ -38,7 +41,7 @@ def train_main(argv: list[str]) -> int:
         """Hide the progress bar."""
 
     args = expand_shorthands(rest)
-    cfg, flags = tyro.cli(
+    cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
         tuple[  # type: ignore[misc]
             Annotated[TrainConfig, tyro.conf.arg(name="")],
             Annotated[Flags, tyro.conf.arg(name="")],
@@ -49,25 +52,11 @@ def train_main(argv: list[str]) -> int:
         description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
         f"({', '.join(PRESETS)}); every field below can be overridden.",
     )
-    try:
-        from parkour.curriculum import get_variant
-
-        get_variant(cfg.env.curriculum.variant)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    from parkour.ppo.checkpoint import CheckpointError
     from parkour.training import run_dir_of, train_from_config
 
-    try:
-        result = train_from_config(
-            cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
-        )
-    except (FileExistsError, FileNotFoundError, CheckpointError, ValueError) as err:
-        # existing run without --resume/--overwrite, resume of a missing/corrupt run, or a
-        # resumed config that differs from the saved one
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    result = train_from_config(
+        cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
+    )
     if cfg.plot:
         print(f"curves: {run_dir_of(cfg) / 'curves.png'}")
     print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
@@ -76,19 +65,30 @@ def train_main(argv: list[str]) -> int:
 
 
 def plot_main(argv: list[str]) -> int:
-    """Plot a run's training curves (PNG in the run directory)."""
-    from parkour.plots import plot_curves
+    """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
+    from parkour.plots import plot_compare, plot_curves
 
     @dataclasses.dataclass(frozen=True)
     class Args:
-        run: tyro.conf.Positional[str]
-        """A run directory (holding metrics.jsonl)."""
+        runs: tyro.conf.Positional[tuple[str, ...]]
+        """One run directory (holding metrics.jsonl), or several to compare."""
         out: str | None = None
-        """Output PNG (default RUN/curves.png)."""
+        """Output PNG (default RUN/curves.png for one run; needed for several)."""
+        window: int = 20
+        """Comparison plot: trailing mean over this many iterations."""
 
-    a = tyro.cli(Args, args=argv, prog="parkour plot")
+    a = parse_cli(Args, args=argv, prog="parkour plot")
+    if len(a.runs) > 1 and a.out is None:
+        print("error: comparing several runs needs --out FILE.png", file=sys.stderr)
+        return 2
+    if a.window < 1:
+        print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
+        return 2
     try:
-        print(plot_curves(a.run, a.out))
+        if len(a.runs) == 1:
+            print(plot_curves(a.runs[0], a.out))
+        else:
+            print(plot_compare(a.runs, a.out, a.window))
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -130,11 +130,28 @@ def plot_figures_main(argv: list[str]) -> int:
     return run(argv)
 
 
+def rewards_main(argv: list[str]) -> int:
+    """Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / off)."""
+    from parkour.reward_breakdown import rewards_main as run
+
+    return run(argv)
+
+
 def play_main(argv: list[str]) -> int:
     """Render a rollout of a trained policy (GIF / MP4, headless EGL or OSMesa)."""
     from parkour.play import play_main as run
 
     return run(argv)
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """Exceptions the CLI answers with one ``error:`` line and exit code 2."""
+    from parkour.ppo.checkpoint import CheckpointError
+    from parkour.runs import RunLockedError
+    from parkour.versions import VersionMismatch
+
+    return (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, CheckpointError,
+            RunLockedError, FloatingPointError, VersionMismatch)
 
 
 COMMANDS = {
@@ -146,6 +163,7 @@ COMMANDS = {
     "export": export_main,
     "sim2sim": sim2sim_main,
     "play": play_main,
+    "rewards": rewards_main,
 }
 
 
@@ -164,8 +182,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}",
               file=sys.stderr)
         return 2
+    user_errors = _user_errors()
     try:
         return COMMANDS[cmd](rest)
+    except user_errors as err:
+        # a bad value or file, an existing / locked / missing run, a non-finite loss (the last
+        # good state saved), mismatched MuJoCo / MJX: one line, no traceback
+        message = " ".join(str(err).split("\n")[0].split()) or type(err).__name__
+        print(f"error: {message}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"parkour {cmd}: interrupted", file=sys.stderr)
         return 130

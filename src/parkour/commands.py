@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from parkour import checks
 from parkour.terrain import Box
 
 NUM_WAYPOINTS = 3
@@ -38,6 +39,9 @@ class CommandConfig:
     """Probability of v_t = 0 (stand still) for an episode."""
 
     def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.non_negative(self, "start_gap", "start_lateral", "beyond_box", "final_gap",
+                            "waypoint_lateral")
         if not 0 <= self.v_min <= self.v_max:
             raise ValueError(f"need 0 <= v_min <= v_max, got {self.v_min}, {self.v_max}")
         if not 0 <= self.stand_prob <= 1:

@@ -19,6 +19,7 @@ from typing import Any, Literal
 
 from parkour.env import EnvConfig
 from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
+from parkour.runs import check_run_name
 
 Preset = Literal["cpu", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "paper")
@@ -38,6 +39,10 @@ class TrainConfig:
     """Parent folder of run directories."""
     plot: bool = True
     """Write ``curves.png`` into the run directory at the end."""
+
+    def __post_init__(self) -> None:
+        if self.run_name is not None:
+            check_run_name(self.run_name)
 
     def resolved_run_name(self) -> str:
         return self.run_name or f"{self.preset}-{self.env.curriculum.variant}-s{self.ppo.seed}"

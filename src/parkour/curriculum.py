@@ -35,6 +35,8 @@ import numpy as np
 from flax import struct
 from jax.typing import ArrayLike
 
+from parkour import checks
+
 Spacing = Literal["linear", "power", "log"]
 SPACINGS: tuple[str, ...] = ("linear", "power", "log")
 VARIANTS: tuple[str, ...] = ("none", "dr", "rp", "dr_rp")
@@ -113,6 +115,8 @@ class CurriculumConfig:
     """Experiment variant, one of :data:`VARIANTS` (see :func:`get_variant`)."""
 
     def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.int_between(self, "num_levels", 1, 1_000_000)
         if not isinstance(self.num_levels, int) or self.num_levels < 1:
             raise ValueError(f"num_levels must be an int >= 1, got {self.num_levels!r}")
         if self.spacing not in SPACINGS:

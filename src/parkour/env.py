@@ -10,6 +10,7 @@ new terrain, DR sample, commands and initial state drawn at the new level.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ import mujoco
 import numpy as np
 from flax import struct
 
+from parkour import checks
 from parkour import commands as cmd
 from parkour import curriculum as cur
 from parkour import observations as ob
@@ -40,27 +42,52 @@ class EnvConfig:
     curriculum: cur.CurriculumConfig = field(default_factory=cur.CurriculumConfig)
     episode_length_s: float = 14.0
     """Time-out (s); reaching it is a truncation."""
-    terminate_on_box_contact: bool = True
-    """End the episode when the trunk or lidar touches the box (else only penalized)."""
+    terminate_on_box_contact: bool = False
+    """End the episode when the trunk or lidar touches the box; off (default), the contact is
+    only penalized by the Table III lidar-contact term, as a penalty in the paper's table implies
+    (a terminal contact would be penalized once). Evaluation always counts a contact as failure
+    (``parkour.evaluate.eval_env_config`` switches this on)."""
     fall_tilt: float = 1.0
     """Fall when the tilt exceeds this angle (rad)."""
     fall_height: float = 0.12
-    """Fall when the trunk is lower than this above the terrain under it (m)."""
+    """Fall when the trunk is lower than this above the fall rule's reference height (m)."""
+    fall_reference: Literal["terrain", "footprint", "floor"] = "footprint"
+    """Reference of the fall height: 'terrain' = the terrain under the trunk centre (jumps by
+    the box height when the centre passes the box edge), 'footprint' = the lowest terrain under
+    the trunk capsule (centre and both ends: the floor while the trunk straddles the edge),
+    'floor' = the floor (z = 0; a fall onto the box top is then caught by the tilt rule only).
+    The base-height reward and the observations always use the terrain under the centre."""
     start_height: float = 0.32
     """Initial trunk height above the floor (m)."""
     fixed_level: int | None = None
     """Pin every env to this curriculum level (evaluation); None = the curriculum decides."""
+    dr_scale: float | None = None
+    """Force the DR scale of every episode (``parkour eval --dr-scale``); None = the variant's
+    scale at the env's level (curriculum.dr_scale)."""
+    penalty_scale: float | None = None
+    """Force the RP (penalty) scale of every episode (``parkour rewards``); None = the
+    variant's scale at the env's level (curriculum.penalty_scale)."""
     reset_fraction: float = 1 / 16
     """Batched step (``step_batch``): the new episodes are drawn only for up to this share of
     the envs, those that are done; when more are done in one step all are drawn. The result is
     the same either way (1.0 draws a new episode for every env every step, like ``vmap(step)``)."""
 
     def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.positive(self, "episode_length_s", "fall_tilt", "start_height")
         if not 0.0 < self.reset_fraction <= 1.0:
             raise ValueError(f"reset_fraction must lie in (0, 1], got {self.reset_fraction}")
-        if self.episode_length_s <= 0:
-            raise ValueError(f"episode_length_s must be > 0, got {self.episode_length_s}")
+        if not 1 <= self.episode_steps <= checks.INT32_MAX:
+            raise ValueError(f"episode_length_s / sim.ctrl_dt must give 1 .. 2^31 - 1 steps, got "
+                             f"{self.episode_length_s} / {self.sim.ctrl_dt}")
+        if self.fall_reference not in ("terrain", "footprint", "floor"):
+            raise ValueError(f"fall_reference must be 'terrain', 'footprint' or 'floor', got "
+                             f"{self.fall_reference!r}")
         cur.get_variant(self.curriculum.variant)  # unknown names fail here, listing valid ones
+        for name in ("dr_scale", "penalty_scale"):
+            value = getattr(self, name)
+            if value is not None and not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1] (or be None), got {value}")
         if self.fixed_level is not None and not 0 <= self.fixed_level <= self.curriculum.top_level:
             raise ValueError(
                 f"fixed_level must lie in [0, {self.curriculum.top_level}], got {self.fixed_level}"
@@ -77,6 +104,8 @@ class Info:
 
     key: jax.Array  # [2] uint32
     step: jax.Array  # [] int32 control steps in this episode
+    time_limit: jax.Array  # [] int32 the episode times out at this step (episode_steps, or
+    #                        less for a staggered first episode, see BoxClimbEnv.stagger)
     level: jax.Array  # [] int32 curriculum level (kept across resets)
     last_action: jax.Array  # [12] policy output of the previous step
     qd_prev: jax.Array  # [12]
@@ -218,6 +247,14 @@ class BoxClimbEnv:
             key, jnp.asarray(level, jnp.int32), episodes=jnp.asarray(0), force=force
         )
 
+    def stagger(self, state: EnvState, key: jax.Array) -> EnvState:
+        """The same first episode with its time-out drawn uniformly from 1 .. episode_steps
+        steps (the trainer's staggered start, ``PPOConfig.stagger_start``), so that the envs
+        that survive do not all time out in the same iteration. The time left is not observed
+        and a time-out stays a truncation, so the value bootstrap is unchanged."""
+        limit = jax.random.randint(key, (), 1, self.cfg.episode_steps + 1, jnp.int32)
+        return state.replace(info=state.info.replace(time_limit=limit))
+
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         return self._auto_reset(self._physics_step(state, action))
 
@@ -285,8 +322,9 @@ class BoxClimbEnv:
         if cfg.fixed_level is not None:
             level = jnp.asarray(cfg.fixed_level, jnp.int32)
         beta = cur.beta_of(level, ccfg)
-        s_dr = cur.dr_scale(beta, self.variant)
-        s_rp = cur.penalty_scale(beta, self.variant)
+        s_dr = cur.dr_scale(beta, self.variant) if cfg.dr_scale is None else cfg.dr_scale
+        s_rp = (cur.penalty_scale(beta, self.variant) if cfg.penalty_scale is None
+                else cfg.penalty_scale)
         box = tr.sample_box(k_box, beta, cfg.terrain)
         if force is not None:
             box = _force_box(box, force)
@@ -322,6 +360,7 @@ class BoxClimbEnv:
         info = Info(
             key=k_next,
             step=jnp.asarray(0, jnp.int32),
+            time_limit=jnp.asarray(cfg.episode_steps, jnp.int32),
             level=level,
             last_action=jnp.zeros(12),
             qd_prev=init.joint_vel,
@@ -483,6 +522,22 @@ class BoxClimbEnv:
         depth = tr.height_at(ends[..., :2], box) - (ends[..., 2] - size[:, 0])  # [2, G]
         return jnp.maximum(depth.max(axis=0), 0.0)
 
+    def _fall_reference(
+        self, qpos: jax.Array, rot: jax.Array, geom_size: jax.Array, box: tr.Box
+    ) -> jax.Array:
+        """Height [] the fall rule measures the trunk from (``EnvConfig.fall_reference``):
+        h(c) for 'terrain', min(h(c), h(c + e), h(c - e)) for 'footprint' with
+        e = (l + r) * x_body,xy (the trunk capsule's ends), 0 for 'floor'."""
+        ref = self.cfg.fall_reference
+        if ref == "floor":
+            return jnp.zeros((), jnp.float32)
+        centre = qpos[:2]
+        if ref == "terrain":
+            return tr.height_at(centre, box)
+        r, half = geom_size[self.ids.trunk_geom, 0], geom_size[self.ids.trunk_geom, 1]
+        e = (half + r) * rot[:2, 0]  # [2]
+        return jnp.min(tr.height_at(jnp.stack([centre, centre + e, centre - e]), box))
+
     def _physics_step(self, state: EnvState, action: jax.Array) -> EnvState:
         cfg = self.cfg
         info = state.info
@@ -531,14 +586,21 @@ class BoxClimbEnv:
             goal_reached=reached.astype(jnp.float32), dt=self.dt,
         )
         reward, terms = rw.compute_rewards(inputs, cfg.rewards, info.penalty_scale)
+        # Finite physics can still give a non-finite term (e.g. a huge push squared): such a
+        # step is handled like non-finite physics (terms and reward 0, the episode ended and
+        # reset, counted in env/nan_resets).
+        finite = finite & jnp.all(jnp.stack([jnp.isfinite(v) for v in (reward, *terms.values())]))
+        terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}
+        clipped = cfg.rewards.clip_negative & (sum(terms.values()) < 0.0)
 
         step = info.step + 1
         success = commands.index >= cmd.NUM_WAYPOINTS
         tilt = jnp.arccos(jnp.clip(-gravity[2], -1.0, 1.0))
-        fell = (tilt > cfg.fall_tilt) | (height < cfg.fall_height) | floor_hit
+        fall_ref = self._fall_reference(qpos, rot, state.params.geom_size, box)
+        fell = (tilt > cfg.fall_tilt) | (qpos[2] - fall_ref < cfg.fall_height) | floor_hit
         box_fail = box_hit & cfg.terminate_on_box_contact
         terminated = fell | box_fail | ~finite
-        timeout = (step >= cfg.episode_steps) & ~terminated & ~success
+        timeout = (step >= info.time_limit) & ~terminated & ~success
         done = terminated | timeout | success
         reward = jnp.where(finite, reward, 0.0)
 
@@ -574,6 +636,8 @@ class BoxClimbEnv:
             "episode/waypoints": f(commands.index) * f(done),
             "env/nan_resets": f(~finite),
             "env/leg_contact": f(leg_hit & finite),
+            "env/box_contact": f(box_hit & finite),
+            "env/reward_clipped": f(clipped & finite),
             "env/dr_scale": info.dr_scale,
             "env/penalty_scale": info.penalty_scale,
         })
@@ -608,7 +672,9 @@ class BoxClimbEnv:
         names = [f"reward/{k}" for k in rw.TERMS] + [
             "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
             "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
-            "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/dr_scale",
+            "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/box_contact",
+            "env/reward_clipped",
+            "env/dr_scale",
             "env/penalty_scale",
         ]
         return {n: jnp.zeros((), jnp.float32) for n in names}

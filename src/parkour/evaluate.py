@@ -39,6 +39,7 @@ import numpy as np
 import tyro
 from flax import struct
 
+from parkour.cliargs import parse as parse_cli
 from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
@@ -233,19 +234,9 @@ def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
 def policy_spec_of(source: str | Path) -> dict[str, Any]:
     """The ``policy_spec`` that ``load_policy`` builds ``apply_fn`` from (same file lookup:
     the run's ``policy.npz``, else the given or latest checkpoint)."""
-    from parkour.ppo import checkpoint as ckpt
-    from parkour.ppo.train import CHECKPOINT_DIR
+    from parkour.ppo.train import load_policy_spec
 
-    path = Path(source)
-    if (path / ckpt.POLICY_FILE).is_file():
-        return json.loads((path / ckpt.POLICY_SPEC_FILE).read_text())
-    if not (path / ckpt.META_FILE).is_file():
-        latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
-        if latest is None:
-            raise FileNotFoundError(f"{path} holds neither {ckpt.POLICY_FILE} nor a complete "
-                                    "checkpoint")
-        path = latest
-    return ckpt.read_meta(path)["policy_spec"]
+    return load_policy_spec(source)
 
 
 def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, str, int]:
@@ -288,19 +279,31 @@ def run_dir_of(source: str | Path) -> Path:
 
 def load_env_config(run_dir: str | Path) -> EnvConfig:
     """The ``EnvConfig`` a run was trained with (``config.json`` -> extra -> train -> env)."""
-    path = Path(run_dir) / "config.json"
-    doc = json.loads(path.read_text())
-    env = ((doc.get("extra") or {}).get("train") or {}).get("env")
+    from parkour.runs import CONFIG_FILE, RunFileError, get_key, read_json
+
+    path = Path(run_dir) / CONFIG_FILE
+    doc = read_json(path)
+    env = ((doc.get("extra") or {}).get("train") or {}).get("env") if isinstance(
+        doc.get("extra"), dict) else None
     if env is None:
-        raise ValueError(f"{path} has no extra.train.env: not a 'parkour train' run")
-    return _from_dict(EnvConfig(), env)
+        raise RunFileError(path, "has no extra.train.env: not a 'parkour train' run")
+    env = get_key(doc, path, "extra", "train", "env", kind=dict)
+    try:
+        return _from_dict(EnvConfig(), env)
+    except (TypeError, ValueError) as err:
+        raise RunFileError(path, f"extra.train.env is not a valid env config: {err}") from None
 
 
-def eval_env_config(cfg: EnvConfig, episode_length_s: float | None = None) -> EnvConfig:
+def eval_env_config(
+    cfg: EnvConfig, episode_length_s: float | None = None, dr_scale: float | None = None
+) -> EnvConfig:
     """``cfg`` for evaluation: variant ``none`` (DR scale 1, penalty scale 1), level pinned to the
-    top (beta = 1); optionally another time-out (the protocol's is 14 s)."""
+    top (beta = 1), trunk / lidar contact with the box ending the episode (a collision is a
+    failure, whatever the run trained with); optionally another DR scale (``dr_scale`` in
+    [0, 1]; the protocol's is 1) and another time-out (the protocol's is 14 s)."""
     cur = dataclasses.replace(cfg.curriculum, variant="none")
-    out = dataclasses.replace(cfg, curriculum=cur, fixed_level=cur.top_level)
+    out = dataclasses.replace(cfg, curriculum=cur, fixed_level=cur.top_level, dr_scale=dr_scale,
+                              penalty_scale=None, terminate_on_box_contact=True)
     if episode_length_s is not None:
         out = dataclasses.replace(out, episode_length_s=episode_length_s)
     return out
@@ -438,6 +441,10 @@ class EvalConfig:
     """Envs per compiled batch (bounds memory; results do not depend on it)."""
     episode_length_s: float | None = None
     """Override the time-out (s); the protocol's is the run's (14 s). For quick checks only."""
+    dr_scale: float | None = None
+    """Domain randomization scale in [0, 1] of every episode (0: nominal robot, no pushes; 1:
+    Table V's full ranges). Default: 1, the protocol's (the paper does not state the
+    conditions of its Fig. 5)."""
     out: str | None = None
     """Output folder (default RUN/eval, RUN/eval/<checkpoint> for a checkpoint, or
     runs/eval-<policy> without a run)."""
@@ -453,8 +460,10 @@ class EvalConfig:
             raise ValueError("velocity_height must be > 0")
         if self.policy == "trained" and self.run is None:
             raise ValueError("--policy trained needs a RUN_OR_CHECKPOINT argument")
-        if self.episode_length_s is not None and self.episode_length_s <= 0:
+        if self.episode_length_s is not None and not self.episode_length_s > 0:
             raise ValueError("episode_length_s must be > 0")
+        if self.dr_scale is not None and not 0.0 <= self.dr_scale <= 1.0:
+            raise ValueError(f"dr_scale must lie in [0, 1], got {self.dr_scale}")
 
 
 def default_out_dir(cfg: EvalConfig) -> Path:
@@ -471,7 +480,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
     """Run the configured sweeps and write their files; returns {stem: json path}."""
     cfg.validate()
     env_cfg = load_env_config(run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
-    env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s))
+    env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s, cfg.dr_scale))
     if cfg.policy == "trained":
         policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
     else:
@@ -485,10 +494,14 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         "max_steps": env.cfg.episode_steps, "trials": cfg.trials,
         "success": "first episode reaches all 3 waypoints before the time-out without fall or "
                    "trunk/lidar-box contact",
-        "domain_randomization": "full range (variant 'none', level pinned to beta = 1)",
+        "domain_randomization": ("full range (variant 'none', level pinned to beta = 1)"
+                                 if cfg.dr_scale is None else
+                                 f"scale {cfg.dr_scale:g} of every Table V range (--dr-scale)"),
+        "dr_scale": 1.0 if cfg.dr_scale is None else cfg.dr_scale,
         "orientations": "trial i uses orientation i % 2 (0 width, 1 length)",
         "env_steps_trained": _trained_steps(cfg.run),
     }
+    conditions = f"DR scale {base['dr_scale']:g}"
     written: dict[str, Path] = {}
     key = jax.random.PRNGKey(cfg.seed)
     heights = height_grid(cfg.heights, cfg.height_min, cfg.height_max)
@@ -509,7 +522,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         proto = {**base, "sweep": "box height", "heights_m": heights, "v_target": vt,
                  "wall_s": round(time.perf_counter() - t0, 2)}
         written[HEIGHT_FILE], _ = write_sweep(out, HEIGHT_FILE, rows, HEIGHT_COLUMNS, proto)
-        log(format_table(rows, "height_m", f"height sweep ({cfg.policy})"))
+        log(format_table(rows, "height_m", f"height sweep ({cfg.policy}, {conditions})"))
     if cfg.sweeps in ("both", "velocity"):
         grid = v_grid
         t0 = time.perf_counter()
@@ -519,7 +532,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         proto = {**base, "sweep": "target velocity", "velocities_mps": list(cfg.velocities),
                  "height_m": cfg.velocity_height, "wall_s": round(time.perf_counter() - t0, 2)}
         written[VELOCITY_FILE], _ = write_sweep(out, VELOCITY_FILE, rows, VELOCITY_COLUMNS, proto)
-        log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy})"))
+        log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy}, {conditions})"))
     return written
 
 
@@ -559,7 +572,7 @@ def format_table(rows: list[dict], value_column: str, title: str) -> str:
 
 def eval_main(argv: list[str]) -> int:
     """Evaluate a policy: success vs box height and vs target velocity (paper protocol)."""
-    cfg = tyro.cli(EvalConfig, args=argv, prog="parkour eval",
+    cfg = parse_cli(EvalConfig, args=argv, prog="parkour eval",
                    description="Success rate of a policy on the box-climbing protocol of the "
                    "paper: a box-height sweep and a target-velocity sweep.")
     from parkour.ppo.checkpoint import CheckpointError

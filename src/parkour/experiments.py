@@ -37,6 +37,7 @@ from typing import Annotated, Any
 import numpy as np
 import tyro
 
+from parkour.cliargs import parse as parse_cli
 from parkour.curriculum import VARIANTS, get_variant
 
 PAPER_FINAL_BETA = {"none": 0.71, "dr": 0.86, "rp": 0.69, "dr_rp": 0.93}
@@ -428,7 +429,7 @@ def ablate_main(argv: list[str]) -> int:
         print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
               file=sys.stderr)
         return 2
-    args, cfg = tyro.cli(
+    args, cfg = parse_cli(
         tuple[  # type: ignore[misc]
             Annotated[AblateArgs, tyro.conf.arg(name="")],
             Annotated[TrainConfig, tyro.conf.arg(name="")],

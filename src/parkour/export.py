@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 import tyro
 
+from parkour.cliargs import parse as parse_cli
+
 FORMAT = "parkour-onnx-policy"
 FORMAT_VERSION = 1
 INPUT_NAME = "obs"
@@ -123,19 +125,12 @@ def actor_arrays(
 def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
     """The policy spec of a run dir (``policy.json``) or checkpoint (``meta.json``), resolved
     the same way as ``load_policy``."""
-    from parkour.ppo import checkpoint as ckpt
-    from parkour.ppo.train import policy_source
+    from parkour.ppo.train import load_policy_spec
 
     try:
-        kind, path = policy_source(run_dir_or_ckpt)
+        return load_policy_spec(run_dir_or_ckpt)
     except FileNotFoundError as err:
         raise ExportError(str(err)) from err
-    if kind == "policy":
-        try:
-            return json.loads((path / ckpt.POLICY_SPEC_FILE).read_text())
-        except (OSError, json.JSONDecodeError) as err:
-            raise ExportError(f"cannot read {path / ckpt.POLICY_SPEC_FILE}: {err}") from err
-    return ckpt.read_meta(path)["policy_spec"]
 
 
 def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
@@ -436,6 +431,7 @@ def export_policy(
 
     from parkour.ppo.checkpoint import CheckpointError
     from parkour.ppo.train import load_policy
+    from parkour.runs import RunFileError
 
     if builder not in ("onnx", "jax2onnx"):
         raise ExportError(f"builder must be 'onnx' or 'jax2onnx', got {builder!r}")
@@ -445,7 +441,7 @@ def export_policy(
     try:
         spec = read_policy_spec(src)
         apply_fn, params, norm = load_policy(src, deterministic=True)
-    except (CheckpointError, FileNotFoundError, KeyError) as err:
+    except (CheckpointError, FileNotFoundError, KeyError, RunFileError) as err:
         raise ExportError(f"cannot load the policy in {src}: {err}") from err
     arrays = actor_arrays(params, norm.mean, norm.var, spec)
     if builder == "onnx":
@@ -631,7 +627,7 @@ def export_main(argv: list[str]) -> int:
         check_batch: int = 256
         """Random observations used to compare onnxruntime with JAX."""
 
-    a = tyro.cli(Args, args=argv, prog="parkour export",
+    a = parse_cli(Args, args=argv, prog="parkour export",
                  description="Export the deterministic actor of a run to ONNX.")
     if a.check_batch < 1:
         print("error: --check-batch must be >= 1", file=sys.stderr)

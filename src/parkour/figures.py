@@ -30,6 +30,7 @@ import tyro  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
+from parkour.cliargs import parse as parse_cli  # noqa: E402
 from parkour.curriculum import VARIANTS  # noqa: E402
 from parkour.experiments import beta_series, parse_run_name  # noqa: E402
 from parkour.plots import read_metrics  # noqa: E402
@@ -329,7 +330,7 @@ def plot_figures_main(argv: list[str]) -> int:
         out: str | None = None
         """Output folder (default PATH/figures, or ./figures without PATH)."""
 
-    a = tyro.cli(Args, args=argv, prog="parkour plot-figures",
+    a = parse_cli(Args, args=argv, prog="parkour plot-figures",
                  description="Figures 4, 5 and 6 of the paper as PNGs.")
     if a.path is not None and not Path(a.path).is_dir():
         print(f"error: {a.path} is not a directory", file=sys.stderr)

@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from parkour import checks
+
 ACTOR_PROPRIO = 45
 CRITIC_PROPRIO = 53
 
@@ -49,6 +51,13 @@ class NoiseConfig:
     """Probability, per point and step, that a height-map value is an outlier."""
     outlier_range: float = 0.2
     """An outlier adds a uniform value in [-outlier_range, outlier_range] (m)."""
+
+    def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.non_negative(self, "joint_pos", "joint_vel", "ang_vel", "gravity", "map_z_offset",
+                            "map_tilt_roll", "map_tilt_pitch", "map_z_std", "map_xy_offset",
+                            "outlier_range")
+        checks.unit_interval(self, "outlier_prob")
 
 
 @struct.dataclass

@@ -39,6 +39,8 @@ from typing import Any
 import numpy as np
 import tyro
 
+from parkour.cliargs import parse as parse_cli
+
 GL_BACKENDS = ("egl", "osmesa")
 GL_INSTALL_HINT = (
     "Install a headless OpenGL library and select it with MUJOCO_GL: OSMesa (software, works "
@@ -557,7 +559,7 @@ def play_main(argv: list[str]) -> int:
         overwrite: bool = False
         """Replace an existing output file (default: refuse)."""
 
-    a = tyro.cli(Args, args=argv, prog="parkour play",
+    a = parse_cli(Args, args=argv, prog="parkour play",
                  description="Render a rollout of an exported policy to a GIF or MP4 (headless: "
                  "MUJOCO_GL=egl or osmesa).")
     problems = []

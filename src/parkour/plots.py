@@ -1,11 +1,13 @@
-"""Plots of a run: training curves from ``metrics.jsonl``."""
+"""Plots of runs: training curves from ``metrics.jsonl`` (one run, or several overlaid)."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -18,19 +20,78 @@ CURVES: tuple[tuple[str, str], ...] = (
 )
 
 
+COMPARE_CURVES: tuple[tuple[str, str], ...] = (
+    ("train/episode_return", "episode return"),
+    ("train/episode_length", "episode length (steps)"),
+    ("curriculum/beta_mean", "mean beta over the envs"),
+    ("episode/success", "successes per env-step"),
+    ("losses/approx_kl", "approx KL of the update"),
+    ("reward/tracking", "tracking reward per step"),
+)
+
+
 def read_metrics(run_dir: str | Path) -> list[dict]:
-    """The rows of ``metrics.jsonl``; a missing file is a FileNotFoundError naming the run."""
+    """The rows of ``metrics.jsonl``; a missing file is a FileNotFoundError naming the run, a
+    bad line a RunFileError naming file and line (a torn LAST line, what a killed trainer
+    leaves, is skipped)."""
+    from parkour.runs import RunFileError
+
     path = Path(run_dir) / "metrics.jsonl"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: is {run_dir} a training run directory?")
+    lines = path.read_text().splitlines()
     rows = []
-    for i, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as err:
-                raise ValueError(f"{path}:{i} is not valid JSON: {err}") from err
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            if i == len(lines):
+                continue
+            raise RunFileError(path, f"line {i} is not valid JSON: {err}") from None
+        if not isinstance(row, dict) or not isinstance(row.get("env_steps"), int):
+            raise RunFileError(path, f"line {i} is not a metrics row (no integer env_steps)")
+        rows.append(row)
     return rows
+
+
+def smooth(y: Sequence[float], window: int) -> np.ndarray:
+    """Trailing mean: out[i] = mean(y[max(0, i - window + 1) .. i])."""
+    y = np.asarray(y, np.float64)
+    c = np.concatenate([[0.0], np.cumsum(y)])  # c[j] = sum(y[:j])
+    i = np.arange(1, len(y) + 1)
+    k = np.minimum(i, window)
+    return (c[i] - c[i - k]) / k
+
+
+def plot_compare(
+    run_dirs: Sequence[str | Path], out: str | Path, window: int = 20,
+    curves: Sequence[tuple[str, str]] = COMPARE_CURVES,
+) -> Path:
+    """Several runs overlaid, curve by curve, against env steps (trailing mean over
+    ``window`` iterations); returns the PNG path."""
+    runs = [(Path(r).name, read_metrics(r)) for r in run_dirs]
+    ncol = 3
+    nrow = -(-len(curves) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), constrained_layout=True)
+    for ax, (key, label) in zip(np.ravel(axes), curves, strict=False):
+        for name, rows in runs:
+            pts = [(r["env_steps"], r[key]) for r in rows if r.get(key) is not None]
+            if pts:
+                x, y = zip(*pts, strict=True)
+                ax.plot(x, smooth(y, window), lw=1.4, label=name)
+        ax.set_xlabel("env steps")
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    np.ravel(axes)[0].legend(fontsize=8)
+    for ax in np.ravel(axes)[len(curves):]:
+        ax.axis("off")
+    fig.suptitle(f"{len(runs)} runs, trailing mean over {window} iterations")
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
 
 
 def plot_curves(run_dir: str | Path, out: str | Path | None = None) -> Path:

@@ -1,7 +1,8 @@
 """Reward: the eq. 3 tracking term plus every Table III term, as small named functions.
 
-r = dt * ( c_track * r_tracking + c_goal * 1[goal reached]
-          - penalty_scale * sum_k c_k * penalty_k )
+r_raw = dt * ( c_track * r_tracking + c_goal * 1[goal reached]
+              - penalty_scale * sum_k c_k * penalty_k )
+r     = max(r_raw, 0)   if RewardConfig.clip_negative (the lineages' convention), else r_raw
 
 Every ``penalty_k`` below is a non-negative raw value; its Table III coefficient c_k lives in
 :class:`RewardConfig`. ``penalty_scale`` is the curriculum's RP scale (beta for the rp / dr_rp
@@ -16,11 +17,20 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from parkour import checks
+
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Coefficients (Table III) and the targets some terms need."""
+    """Coefficients (Table III), the targets some terms need, and the step-total clip."""
 
+    clip_negative: bool = True
+    """Clip the step total at 0: r = max(sum of the x dt terms, 0). The convention of both code
+    lineages Table III's coefficients come from (legged_gym / Extreme Parkour
+    ``only_positive_rewards``, on by default there; MuJoCo Playground's locomotion tasks
+    ``clip(sum * dt, 0, 1e4)``). Without it, at penalty scale 1 a walking gait earns a negative
+    step reward and ending the episode early can be the best policy; measured, it is what lets
+    both variants learn to walk (docs/results.md)."""
     tracking: float = 1.0
     """Coefficient of the eq. 3 tracking term min(<v, h_t>, v_t)."""
     vertical_velocity: float = 2.0
@@ -51,6 +61,14 @@ class RewardConfig:
     """Swing-foot clearance (m) above the terrain under it."""
     below_ground_margin: float = 0.005
     """Penetration (m) tolerated by the below-ground term (soft contacts sink a few mm)."""
+
+    def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.non_negative(self, *TERMS, "max_air_time", "clearance_target",
+                            "below_ground_margin")
+        checks.positive(self, "base_height_target")
+        checks.require(self, "soft_joint_limit", 0.0 < self.soft_joint_limit <= 1.0,
+                       "lie in (0, 1]")
 
 
 PENALTIES: tuple[str, ...] = (
@@ -197,9 +215,11 @@ _FUNCS = {name: globals()[name] for name in TERMS}
 def compute_rewards(
     x: RewardInputs, c: RewardConfig, penalty_scale: jax.Array
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Total reward and the weighted terms (each already x dt, penalties x penalty_scale).
+    """Step reward and the weighted terms (each already x dt, penalties x penalty_scale).
 
     Returns (reward [], {"<name>": [] for every term}); the env logs them as ``reward/<name>``.
+    The terms are the unclipped parts: their sum is the raw total, and the reward is
+    ``max(raw total, 0)`` when ``c.clip_negative`` (:func:`clip_total`).
     """
     terms: dict[str, jax.Array] = {}
     for name in TERMS:
@@ -209,5 +229,10 @@ def compute_rewards(
             terms[name] = -w * penalty_scale * raw
         else:
             terms[name] = w * raw
-    total = sum(terms.values())
-    return jnp.asarray(total, jnp.float32), terms
+    total = jnp.asarray(sum(terms.values()), jnp.float32)
+    return clip_total(total, c), terms
+
+
+def clip_total(total: jax.Array, c: RewardConfig) -> jax.Array:
+    """r = max(total, 0) with ``c.clip_negative``, else ``total`` unchanged."""
+    return jnp.maximum(total, 0.0) if c.clip_negative else total

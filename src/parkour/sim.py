@@ -10,7 +10,7 @@ model with ``tree_replace`` inside the vmapped step, so changing their values ne
 from __future__ import annotations
 
 import contextlib
-import sys
+import io
 from dataclasses import dataclass
 from typing import Literal
 
@@ -20,13 +20,23 @@ import mujoco
 import numpy as np
 from flax import struct
 
-# Without mujoco-warp, importing mujoco.mjx prints "Failed to import warp" to stdout; send it to
-# stderr so commands and benchmarks keep stdout for their own (JSON) output.
-with contextlib.redirect_stdout(sys.stderr):
-    from mujoco import mjx
+from parkour import checks
+from parkour.versions import check_installed
 
-from parkour.robot import go2
-from parkour.terrain import TerrainConfig, hfield_shape
+# A mismatched MuJoCo / MJX pair fails inside MJX with an AttributeError; say so in one line
+# (parkour.versions.VersionMismatch) before importing it.
+check_installed()
+
+# Without warp (an optional GPU extra), importing mujoco.mjx prints "Failed to import warp" /
+# "... mujoco_warp" to stdout. The lines are kept and shown only when the warp backend is asked
+# for (_put_model), so every other command and benchmark keeps a clean stdout.
+with contextlib.redirect_stdout(io.StringIO()) as _mjx_import_output:
+    from mujoco import mjx
+WARP_IMPORT_MESSAGE = _mjx_import_output.getvalue().strip()
+"""What importing MJX printed about warp ('' when warp imported cleanly)."""
+
+from parkour.robot import go2  # noqa: E402
+from parkour.terrain import TerrainConfig, hfield_shape  # noqa: E402
 
 Backend = Literal["jax", "warp"]
 TerrainBackend = Literal["box", "hfield"]
@@ -69,6 +79,11 @@ class SimConfig:
     dimension adds two pyramidal constraint rows per foot contact."""
 
     def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.positive(self, "ctrl_dt", "sim_dt", "action_scale")
+        checks.non_negative(self, "kp", "kd")
+        checks.int_between(self, "solver_iterations", 1, 1000)
+        checks.int_between(self, "ls_iterations", 1, 1000)
         if self.foot_condim not in (3, 4, 6):
             raise ValueError(f"foot_condim must be 3, 4 or 6, got {self.foot_condim!r}")
         if self.leg_collision not in ("off", "box", "all"):
@@ -80,15 +95,13 @@ class SimConfig:
         if self.terrain not in ("box", "hfield"):
             raise ValueError(f"terrain must be 'box' or 'hfield', got {self.terrain!r}")
         ratio = self.ctrl_dt / self.sim_dt
-        if self.sim_dt <= 0 or abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(
                 f"ctrl_dt ({self.ctrl_dt}) must be a positive integer multiple of sim_dt "
                 f"({self.sim_dt})"
             )
         if self.cone not in ("pyramidal", "elliptic"):
             raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
-        if self.kp < 0 or self.kd < 0 or self.action_scale <= 0:
-            raise ValueError("kp and kd must be >= 0 and action_scale > 0")
 
     @property
     def n_substeps(self) -> int:
@@ -281,18 +294,21 @@ class Sim:
 
 
 def warp_available() -> bool:
-    """Whether MuJoCo Warp can be imported (an optional GPU extra)."""
-    try:
-        import mujoco_warp  # noqa: F401
-    except Exception:
-        return False
-    return True
+    """Whether MJX's warp implementation can run: ``warp`` (warp-lang, the optional GPU extra)
+    and the MuJoCo Warp that MJX ships (``mujoco.mjx.third_party.mujoco_warp``) imported."""
+    from mujoco.mjx import warp as mjx_warp
+
+    return bool(getattr(mjx_warp, "WARP_INSTALLED", False)) and (
+        getattr(mjx_warp, "mujoco_warp", None) is not None
+    )
 
 
 def _put_model(m: mujoco.MjModel, backend: Backend):
     if backend == "warp" and not warp_available():
+        said = f" (importing MJX said: {'; '.join(WARP_IMPORT_MESSAGE.splitlines())})" if (
+            WARP_IMPORT_MESSAGE) else ""
         raise RuntimeError(
-            "backend 'warp' needs mujoco-warp (pip install 'curriculum-parkour[warp]') and a CUDA "
-            "GPU; use backend='jax' otherwise"
+            "backend 'warp' needs warp-lang (pip install 'curriculum-parkour[warp]') and a CUDA "
+            f"GPU{said}; use backend='jax' otherwise"
         )
     return mjx.put_model(m, impl=backend)

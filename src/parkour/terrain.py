@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from parkour import checks
+
 ORIENT_WIDTH = 0  # long side along y (across the walking direction)
 ORIENT_LENGTH = 1  # long side along x (along the walking direction)
 
@@ -52,6 +54,9 @@ class TerrainConfig:
     """Cell size of the optional heightfield rendering (m)."""
 
     def __post_init__(self) -> None:
+        checks.require_finite(self)
+        checks.positive(self, "arena_half", "hfield_resolution")
+        checks.int_between(self, "map_size", 1, 4096)
         if not 0.0 <= self.max_height_prob <= 1.0:
             raise ValueError(f"max_height_prob must lie in [0, 1], got {self.max_height_prob}")
         if not 0.0 <= self.length_prob <= 1.0:

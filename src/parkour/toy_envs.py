@@ -108,6 +108,12 @@ class PointMassEnv:
             metrics=self._metrics(pos, target, zero),
         )
 
+    def stagger(self, state: PointMassState, key: jax.Array) -> PointMassState:
+        """The first episode times out after U{1, .., its time limit} steps (the trainer's
+        staggered start, ``PPOConfig.stagger_start``)."""
+        limit = jax.random.randint(key, (), 1, state.time_limit + 1, jnp.int32)
+        return state.replace(time_limit=limit)
+
     def step(self, state: PointMassState, action: jax.Array) -> PointMassState:
         a = jnp.clip(action, -1.0, 1.0)  # [D]
         vel = state.vel + self.dt * (self.accel * a - self.damping * state.vel)

@@ -10,11 +10,13 @@ from parkour.config import TrainConfig, to_dict
 from parkour.env import BoxClimbEnv
 from parkour.plots import plot_curves
 from parkour.ppo.train import TrainResult, train
+from parkour.runs import run_dir_in
 
 
 def run_dir_of(cfg: TrainConfig) -> Path:
-    """``runs_dir / run_name`` of a config."""
-    return Path(cfg.runs_dir) / cfg.resolved_run_name()
+    """``runs_dir / run_name`` of a config, checked to lie inside the runs dir
+    (:func:`parkour.runs.run_dir_in`)."""
+    return run_dir_in(cfg.runs_dir, cfg.resolved_run_name())
 
 
 def train_from_config(

@@ -105,6 +105,16 @@ class MujocoRobot:
         xy = self.data.qpos[None, :2].astype(np.float32)
         return float(self.data.qpos[2] - box_height_at(xy, self.box)[0])
 
+    def height_above_footprint(self) -> float:
+        """Trunk height above the lowest terrain under the trunk capsule (its centre and both
+        ends): the fall rule of training (``EnvConfig.fall_reference = 'footprint'``)."""
+        g = self.ids.trunk_geom
+        r, half = self.model.geom_size[g, 0], self.model.geom_size[g, 1]
+        axis = self.data.xmat[self.ids.base_body].reshape(3, 3)[:2, 0]  # body x in the xy plane
+        c = self.data.qpos[:2]
+        pts = np.stack([c, c + (half + r) * axis, c - (half + r) * axis]).astype(np.float32)
+        return float(self.data.qpos[2] - box_height_at(pts, self.box).min())
+
     def body_contacts(self) -> tuple[bool, bool]:
         """(trunk/lidar touches the box, trunk/lidar touches the floor), penetrating contacts."""
         box_hit = floor_hit = False

@@ -8,8 +8,8 @@ or 'length' = along it), the robot start_gap (1.2 m) before the box's near face 
 U(+-start_lateral), 0.2 m) at z = 0.32 m in q_nom facing waypoint 1; waypoints on the box top
 centre, beyond_box (0.6 m) past the far face and final_gap (1.0 m) further (lateral
 U(+-waypoint_lateral), 0.1 m), each reached within reach_radius (0.25 m). Success: all 3
-waypoints within 14 s without a fall (tilt > 1 rad, trunk < 0.12 m above the terrain under it,
-trunk/lidar touching the floor) or trunk/lidar contact with the box.
+waypoints within 14 s without a fall (tilt > 1 rad, trunk < 0.12 m above the lowest terrain
+under it, trunk/lidar touching the floor) or trunk/lidar contact with the box.
 
 Two sweeps: box height (each height x orientation; v_t sampled U(0.4, 1.0) m/s unless fixed)
 and target speed (each v_t x orientation at one height). Output: ``sim2sim.json`` (config,
@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import tyro
 
+from parkour.cliargs import parse as parse_cli
 from parkour.commands import NUM_WAYPOINTS, CommandConfig
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
 from parkour.deploy.geometry import tilt_angle
@@ -98,11 +99,12 @@ def episode_setup(
 def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
                    fall_height: float = 0.12) -> tuple[bool, bool]:
     """(fell, box contact) of the robot's current state, the env's criteria: a fall is tilt >
-    ``fall_tilt`` rad, the trunk < ``fall_height`` m above the terrain under it, or trunk/lidar
-    on the floor; box contact is trunk/lidar touching the box."""
+    ``fall_tilt`` rad, the trunk < ``fall_height`` m above the lowest terrain under the trunk
+    (the default ``EnvConfig.fall_reference = 'footprint'``), or trunk/lidar on the floor; box
+    contact is trunk/lidar touching the box."""
     box_hit, floor_hit = robot.body_contacts()
     fell = (tilt_angle(robot.read_state().gravity) > fall_tilt
-            or robot.height_above_terrain() < fall_height or floor_hit)
+            or robot.height_above_footprint() < fall_height or floor_hit)
     return bool(fell), bool(box_hit)
 
 
@@ -262,7 +264,7 @@ def sim2sim_main(argv: list[str]) -> int:
         no_height_sweep: bool = False
         no_velocity_sweep: bool = False
 
-    a = tyro.cli(Args, args=argv, prog="parkour sim2sim",
+    a = parse_cli(Args, args=argv, prog="parkour sim2sim",
                  description="Box-height and target-speed sweeps in plain MuJoCo.")
     problem = _argument_problem(a.orientations, a.trials, a.episode_s, a.heights, a.velocities,
                                 a.velocity_height)

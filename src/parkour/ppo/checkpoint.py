@@ -6,13 +6,19 @@ Layout under ``<run_dir>/checkpoints``::
         state/               orbax StandardCheckpointHandler output (the full TrainState)
         meta.json            iteration, env steps, policy spec; written LAST
     .tmp-step_000000200-*/   a checkpoint being written (ignored)
+    .del-step_000000050-*/   a rotated checkpoint being deleted (ignored)
 
 Atomicity: a checkpoint is written into a ``.tmp-*`` directory (orbax itself also writes to a
 temporary name and renames on finalize), ``meta.json`` is written and fsynced after the arrays,
 and only then is the directory renamed to ``step_XXXXXXXXX`` with ``os.replace`` (atomic on POSIX
 filesystems). :func:`list_checkpoints` accepts only ``step_*`` directories that hold both
 ``meta.json`` and orbax's ``_CHECKPOINT_METADATA``, so a crash at any point leaves either the old
-set of checkpoints or the old set plus the complete new one.
+set of checkpoints or the old set plus the complete new one. Rotation renames a checkpoint to
+``.del-*`` before deleting it, so an interrupted deletion never leaves a half-deleted
+``step_*``; :func:`clean_leftovers` (called by the trainer, under the run's lock, when a run is
+resumed) removes the ``.tmp-*`` / ``.del-*`` folders and incomplete ``step_*`` folders a crash
+left. :func:`restore_newest` falls back from an unreadable newest checkpoint to the previous
+complete one and reports what it skipped.
 
 Multi-host note: orbax saves are collective (every process must call ``save_checkpoint``); this
 module's rename/meta step assumes a filesystem shared by all processes and is only exercised
@@ -26,6 +32,7 @@ import os
 import re
 import shutil
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +41,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
+
+from parkour.runs import RunFileError, read_json
 
 META_FILE = "meta.json"
 STATE_DIR = "state"
@@ -77,7 +86,7 @@ def read_meta(path: Path) -> dict[str, Any]:
     path = Path(path)
     try:
         return json.loads((path / META_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:
         raise CheckpointError(f"checkpoint {path} has no readable {META_FILE}: {err}") from err
 
 
@@ -142,8 +151,56 @@ def save_checkpoint(
         raise
     if keep > 0:
         for _, old in list_checkpoints(root)[:-keep]:
-            shutil.rmtree(old, ignore_errors=True)
+            _delete(old)
     return final
+
+
+def _delete(path: Path) -> None:
+    """Rename to ``.del-*`` (atomic), then delete: never a half-deleted ``step_*``."""
+    gone = path.parent / f".del-{path.name}-{uuid.uuid4().hex[:8]}"
+    os.replace(path, gone)
+    shutil.rmtree(gone, ignore_errors=True)
+
+
+def clean_leftovers(root: Path) -> list[Path]:
+    """Delete what interrupted saves and rotations left under ``root``: ``.tmp-*`` and
+    ``.del-*`` folders and ``step_*`` folders that are not complete. Only call it while
+    holding the run's lock (no other process is writing). Returns the deleted paths."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    removed = []
+    for child in sorted(root.iterdir()):
+        stale = child.name.startswith((".tmp-", ".del-"))
+        broken = bool(_STEP_RE.match(child.name)) and not _is_complete(child)
+        if child.is_dir() and (stale or broken):
+            shutil.rmtree(child, ignore_errors=True)
+            removed.append(child)
+    return removed
+
+
+def restore_newest(
+    root: Path, like: Any, check: Any = None
+) -> tuple[Path, Any, dict[str, Any], list[str]]:
+    """Restore the newest checkpoint under ``root`` that reads back, falling back to older
+    complete ones. ``check(state, meta)`` may raise :class:`CheckpointError` to reject one.
+    Returns (path, state, meta, skipped: one line per checkpoint skipped and why); raises
+    CheckpointError when none is usable (with the newest one's reason)."""
+    skipped: list[str] = []
+    first_error: CheckpointError | None = None
+    for _, path in reversed(list_checkpoints(root)):
+        try:
+            meta = read_meta(path)
+            state = restore_checkpoint(path, like)
+            if check is not None:
+                check(state, meta)
+            return path, state, meta, skipped
+        except CheckpointError as err:
+            first_error = first_error or err
+            skipped.append(f"skipped checkpoint {path.name}: {str(err).splitlines()[0]}")
+    if first_error is None:
+        raise CheckpointError(f"{root} holds no complete checkpoint")
+    raise first_error
 
 
 def restore_checkpoint(path: Path, like: Any) -> Any:
@@ -213,12 +270,20 @@ def save_policy(
 def read_policy_file(run_dir: Path) -> tuple[dict, dict[str, dict[str, np.ndarray]], dict]:
     """Inverse of :func:`save_policy`: (params, {"actor": {mean, var, count}, ...}, spec)."""
     run_dir = Path(run_dir)
+    path = run_dir / POLICY_FILE
     try:
-        with np.load(run_dir / POLICY_FILE, allow_pickle=False) as data:
+        with np.load(path, allow_pickle=False) as data:
             flat = {k: data[k] for k in data.files}
-        spec = json.loads((run_dir / POLICY_SPEC_FILE).read_text())
-    except (OSError, ValueError) as err:
-        raise CheckpointError(f"could not read the policy in {run_dir}: {err}") from err
+    except FileNotFoundError:
+        raise RunFileError(path, "missing") from None
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as err:
+        raise RunFileError(path, f"not a readable npz archive ({type(err).__name__}: "
+                                 f"{err}); it is truncated or not a policy file") from None
+    spec = read_json(run_dir / POLICY_SPEC_FILE)
+    for k in flat:
+        if not (k.startswith("params/") or (k.startswith("normalizer/") and k.count("/") == 2)):
+            raise RunFileError(path, f"unexpected array {k!r} (not params/... or "
+                                     "normalizer/<obs>/<stat>)")
     params = traverse_util.unflatten_dict(
         {k[len("params/") :]: v for k, v in flat.items() if k.startswith("params/")}, sep="/"
     )

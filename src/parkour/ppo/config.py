@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
+
+from parkour import checks
+
+MAX_ENVS = 2**24
+"""Upper bound of num_envs (16.7M; far above any GPU's memory, and every count stays int32)."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +39,9 @@ class NetworkConfig:
     """Multiplier of the actor head's kernel init, so initial means are near 0."""
 
     def validate(self) -> None:
+        checks.require_finite(self)
+        checks.positive(self, "min_scale")
+        checks.non_negative(self, "policy_head_init_scale")
         for name in ("encoder_hidden", "actor_hidden", "critic_hidden"):
             widths = getattr(self, name)
             if any(int(w) <= 0 for w in widths):
@@ -63,7 +71,35 @@ class PPOConfig:
     num_updates_per_batch: int = 10
     """Epochs (passes over the batch) per iteration."""
     learning_rate: float = 4e-4
-    """Adam step size (constant)."""
+    """Adam step size: constant with ``lr_schedule='fixed'``, the initial one with
+    'adaptive_kl'."""
+    lr_schedule: Literal["fixed", "adaptive_kl"] = "fixed"
+    """'fixed': the step size stays ``learning_rate`` (Table II). 'adaptive_kl': before each
+    Adam step the exact KL(rollout policy || current policy) of the minibatch moves it, divided
+    by ``lr_factor`` when KL > 2 desired_kl, multiplied by it when KL < desired_kl / 2, within
+    [lr_min, lr_max] (rsl_rl's schedule, as legged_gym / IsaacLab / mjlab train; Brax's
+    ADAPTIVE_KL)."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive schedule (rsl_rl's default 0.01)."""
+    lr_factor: float = 1.5
+    """Multiplier of one adaptive step (rsl_rl: 1.5)."""
+    lr_min: float = 1e-5
+    """Lower bound of the adaptive step size (rsl_rl: 1e-5)."""
+    lr_max: float = 1e-2
+    """Upper bound of the adaptive step size (rsl_rl: 1e-2)."""
+    kl_early_stop: float = 0.0
+    """> 0: an epoch ends (its remaining Adam steps are skipped) as soon as the KL of the
+    current policy to the rollout policy, measured on a minibatch before its step, exceeds this
+    (the target-KL stop of Stable-Baselines3 / OpenAI Spinning Up, which use 1.5 x target);
+    0: off."""
+    warn_kl: float = 0.1
+    """Print a warning when an iteration's mean approx KL exceeds this (0: never)."""
+    warn_clip_frac: float = 0.5
+    """Print a warning when an iteration's clip fraction exceeds this (0: never)."""
+    stagger_start: bool = True
+    """Draw the first episode's time limit of every env uniformly from 1 .. the full limit
+    (legged_gym's random initial episode length), so the envs that survive do not all time out
+    in the same iteration. Needs the env's optional ``stagger`` hook (ignored without it)."""
     adam_eps: float = 1e-8
     """Adam epsilon."""
     gamma: float = 0.99
@@ -97,6 +133,9 @@ class PPOConfig:
     """Call the ``eval_fn`` given to ``train`` every this many iterations (0: never)."""
     seed: int = 0
     """Seed for network init, env resets and all sampling."""
+    iterations_per_dispatch: int = 1
+    """Iterations run by one call of the compiled train step (a scan; metrics still logged per
+    iteration): fewer host round trips. checkpoint_every and eval_every must be multiples."""
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
@@ -117,18 +156,46 @@ class PPOConfig:
     def validate(self, num_devices: int = 1) -> PPOConfig:
         """Raise ``ValueError`` with a clear message if the config cannot run on
         ``num_devices`` devices; returns self."""
-        positive = (
-            "num_envs",
-            "unroll_length",
-            "num_minibatches",
-            "num_updates_per_batch",
-            "total_env_steps",
-        )
-        for name in positive:
-            if int(getattr(self, name)) <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)}")
+        checks.require_finite(self)
+        checks.int_between(self, "num_envs", 1, MAX_ENVS)
+        checks.int_between(self, "unroll_length", 1, 1_000_000)
+        checks.int_between(self, "num_minibatches", 1, 1_000_000)
+        checks.int_between(self, "num_updates_per_batch", 1, 1_000_000)
+        checks.int_between(self, "total_env_steps", 1, 2**53)
+        checks.int_between(self, "seed", 0, 2**32 - 1)
+        for name in ("checkpoint_every", "keep_checkpoints", "eval_every"):
+            checks.int_between(self, name, 0, checks.INT32_MAX)
+        checks.int_between(self, "iterations_per_dispatch", 1, 100_000)
+        for name in ("checkpoint_every", "eval_every"):
+            if getattr(self, name) % self.iterations_per_dispatch:
+                raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of "
+                                 f"iterations_per_dispatch ({self.iterations_per_dispatch})")
+        if self.batch_size > checks.INT32_MAX:
+            raise ValueError(f"batch_size = num_envs * unroll_length = {self.batch_size} exceeds "
+                             f"2^31 - 1")
+        checks.positive(self, "adam_eps")
+        checks.non_negative(self, "desired_kl", "lr_min", "lr_max", "lr_factor")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if self.lr_schedule not in ("fixed", "adaptive_kl"):
+            raise ValueError(
+                f"lr_schedule must be 'fixed' or 'adaptive_kl', got {self.lr_schedule!r}"
+            )
+        if self.lr_schedule == "adaptive_kl":
+            if not 0 < self.lr_min <= self.learning_rate <= self.lr_max:
+                raise ValueError(
+                    f"adaptive_kl needs 0 < lr_min <= learning_rate <= lr_max, got "
+                    f"{self.lr_min}, {self.learning_rate}, {self.lr_max}"
+                )
+            if not self.desired_kl > 0 or not self.lr_factor > 1:
+                raise ValueError(
+                    f"adaptive_kl needs desired_kl > 0 and lr_factor > 1, got "
+                    f"{self.desired_kl}, {self.lr_factor}"
+                )
+        if not self.kl_early_stop >= 0:
+            raise ValueError(f"kl_early_stop must be >= 0 (0: off), got {self.kl_early_stop}")
+        if not (self.warn_kl >= 0 and self.warn_clip_frac >= 0):
+            raise ValueError("warn_kl and warn_clip_frac must be >= 0 (0: never warn)")
         if not 0.0 <= self.gamma <= 1.0:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
         if not 0.0 <= self.gae_lambda <= 1.0:
@@ -186,7 +253,8 @@ class PPOConfig:
 # Fields that may differ between a run and its resumption (they do not change the math of an
 # iteration).
 RESUMABLE_FIELDS = frozenset(
-    {"total_env_steps", "checkpoint_every", "keep_checkpoints", "eval_every"}
+    {"total_env_steps", "checkpoint_every", "keep_checkpoints", "eval_every", "warn_kl",
+     "warn_clip_frac", "iterations_per_dispatch"}
 )
 
 

@@ -67,3 +67,18 @@ def entropy(mu: jax.Array, sigma: jax.Array, eps: jax.Array) -> jax.Array:
 def mode(mu: jax.Array) -> jax.Array:
     """Deterministic action tanh(mu) (the median of the squashed distribution)."""
     return jnp.tanh(mu)
+
+
+def kl_divergence(
+    mu_old: jax.Array, sigma_old: jax.Array, mu_new: jax.Array, sigma_new: jax.Array
+) -> jax.Array:
+    """KL(old || new) of two diagonal normals, summed over the action axis. [..., A] -> [...].
+
+    KL = sum_i [ log(s_new / s_old) + (s_old^2 + (mu_old - mu_new)^2) / (2 s_new^2) - 1/2 ]
+
+    tanh is a bijection, so this is also the KL of the squashed policies (exact, no sample).
+    """
+    var_new = jnp.square(sigma_new)
+    kl = (jnp.log(sigma_new / sigma_old)
+          + (jnp.square(sigma_old) + jnp.square(mu_old - mu_new)) / (2.0 * var_new) - 0.5)
+    return jnp.sum(kl, axis=-1)

@@ -23,6 +23,13 @@ PPO loss on a minibatch (means over the minibatch):
     L          = L_policy + L_value + L_entropy
 Diagnostics: approx_kl = mean((rho - 1) - log rho) (the non-negative "k3" estimator of
 KL(old || new)), clip_frac = mean(|rho - 1| > eps).
+
+Adaptive learning rate (``PPOConfig.lr_schedule = "adaptive_kl"``; rsl_rl's rule, which
+legged_gym, IsaacLab and mjlab train with, and Brax's ADAPTIVE_KL option), with kl the exact
+KL(rollout policy || current policy) of the minibatch before its Adam step:
+    lr <- max(lr / factor, lr_min)   if kl > 2 * desired_kl
+    lr <- min(lr * factor, lr_max)   if kl < desired_kl / 2
+    lr unchanged                     otherwise
 """
 
 from __future__ import annotations
@@ -100,3 +107,19 @@ def ppo_loss_terms(
         "losses/clip_frac": stop(jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
     }
     return total, metrics
+
+
+def adapt_learning_rate(
+    lr: jax.Array,  # []
+    kl: jax.Array,  # []
+    *,
+    desired_kl: float,
+    factor: float,
+    lr_min: float,
+    lr_max: float,
+) -> jax.Array:
+    """One step of the adaptive-KL schedule (module docstring); never leaves [lr_min, lr_max]."""
+    down = jnp.maximum(lr / factor, lr_min)
+    up = jnp.minimum(lr * factor, lr_max)
+    new = jnp.where(kl > 2.0 * desired_kl, down, jnp.where(kl < desired_kl / 2.0, up, lr))
+    return jnp.clip(new, lr_min, lr_max).astype(lr.dtype)

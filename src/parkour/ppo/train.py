@@ -2,11 +2,16 @@
 
 Iteration (all inside one ``jax.jit``, the state donated):
     1. rollout: ``lax.scan`` over ``unroll_length`` steps of the vmapped ``env.step`` with actions
-       sampled from the tanh-normal policy; values V(obs_t) and V(final_obs_t) are computed per
-       step (the latter bootstraps time-outs, see ``losses.gae``);
+       sampled from the tanh-normal policy; V(obs_t) is computed per step, V(final_obs_t) only
+       in steps where an episode ended and used only for those envs (elsewhere final_obs_t =
+       obs_{t+1}, whose value the next step computes; after the last step one more pass gives
+       V(obs_T)); they bootstrap time-outs, see ``losses.gae``;
     2. GAE over the [T, B] rollout;
     3. ``num_updates_per_batch`` epochs; each shuffles the batch with the state's key and runs
-       ``num_minibatches`` Adam steps (global-norm clipped);
+       ``num_minibatches`` Adam steps (global-norm clipped) at the state's learning rate, which
+       the ``adaptive_kl`` schedule moves before every step (``losses.adapt_learning_rate``);
+       with ``kl_early_stop`` an epoch's remaining steps are skipped once the KL to the rollout
+       policy exceeds it;
     4. the observation normalizer merges the rollout's proprio statistics (AFTER the update, so
        the update sees exactly the normalization the rollout used and the first epoch's ratio
        is exactly 1).
@@ -43,7 +48,6 @@ import dataclasses
 import functools
 import json
 import math
-import shutil
 import signal
 import sys
 import threading
@@ -61,10 +65,11 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from parkour import runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import distribution as dist
 from parkour.ppo.config import RESUMABLE_FIELDS, NetworkConfig, PPOConfig
-from parkour.ppo.losses import gae, normalize_advantages, ppo_loss_terms
+from parkour.ppo.losses import adapt_learning_rate, gae, normalize_advantages, ppo_loss_terms
 from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
 from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
 from parkour.ppo.protocol import Env, check_obs_layout
@@ -72,7 +77,7 @@ from parkour.ppo.protocol import Env, check_obs_layout
 AXIS = "data"
 CHECKPOINT_DIR = "checkpoints"
 METRICS_FILE = "metrics.jsonl"
-CONFIG_FILE = "config.json"
+CONFIG_FILE = runs.CONFIG_FILE
 TB_DIR = "tb"
 
 
@@ -99,6 +104,7 @@ class TrainState:
     episode: EpisodeStats
     key: jax.Array  # [2] uint32
     iteration: jax.Array  # [] int32, completed iterations
+    learning_rate: jax.Array  # [] float32, the Adam step size of the next update
 
 
 @struct.dataclass
@@ -109,8 +115,10 @@ class Transition:
     obs_critic: jax.Array  # [B, C_obs] raw
     raw_action: jax.Array  # [B, A] pre-tanh u
     logp: jax.Array  # [B] log pi_old(tanh u)
+    mu: jax.Array  # [B, A] rollout policy mean (pre-tanh), for the exact KL
+    sigma: jax.Array  # [B, A] rollout policy std (pre-tanh)
     value: jax.Array  # [B] V(obs_t)
-    next_value: jax.Array  # [B] V(final_obs_t)
+    final_value: jax.Array  # [B] V(final_obs_t) where done_t, else 0
     reward: jax.Array  # [B]
     done: jax.Array  # [B]
     truncation: jax.Array  # [B]
@@ -126,6 +134,7 @@ def _state_specs() -> TrainState:
         episode=EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P()),
         key=P(),
         iteration=P(),
+        learning_rate=P(),
     )
 
 
@@ -195,11 +204,16 @@ class Trainer:
         params = self.networks.init(k_net)
         env_keys = jax.random.split(k_env, self.cfg.num_envs)  # [B, 2], device-count independent
         b = self.cfg.num_envs
+        env_state = jax.vmap(self.env.reset)(env_keys)
+        stagger = getattr(self.env, "stagger", None)
+        if self.cfg.stagger_start and stagger is not None:
+            stagger_keys = jax.random.split(jax.random.fold_in(k_env, 1), b)  # [B, 2]
+            env_state = jax.vmap(stagger)(env_state, stagger_keys)
         return TrainState(
             params=params,
             opt_state=self.optimizer.init(params),
             normalizer=init_normalizer(self.networks.obs_layout),
-            env_state=jax.vmap(self.env.reset)(env_keys),
+            env_state=env_state,
             episode=EpisodeStats(
                 ret=jnp.zeros((b,), jnp.float32),
                 length=jnp.zeros((b,), jnp.float32),
@@ -208,6 +222,7 @@ class Trainer:
             ),
             key=k_train,
             iteration=jnp.zeros((), jnp.int32),
+            learning_rate=jnp.asarray(self.cfg.learning_rate, jnp.float32),
         )
 
     def init_state(self, seed: int | None = None) -> TrainState:
@@ -228,9 +243,30 @@ class Trainer:
             return step_batch(env_state, action)
         return jax.vmap(self.env.step)(env_state, action)
 
+    def _value(self, params, normalizer, critic_obs):
+        """V(obs) [N] of raw critic observations [N, C_obs]."""
+        return self.networks.value(params["critic"], self._normalize(normalizer, "critic",
+                                                                     critic_obs))
+
+    def _final_values(self, params, normalizer, critic_obs, done):
+        """V(final_obs) [B_l] where ``done`` [B_l], 0 elsewhere; no critic pass at all in a
+        step where no local env ended. When one did, the whole local batch is evaluated: a
+        gathered subset of rows gives values that differ in the last bit (XLA's dot results
+        depend on the batch size, measured 1e-8 - 5e-7), and this way the GAE is bitwise the
+        one of evaluating V(final_obs) at every step."""
+        ended = done > 0
+        values = jax.lax.cond(
+            jnp.any(ended),
+            lambda obs: self._value(params, normalizer, obs),
+            lambda obs: jnp.zeros(obs.shape[:1], jnp.float32),
+            critic_obs,
+        )
+        return jnp.where(ended, values, 0.0)
+
     def _rollout(self, params, normalizer, env_state, episode: EpisodeStats, key):
         """Local rollout over T steps of the local envs. Returns the new env state, the new
-        per-env accumulators, the Transition [T, B_l, ...] and per-step sums/means.
+        per-env accumulators, the Transition [T, B_l, ...], V(obs_T) [B_l] of the state
+        reached, and per-step sums/means.
         ``key`` is replicated; the noise of each env is keyed by its global index."""
         nets = self.networks
         b_local = episode.ret.shape[0]
@@ -245,17 +281,13 @@ class Trainer:
             env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
             u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
             logp = dist.log_prob(mu, sigma, u)  # [B_l]
-            value = nets.value(
-                params["critic"], self._normalize(normalizer, "critic", obs["critic"])
-            )
+            value = self._value(params, normalizer, obs["critic"])
             # env outputs that do not depend on the state (constants) must still be marked
             # device-varying to match the scan carry
             nxt = _varying(self._batch_step(env_state, jnp.tanh(u)))
-            next_value = nets.value(
-                params["critic"], self._normalize(normalizer, "critic", nxt.final_obs["critic"])
-            )
             reward = nxt.reward.astype(jnp.float32)
             done = nxt.done.astype(jnp.float32)
+            final_value = self._final_values(params, normalizer, nxt.final_obs["critic"], done)
             ep_ret = ep_ret + reward
             ep_len = ep_len + 1.0
             step_stats = {
@@ -269,8 +301,10 @@ class Trainer:
                 obs_critic=obs["critic"],
                 raw_action=u,
                 logp=logp,
+                mu=mu,
+                sigma=sigma,
                 value=value,
-                next_value=next_value,
+                final_value=final_value,
                 reward=reward,
                 done=done,
                 truncation=nxt.truncation.astype(jnp.float32),
@@ -282,13 +316,17 @@ class Trainer:
         (env_state, ep_ret, ep_len), (traj, stats) = jax.lax.scan(
             one_step, (env_state, episode.ret, episode.length), keys
         )
-        return env_state, ep_ret, ep_len, traj, stats
+        last_value = self._value(params, normalizer, env_state.obs["critic"])  # [B_l] V(obs_T)
+        return env_state, ep_ret, ep_len, traj, last_value, stats
 
     def _minibatch_step(self, data, normalizer, carry, xs):
         """One Adam step on the local part of a minibatch, gradients averaged over devices.
         ``xs = (idx [n], key)``: the minibatch is gathered here from ``data`` [N_l, ...], so only
-        one minibatch is ever materialized besides the batch itself."""
-        params, opt_state = carry
+        one minibatch is ever materialized besides the batch itself.
+        ``carry = (params, opt_state, learning_rate [], stopped [])``: the schedule moves the
+        rate by this minibatch's KL before the step; a stopped epoch (``kl_early_stop``)
+        leaves params and optimizer state as they are."""
+        params, opt_state, lr, stopped = carry
         idx, k_entropy = xs
         mb = jax.tree.map(lambda x: x[idx], data)  # [n, ...]
         cfg = self.cfg
@@ -304,7 +342,7 @@ class Trainer:
             logp = dist.log_prob(mu, sigma, mb["raw_action"])
             ent = dist.entropy(mu, sigma, noise)
             v = self.networks.value(p["critic"], obs_c)
-            return ppo_loss_terms(
+            total, metrics = ppo_loss_terms(
                 logp,
                 mb["logp"],
                 adv,
@@ -315,6 +353,9 @@ class Trainer:
                 vf_coef=cfg.vf_coef,
                 entropy_cost=cfg.entropy_cost,
             )
+            kl = dist.kl_divergence(mb["mu"], mb["sigma"], mu, sigma)  # [n]
+            metrics["losses/kl"] = jax.lax.stop_gradient(jnp.mean(kl))
+            return total, metrics
 
         # The gradient must be the LOCAL one, averaged explicitly below. With vma checking off
         # (``_CHECK_VMA = False``) that is what grad returns; with it on, differentiating
@@ -324,12 +365,25 @@ class Trainer:
         grads = jax.lax.pmean(grads, AXIS)
         metrics = jax.lax.pmean(metrics, AXIS)
         metrics["losses/grad_norm"] = optax.tree.norm(grads)
-        updates, opt_state = self.optimizer.update(grads, opt_state, params)
-        params = optax.apply_updates(params, updates)
-        return (params, opt_state), metrics
+        kl = metrics["losses/kl"]  # [] over the global minibatch, before this step
+        if cfg.kl_early_stop > 0:
+            stopped = stopped | (kl > cfg.kl_early_stop)
+        new_lr = lr
+        if cfg.lr_schedule == "adaptive_kl":
+            new_lr = adapt_learning_rate(lr, kl, desired_kl=cfg.desired_kl, factor=cfg.lr_factor,
+                                         lr_min=cfg.lr_min, lr_max=cfg.lr_max)
+        direction, new_opt_state = self.optimizer.update(grads, opt_state, params)
+        new_params = optax.apply_updates(params, jax.tree.map(lambda d: -new_lr * d, direction))
+        if cfg.kl_early_stop > 0:  # a stopped epoch changes nothing, the rate included
+            keep = lambda old, new: jax.tree.map(lambda a, b: jnp.where(stopped, a, b), old, new)
+            new_params, new_opt_state = keep(params, new_params), keep(opt_state, new_opt_state)
+            new_lr = jnp.where(stopped, lr, new_lr)
+        metrics["losses/early_stopped"] = stopped.astype(jnp.float32)
+        return (new_params, new_opt_state, new_lr, stopped), metrics
 
-    def _update(self, params, opt_state, normalizer, data, key):
-        """``num_updates_per_batch`` shuffled epochs over the local data [N_l, ...]."""
+    def _update(self, params, opt_state, lr, normalizer, data, key):
+        """``num_updates_per_batch`` shuffled epochs over the local data [N_l, ...]; returns
+        the new params, optimizer state, learning rate and the metrics' means over [E, M]."""
         cfg = self.cfg
         n = data["logp"].shape[0]
         m = cfg.num_minibatches
@@ -339,11 +393,16 @@ class Trainer:
         def epoch(carry, k):
             k_perm, k_ent = jax.random.split(k)
             perm = jax.random.permutation(k_perm, n).reshape(m, n // m)  # [M, n]
-            return jax.lax.scan(step, carry, (perm, jax.random.split(k_ent, m)))
+            params, opt_state, lr = carry
+            (params, opt_state, lr, _), metrics = jax.lax.scan(
+                step, (params, opt_state, lr, jnp.asarray(False)),
+                (perm, jax.random.split(k_ent, m)),
+            )
+            return (params, opt_state, lr), metrics
 
         keys = jax.random.split(key, cfg.num_updates_per_batch)
-        (params, opt_state), metrics = jax.lax.scan(epoch, (params, opt_state), keys)
-        return params, opt_state, jax.tree.map(jnp.mean, metrics)  # mean over [E, M]
+        (params, opt_state, lr), metrics = jax.lax.scan(epoch, (params, opt_state, lr), keys)
+        return params, opt_state, lr, jax.tree.map(jnp.mean, metrics)
 
     def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         cfg = self.cfg
@@ -351,13 +410,16 @@ class Trainer:
         device = jax.lax.axis_index(AXIS)
         k_update = jax.random.fold_in(k_update, device)
 
-        env_state, ep_ret, ep_len, traj, stats = self._rollout(
+        env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
             ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
         )
+        # V(final_obs_t): computed where the episode ended, else V(obs_{t+1}) (the same state)
+        following = jnp.concatenate([traj.value[1:], last_value[None]])  # [T, B_l]
+        next_value = jnp.where(traj.done > 0, traj.final_value, following)
         advantages, returns = gae(
             traj.reward,
             traj.value,
-            traj.next_value,
+            next_value,
             traj.done,
             traj.truncation,
             cfg.gamma,
@@ -369,11 +431,13 @@ class Trainer:
             "obs_critic": flat(traj.obs_critic),
             "raw_action": flat(traj.raw_action),
             "logp": flat(traj.logp),
+            "mu": flat(traj.mu),
+            "sigma": flat(traj.sigma),
             "advantages": flat(advantages),
             "returns": flat(returns),
         }
-        params, opt_state, loss_metrics = self._update(
-            ts.params, ts.opt_state, ts.normalizer, data, k_update
+        params, opt_state, lr, loss_metrics = self._update(
+            ts.params, ts.opt_state, ts.learning_rate, ts.normalizer, data, k_update
         )
 
         normalizer = ts.normalizer
@@ -383,6 +447,14 @@ class Trainer:
                 stats_ = ts.normalizer[name]
                 p = stats_.mean.shape[0]
                 normalizer[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
+        # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
+        # the returned state keeps the last good networks (the host loop saves them and stops).
+        learner = (params, opt_state, lr, normalizer)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
+            (learner, loss_metrics))]))
+        params, opt_state, lr, normalizer = jax.tree.map(
+            lambda new, old: jnp.where(finite, new, old), learner,
+            (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
 
         # episode statistics over all devices
         episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
@@ -398,6 +470,7 @@ class Trainer:
             "train/episode_length": last_length,
             "train/episodes": episodes,
             "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+            "train/learning_rate": lr,
             **loss_metrics,
         }
         env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
@@ -420,16 +493,26 @@ class Trainer:
                 ret=ep_ret, length=ep_len, last_return=last_return, last_length=last_length
             ),
             key=key,
-            iteration=ts.iteration + 1,
+            iteration=ts.iteration + finite.astype(jnp.int32),
+            learning_rate=lr,
         )
         return new_state, metrics
 
     # --- public jitted functions ---------------------------------------------------------------
-    def make_train_step(self) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
+    def make_train_step(
+        self, iterations: int = 1
+    ) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
         """``train_step(state) -> (state, metrics)``: one full iteration, jitted, the input
-        state donated (do not reuse it after the call)."""
+        state donated (do not reuse it after the call). ``iterations > 1``: that many
+        iterations in one dispatch (a ``lax.scan``), metrics stacked to [iterations]."""
+        local = self._local_train_step
+        if iterations > 1:
+            def local(ts: TrainState):
+                return jax.lax.scan(lambda c, _: self._local_train_step(c), ts, None,
+                                    length=iterations)
+
         sharded = jax.shard_map(
-            self._local_train_step,
+            local,
             mesh=self.mesh,
             in_specs=(_state_specs(),),
             out_specs=(_state_specs(), P()),
@@ -442,7 +525,7 @@ class Trainer:
         env stepping, no update), for benchmarking; does not donate."""
 
         def local(ts: TrainState):
-            env_state, _, _, traj, _ = self._rollout(
+            env_state, _, _, traj, _, _ = self._rollout(
                 ts.params, ts.normalizer, ts.env_state, ts.episode, ts.key
             )
             return env_state, jax.lax.pmean(jnp.mean(traj.reward), AXIS)
@@ -468,8 +551,10 @@ class Trainer:
 
 
 def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
-    """Adam, after global-norm clipping of the (device-averaged) gradient."""
-    adam = optax.adam(cfg.learning_rate, eps=cfg.adam_eps)
+    """Adam's direction (no step size), after global-norm clipping of the (device-averaged)
+    gradient; the trainer applies ``-learning_rate * direction`` with the rate carried in the
+    TrainState (the same numbers as ``optax.adam(learning_rate)`` for a fixed rate)."""
+    adam = optax.scale_by_adam(eps=cfg.adam_eps)
     if cfg.max_grad_norm > 0:
         return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
     return adam
@@ -504,31 +589,47 @@ def _json_value(x: Any) -> Any:
 
 
 def _prepare_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Checks that need no lock (nothing is created or deleted here)."""
     if resume and overwrite:
         raise ValueError("resume=True and overwrite=True are mutually exclusive")
     if run_dir.exists() and not run_dir.is_dir():
         raise NotADirectoryError(f"run dir {run_dir} exists and is not a directory")
-    non_empty = run_dir.is_dir() and any(run_dir.iterdir())
+    if resume and not (run_dir.is_dir() and not runs.only_lock(run_dir)):
+        raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
+    if run_dir.is_dir() and not runs.only_lock(run_dir) and not runs.is_run_dir(run_dir):
+        # a folder of other files: refused before the lock file is created in it
+        if not (resume or overwrite):
+            raise FileExistsError(
+                f"run dir {run_dir} is not empty; pass resume=True (--resume) to continue that "
+                "run or overwrite=True (--overwrite) to delete it and start over"
+            )
+        runs.clear_run_dir(run_dir)  # raises: not a run dir of this tool
+
+
+def _claim_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Under the run's lock: refuse an existing run without resume / overwrite, clear it for
+    overwrite (only a run dir of this tool), clean a resumed run's leftover checkpoint folders,
+    and mark the directory as a run dir."""
+    non_empty = not runs.only_lock(run_dir)
     if resume:
         if not non_empty:
             raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
-        return
-    if non_empty:
+        for path in ckpt.clean_leftovers(run_dir / CHECKPOINT_DIR):
+            print(f"removed the unfinished checkpoint folder {path}", file=sys.stderr)
+    elif non_empty:
         if not overwrite:
             raise FileExistsError(
                 f"run dir {run_dir} is not empty; pass resume=True (--resume) to continue that "
                 "run or overwrite=True (--overwrite) to delete it and start over"
             )
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+        runs.clear_run_dir(run_dir)
+    runs.mark_run_dir(run_dir)
 
 
 def _check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
-    try:
-        saved = json.loads((run_dir / CONFIG_FILE).read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise FileNotFoundError(f"cannot resume: {run_dir / CONFIG_FILE}: {err}") from err
-    old = dict(saved["ppo"])
+    path = run_dir / CONFIG_FILE
+    saved = runs.read_json(path)
+    old = dict(runs.get_key(saved, path, "ppo", kind=dict))
     new = json.loads(json.dumps(cfg.to_dict()))
     for d in (old, new):
         d.pop("derived", None)
@@ -602,10 +703,52 @@ class _Progress:
             beta="" if beta is None else f"beta {beta:.3f}",
         )
 
+    def log(self, message: str) -> None:
+        """One line above the bar (stderr when the bar is off)."""
+        if self._progress is None:
+            print(message, file=sys.stderr)
+        else:
+            self._progress.console.print(message, markup=False, highlight=False)
+
     def close(self) -> None:
         if self._progress is not None:
             self._progress.stop()
             self._progress = None
+
+
+WARN_EVERY = 50
+"""Iterations between two update-health warnings (the first one is printed at once)."""
+
+
+class _UpdateHealth:
+    """The one-line warning when an update leaves the sane band: approx KL above
+    ``cfg.warn_kl`` or clip fraction above ``cfg.warn_clip_frac`` (a runaway step)."""
+
+    def __init__(self, cfg: PPOConfig):
+        self.cfg = cfg
+        self.last_warned: int | None = None
+        self.unreported = 0
+
+    def check(self, iteration: int, metrics: dict[str, Any]) -> str | None:
+        kl = float(metrics.get("losses/approx_kl", 0.0))
+        clip = float(metrics.get("losses/clip_frac", 0.0))
+        out = []
+        if self.cfg.warn_kl > 0 and not kl <= self.cfg.warn_kl:
+            out.append(f"approx KL {kl:.3g} > {self.cfg.warn_kl:g}")
+        if self.cfg.warn_clip_frac > 0 and not clip <= self.cfg.warn_clip_frac:
+            out.append(f"clip fraction {clip:.3g} > {self.cfg.warn_clip_frac:g}")
+        if not out:
+            return None
+        if self.last_warned is not None and iteration - self.last_warned < WARN_EVERY:
+            self.unreported += 1
+            return None
+        more = f" (and {self.unreported} more since iteration {self.last_warned})" if (
+            self.unreported) else ""
+        self.last_warned, self.unreported = iteration, 0
+        hint = ("" if self.cfg.lr_schedule == "adaptive_kl" else
+                "; --ppo.lr-schedule adaptive_kl or a lower --ppo.learning-rate bounds it")
+        return f"warning: iteration {iteration}: {', '.join(out)}{more}: the policy update is " \
+               f"too large{hint}"
 
 
 def train(
@@ -636,6 +779,22 @@ def train(
     run_dir = Path(run_dir)
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
     _prepare_run_dir(run_dir, resume, overwrite)
+    with runs.RunLock(run_dir):  # one writer per run, held until this call returns or raises
+        _claim_run_dir(run_dir, resume, overwrite)
+        return _train_claimed(trainer, cfg, run_dir, resume, extra_config, progress, eval_fn)
+
+
+def _train_claimed(
+    trainer: Trainer,
+    cfg: PPOConfig,
+    run_dir: Path,
+    resume: bool,
+    extra_config: dict[str, Any] | None,
+    progress: bool,
+    eval_fn: Callable[[TrainState, int], dict[str, float]] | None,
+) -> TrainResult:
+    """The body of :func:`train`, run while holding the run dir's lock."""
+    env = trainer.env
     ckpt_root = run_dir / CHECKPOINT_DIR
     metrics_path = run_dir / METRICS_FILE
 
@@ -643,13 +802,17 @@ def train(
     start = 0
     if resume:
         saved = _check_resume_config(run_dir, cfg)
-        latest = ckpt.latest_checkpoint(ckpt_root)
-        if latest is None:
+
+        def consistent(restored: TrainState, meta: dict[str, Any]) -> None:
+            if int(restored.iteration) != meta.get("iteration"):
+                raise ckpt.CheckpointError("its meta.json and state disagree on the iteration")
+
+        if ckpt.latest_checkpoint(ckpt_root) is None:
             raise ckpt.CheckpointError(f"resume=True but {ckpt_root} holds no complete checkpoint")
-        state = ckpt.restore_checkpoint(latest, state)
-        start = int(ckpt.read_meta(latest)["iteration"])
-        if int(state.iteration) != start:
-            raise ckpt.CheckpointError(f"checkpoint {latest}: meta and state disagree")
+        latest, state, meta, skipped = ckpt.restore_newest(ckpt_root, state, consistent)
+        for line in skipped:
+            print(f"{line}; resuming from {latest.name}", file=sys.stderr)
+        start = int(meta["iteration"])
         _truncate_metrics(metrics_path, start)
         if extra_config is None:
             extra_config = saved.get("extra")
@@ -675,6 +838,7 @@ def train(
     bar = _Progress(progress, total_iters * batch, start * batch)
     history: list[dict[str, Any]] = []
     meta_base = {"policy_spec": trainer.policy_spec()}
+    health = _UpdateHealth(cfg)
 
     def save(it: int) -> None:
         ckpt.save_checkpoint(
@@ -682,46 +846,67 @@ def train(
         )
 
     restore_sigterm = _sigterm_as_interrupt()
+    per = cfg.iterations_per_dispatch
+    programs: dict[int, Callable] = {}
+
+    def program(k: int) -> Callable:
+        """The compiled train step of k iterations (one per dispatch size: at most two)."""
+        if k not in programs:
+            programs[k] = trainer.make_train_step(k).lower(state).compile()
+        return programs[k]
+
     try:
-        step_fn = trainer.make_train_step().lower(state).compile() if start < total_iters else None
+        if start < total_iters:
+            program(min(per, total_iters - start))  # compile before the clock starts
         t_start = time.perf_counter()
         with open(metrics_path, "a") as mfile:
-            for it in range(start, total_iters):
+            it = start
+            while it < total_iters:
+                k = min(per, total_iters - it)
                 t0 = time.perf_counter()
-                state, metrics = step_fn(state)
-                metrics = jax.device_get(metrics)
-                dt = time.perf_counter() - t0
-                n_done = it + 1
-                bad = {
-                    k: float(v)
-                    for k, v in metrics.items()
-                    if k.startswith("losses/") and not np.isfinite(v)
-                }
-                if bad:
-                    last = ckpt.latest_checkpoint(ckpt_root)
-                    raise FloatingPointError(
-                        f"non-finite loss at iteration {n_done} (env steps {n_done * batch}): "
-                        f"{bad}; last good checkpoint: {last}"
-                    )
-                row = {
-                    "iteration": n_done,
-                    "env_steps": n_done * batch,
-                    "time_s": time.perf_counter() - t_start,
-                }
-                row.update({k: _json_value(v) for k, v in metrics.items()})
-                row["perf/sps"] = batch / dt
-                if eval_fn is not None and cfg.eval_every and n_done % cfg.eval_every == 0:
-                    row.update({k: _json_value(v) for k, v in eval_fn(state, n_done).items()})
-                mfile.write(json.dumps(row) + "\n")
+                state, out = program(k)(state)
+                out = jax.device_get(out)
+                dt = (time.perf_counter() - t0) / k
+                rows_metrics = [out] if k == 1 else [
+                    {name: v[i] for name, v in out.items()} for i in range(k)]
+                for i, metrics in enumerate(rows_metrics):
+                    n_done = it + i + 1
+                    bad = {
+                        name: float(v)
+                        for name, v in metrics.items()
+                        if name.startswith("losses/") and not np.isfinite(v)
+                    }
+                    if i == k - 1 and int(state.iteration) != n_done and not bad:
+                        bad["parameters"] = float("nan")  # the guard rejected an update
+                    if bad:
+                        raise FloatingPointError(_save_last_good(
+                            state, n_done, batch, bad, ckpt_root, run_dir, save,
+                            trainer.policy_spec()))
+                    row = {
+                        "iteration": n_done,
+                        "env_steps": n_done * batch,
+                        "time_s": time.perf_counter() - t_start - dt * (k - 1 - i),
+                    }
+                    row.update({name: _json_value(v) for name, v in metrics.items()})
+                    row["perf/sps"] = batch / dt
+                    if (i == k - 1 and eval_fn is not None and cfg.eval_every
+                            and n_done % cfg.eval_every == 0):
+                        row.update({name: _json_value(v)
+                                    for name, v in eval_fn(state, n_done).items()})
+                    mfile.write(json.dumps(row) + "\n")
+                    for name, v in row.items():
+                        if name not in ("iteration", "env_steps") and v is not None:
+                            writer.add_scalar(name, v, global_step=n_done * batch)
+                    history.append(row)
+                    warning = health.check(n_done, metrics)
+                    if warning is not None:
+                        bar.log(warning)
                 mfile.flush()
-                for k, v in row.items():
-                    if k not in ("iteration", "env_steps") and v is not None:
-                        writer.add_scalar(k, v, global_step=n_done * batch)
-                history.append(row)
-                bar.update(n_done * batch, row)
-                is_last = n_done == total_iters
-                if is_last or (cfg.checkpoint_every and n_done % cfg.checkpoint_every == 0):
-                    save(n_done)
+                it += k
+                bar.update(it * batch, history[-1])
+                is_last = it == total_iters
+                if is_last or (cfg.checkpoint_every and it % cfg.checkpoint_every == 0):
+                    save(it)
                     writer.flush()
     except KeyboardInterrupt:
         bar.close()
@@ -749,6 +934,29 @@ def train(
         iterations=done_iters,
         env_steps=done_iters * batch,
     )
+
+
+def _save_last_good(
+    state: TrainState, n_done: int, batch: int, bad: dict[str, float], ckpt_root: Path,
+    run_dir: Path, save: Callable[[int], None], policy_spec: dict[str, Any],
+) -> str:
+    """After a non-finite iteration: ``state`` holds the last good networks (the jitted step
+    did not apply the bad update); keep them as a checkpoint (unless the newest one is already
+    of that iteration) and ``policy.npz``. Returns the one-line error message."""
+    good = int(state.iteration)
+    names = ", ".join(f"{k} = {v}" for k, v in sorted(bad.items()))
+    head = f"non-finite {names} at iteration {n_done} (env steps {n_done * batch})"
+    if good == 0:
+        return f"{head}; no iteration finished before it, nothing saved"
+    latest = ckpt.latest_checkpoint(ckpt_root)
+    if latest is None or int(ckpt.read_meta(latest)["iteration"]) < good:
+        save(good)
+        latest = ckpt.latest_checkpoint(ckpt_root)
+    ckpt.save_policy(
+        run_dir, jax.device_get(state.params), jax.device_get(state.normalizer), policy_spec
+    )
+    return (f"{head}; the last good state (iteration {good}) is saved as {latest} and "
+            f"{ckpt.POLICY_FILE}; continue with --resume")
 
 
 def _sigterm_as_interrupt() -> Callable[[], None]:
@@ -798,10 +1006,43 @@ def _save_interrupted(
 # ------------------------------------------------------------------------------------------------
 # Loading a trained policy
 # ------------------------------------------------------------------------------------------------
-def _networks_from_spec(spec: dict[str, Any]) -> PPONetworks:
-    net = {k: tuple(v) if isinstance(v, list) else v for k, v in spec["network"].items()}
-    layout = {k: (int(v[0]), int(v[1])) for k, v in spec["obs_layout"].items()}
-    return make_networks(layout, int(spec["action_size"]), NetworkConfig(**net))
+def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
+    """The networks a policy spec describes; :class:`parkour.runs.RunFileError` naming
+    ``path`` (the file holding the spec) when a key is missing or of the wrong type."""
+    net = runs.get_key(spec, path, "network", kind=dict)
+    layout = runs.get_key(spec, path, "obs_layout", kind=dict)
+    action_size = runs.get_key(spec, path, "action_size", kind=int)
+    runs.get_key(spec, path, "normalizer_std_eps", kind=(int, float))
+    sizes = {}
+    for name in ("actor", "critic"):
+        v = runs.get_key(layout, path, name, kind=list)
+        if len(v) != 2 or not all(isinstance(x, int) and x >= 0 for x in v):
+            raise runs.RunFileError(path, f"obs_layout.{name} must be [proprio, height] "
+                                          f"integers, got {v!r}")
+        sizes[name] = (int(v[0]), int(v[1]))
+    try:
+        cfg = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in net.items()})
+        return make_networks(sizes, action_size, cfg)
+    except (TypeError, ValueError) as err:
+        raise runs.RunFileError(path, f"network spec is not valid: {err}") from None
+
+
+def _check_arrays(got: Any, want: Any, path: Path, what: str) -> None:
+    """``got`` has the tree of keys and the array shapes of ``want`` (RunFileError if not)."""
+    from flax import traverse_util
+
+    flat_got = traverse_util.flatten_dict(got, sep="/") if isinstance(got, dict) else {}
+    flat_want = traverse_util.flatten_dict(want, sep="/")
+    missing = sorted(set(flat_want) - set(flat_got))
+    if missing:
+        raise runs.RunFileError(path, f"lacks the {what} array {missing[0]!r}")
+    for k, ref in flat_want.items():
+        shape = tuple(np.shape(flat_got[k]))
+        if shape != tuple(ref.shape):
+            raise runs.RunFileError(path, f"{what} array {k!r} has shape {shape}, the policy "
+                                          f"spec needs {tuple(ref.shape)}")
+        if not np.all(np.isfinite(flat_got[k])):
+            raise runs.RunFileError(path, f"{what} array {k!r} holds non-finite values")
 
 
 def policy_source(run_dir_or_ckpt: str | Path) -> tuple[str, Path]:
@@ -821,6 +1062,20 @@ def policy_source(run_dir_or_ckpt: str | Path) -> tuple[str, Path]:
     return "checkpoint", latest
 
 
+def load_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
+    """The ``policy_spec`` :func:`load_policy` builds its networks from (``policy.json``, or a
+    checkpoint's ``meta.json``; see :func:`policy_source`), checked by building them."""
+    kind, path = policy_source(run_dir_or_ckpt)
+    if kind == "policy":
+        spec_file = path / ckpt.POLICY_SPEC_FILE
+        spec = runs.read_json(spec_file)
+    else:
+        spec_file = path / ckpt.META_FILE
+        spec = runs.get_key(ckpt.read_meta(path), spec_file, "policy_spec", kind=dict)
+    _networks_from_spec(spec, spec_file)
+    return spec
+
+
 def load_policy(
     run_dir_or_ckpt: str | Path, *, deterministic: bool = True
 ) -> tuple[Callable, Any, RunningStats]:
@@ -834,12 +1089,24 @@ def load_policy(
     kind, path = policy_source(run_dir_or_ckpt)
     if kind == "policy":
         params, norm, spec = ckpt.read_policy_file(path)
+        spec_file, array_file = path / ckpt.POLICY_SPEC_FILE, path / ckpt.POLICY_FILE
     else:
-        spec = ckpt.read_meta(path)["policy_spec"]
+        spec_file = array_file = path / ckpt.META_FILE
+        spec = runs.get_key(ckpt.read_meta(path), spec_file, "policy_spec", kind=dict)
         raw = ckpt.restore_raw(path)
         params, norm = raw["params"], raw["normalizer"]
-    networks = _networks_from_spec(spec)
-    actor_norm = RunningStats(**{k: jnp.asarray(v) for k, v in norm["actor"].items()})
+        array_file = path
+    networks = _networks_from_spec(spec, spec_file)
+    want = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
+    _check_arrays(params.get("actor") if isinstance(params, dict) else None, want["actor"],
+                  array_file, "params/actor")
+    p = networks.obs_layout["actor"][0]
+    stat = jax.ShapeDtypeStruct((p,), jnp.float32)
+    _check_arrays(norm.get("actor") if isinstance(norm, dict) else None,
+                  {"mean": stat, "var": stat, "count": jax.ShapeDtypeStruct((), jnp.float32)},
+                  array_file, "normalizer/actor")
+    actor_norm = RunningStats(**{k: jnp.asarray(norm["actor"][k]) for k in ("mean", "var",
+                                                                            "count")})
     actor_params = jax.tree.map(jnp.asarray, params["actor"])
     apply_fn = make_inference_fn(
         networks, deterministic=deterministic, std_eps=float(spec["normalizer_std_eps"])

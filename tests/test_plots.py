@@ -1,0 +1,50 @@
+"""Training-curve plots: the metrics reader (torn last line, bad lines), the trailing mean,
+and the multi-run comparison through the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from parkour import cli
+from parkour.plots import plot_compare, read_metrics, smooth
+from parkour.runs import RunFileError
+
+
+def _run(path, returns, torn=False):
+    path.mkdir(parents=True)
+    lines = [json.dumps({"iteration": i + 1, "env_steps": 100 * (i + 1),
+                         "train/episode_return": r, "losses/approx_kl": 0.01})
+             for i, r in enumerate(returns)]
+    text = "\n".join(lines) + "\n" + ('{"iteration": 9, "env_st' if torn else "")
+    (path / "metrics.jsonl").write_text(text)
+    return path
+
+
+def test_trailing_mean_by_hand() -> None:
+    np.testing.assert_allclose(smooth([1, 2, 3, 4, 5], 2), [1, 1.5, 2.5, 3.5, 4.5])
+    np.testing.assert_allclose(smooth([2, 4, 9], 10), [2, 3, 5])
+    np.testing.assert_allclose(smooth([7.0], 1), [7.0])
+
+
+def test_reader_skips_a_torn_last_line_and_names_a_bad_one(tmp_path) -> None:
+    run = _run(tmp_path / "a", [1.0, 2.0], torn=True)
+    assert [r["iteration"] for r in read_metrics(run)] == [1, 2]
+    bad = tmp_path / "b"
+    bad.mkdir()
+    (bad / "metrics.jsonl").write_text('{"env_steps": 1}\n[1, 2]\n{"env_steps": 3}\n')
+    with pytest.raises(RunFileError, match="metrics.jsonl: line 2 is not a metrics row"):
+        read_metrics(bad)
+
+
+def test_compare_plot_of_two_runs(tmp_path, capsys) -> None:
+    a = _run(tmp_path / "a", [0.0, 1.0, 2.0])
+    b = _run(tmp_path / "b", [3.0, 2.0, 1.0])
+    out = plot_compare([a, b], tmp_path / "cmp.png", window=2)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the CLI: several runs need --out; nothing is written into the runs then
+    assert cli.main(["plot", str(a), str(b)]) == 2
+    assert "needs --out" in capsys.readouterr().err
+    assert cli.main(["plot", str(a), str(b), "--out", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "c.png").is_file() and sorted(p.name for p in a.iterdir()) == [
+        "metrics.jsonl"]
