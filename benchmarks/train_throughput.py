@@ -14,6 +14,10 @@ Measured (same batch, same devices, after a compile warm-up, each averaged over
     rollout_sps    the trainer's rollout: policy sampling + value + env.step
     train_sps      a full train_step (rollout + GAE + all epochs/minibatches + normalizer)
     update_share   1 - rollout_time / train_step_time (time in GAE + SGD + normalizer)
+
+``--compare-final-value`` adds one JSON line: the rollout with V(final_obs) evaluated at every
+step (the first version) against the trainer's (only in steps where an episode ended), as
+rollout env-steps/s of both and their ratio, measured in the same process.
 """
 
 from __future__ import annotations
@@ -112,6 +116,25 @@ def measure(env_factory: Callable[[], Any], cfg: PPOConfig, iterations: int = 3)
     }
 
 
+def final_value_cost(env_factory: Callable[[], Any], cfg: PPOConfig, iterations: int = 3) -> dict:
+    """Rollout env-steps/s: V(final_obs) at every step vs only where an episode ended."""
+    from parkour.ppo.train import Trainer
+
+    class EveryStep(Trainer):
+        def _final_values(self, params, normalizer, critic_obs, done):
+            return jnp.where(done > 0, self._value(params, normalizer, critic_obs), 0.0)
+
+    trainer = make_trainer(env_factory(), cfg)
+    every = EveryStep(**{f.name: getattr(trainer, f.name) for f in dataclasses.fields(trainer)})
+    state = trainer.init_state()
+    out = {}
+    for name, t in (("where_done", trainer), ("every_step", every)):
+        rollout = t.make_rollout_fn()
+        out[f"rollout_sps_{name}"] = cfg.batch_size / _time(lambda r=rollout: r(state), iterations)
+    out["speedup"] = out["rollout_sps_where_done"] / out["rollout_sps_every_step"]
+    return {"case": "final_value", "num_envs": cfg.num_envs, **out}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--env", default=DEFAULT_ENV, help="module:callable returning an env")
@@ -126,6 +149,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--num-minibatches", type=int)
     parser.add_argument("--epochs", type=int, help="num_updates_per_batch")
     parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--compare-final-value", action="store_true",
+                        help="also time V(final_obs) at every step vs only where done")
     args = parser.parse_args(argv)
 
     cfg = ppo_cpu() if args.config == "cpu" else ppo_paper()
@@ -143,6 +168,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = measure(lambda: factory(**kwargs), cfg, args.iterations)
     result["config"] = args.config
     print(json.dumps(result))
+    if args.compare_final_value:
+        print(json.dumps(final_value_cost(lambda: factory(**kwargs), cfg, args.iterations)))
     return result
 
 

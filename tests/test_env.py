@@ -8,6 +8,7 @@ import pytest
 from parkour import commands as cmd
 from parkour import observations as ob
 from parkour import rewards as rw
+from parkour import terrain as tr
 from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.terrain import ORIENT_WIDTH, make_box
 
@@ -137,13 +138,23 @@ def env_terminal() -> BoxClimbEnv:
 
 
 def test_box_contact_is_a_penalty_by_default(env, step4) -> None:
-    s = _batch(env, seed=5)
-    q = s.data.qpos.at[2, 0:3].set(jnp.array([0.0, 0.0, 0.0])).at[2, 2].set(
-        s.box.half[2, 2] * 2 - 0.02)  # env 2: trunk inside the box top
-    out = step4(s.replace(data=s.data.replace(qpos=q)), jnp.zeros((4, 12)))
+    """Env 2 stands upright 0.3 m high with its lidar sphere 10 mm into the near face of a
+    0.45 m box (trunk and footprint over the floor: no fall): a box contact that the episode
+    survives by default, logged in env/box_contact."""
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    reset = jax.jit(jax.vmap(lambda k: env.reset_with(k, 0, 0.45, tr.ORIENT_WIDTH)))
+    s = reset(keys)
+    hx = float(s.box.half[2, 0])
+    lidar_x = float(env.sim.mj_model.geom_pos[env.ids.lidar_geom, 0])
+    r = float(env.sim.mj_model.geom_size[env.ids.lidar_geom, 0])
+    x = -hx + 0.01 - r - lidar_x  # lidar front 10 mm inside the face at x = -hx
+    q = s.data.qpos.at[2, :7].set(jnp.array([x, 0.0, 0.3, 1.0, 0.0, 0.0, 0.0]))
+    out = step4(s.replace(data=s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel))),
+                jnp.zeros((4, 12)))
     m = jax.device_get(out.metrics)
+    assert m["env/box_contact"][2] == 1.0
     assert float(out.done[2]) == 0.0 and m["episode/box_contact"][2] == 0.0
-    assert m["env/box_contact"][2] == 1.0 and m["env/box_contact"][[0, 1, 3]].sum() == 0.0
+    assert m["episode/fall"][2] == 0.0
 
 
 def test_terminations_fall_box_contact_nan_and_auto_reset(env_terminal) -> None:

@@ -246,7 +246,7 @@ def test_interrupt_before_the_first_iteration_saves_nothing(tmp_path, monkeypatc
     untrained policy.npz are written."""
     from parkour.ppo.train import Trainer
 
-    def interrupted(self):
+    def interrupted(self, iterations=1):
         raise KeyboardInterrupt  # the user's Ctrl-C arriving during compilation
 
     monkeypatch.setattr(Trainer, "make_train_step", interrupted)

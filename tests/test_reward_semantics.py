@@ -21,7 +21,8 @@ def test_clip_zeroes_a_negative_total_and_keeps_a_positive_one() -> None:
     # -> -30 * 0.02 * 0.01 = -0.006. Raw total at scale 1: 0.01 - 0.0048 - 0.006 = -0.0008.
     x = _inputs(lin_vel_world=jnp.array([0.5, 0.0, 0.0]), torque=jnp.full(12, 10.0),
                 base_height=jnp.asarray(0.17))
-    off, on = rw.RewardConfig(), rw.RewardConfig(clip_negative=True)
+    off, on = rw.RewardConfig(clip_negative=False), rw.RewardConfig()
+    assert on.clip_negative  # the default
     raw, terms = rw.compute_rewards(x, off, jnp.asarray(1.0))
     assert float(raw) == pytest.approx(-0.0008, abs=1e-7)
     clipped, terms_on = rw.compute_rewards(x, on, jnp.asarray(1.0))

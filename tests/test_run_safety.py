@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_ppo_train import _NaNRewardEnv  # NaN rewards from the 20th episode step on
 
 from parkour import cli, runs
 from parkour.ppo import checkpoint as ckpt
@@ -210,22 +211,6 @@ def test_resume_falls_back_from_a_corrupt_newest_checkpoint(tmp_path, capsys) ->
 # --- non-finite numbers ----------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class _NaNRewardEnv:
-    """The toy env with NaN rewards from the 20th step of an episode on."""
-
-    inner: PointMassEnv = PointMassEnv()
-    action_size = property(lambda self: self.inner.action_size)
-    obs_layout = property(lambda self: self.inner.obs_layout)
-
-    def reset(self, key):
-        return self.inner.reset(key)
-
-    def step(self, state, action):
-        out = self.inner.step(state, action)
-        return out.replace(reward=jnp.where(state.steps >= 19, jnp.nan, out.reward))
-
-
 def test_non_finite_loss_keeps_the_last_good_state(tmp_path) -> None:
     run = tmp_path / "nan"
     cfg = toy_ppo_config(total_env_steps=4 * ITER)
@@ -238,8 +223,9 @@ def test_non_finite_loss_keeps_the_last_good_state(tmp_path) -> None:
     # the saved networks are finite and are the ones of iteration 1
     with np.load(run / "policy.npz") as data:
         assert all(np.isfinite(data[k]).all() for k in data.files)
-    train(PointMassEnv(), dataclasses.replace(cfg, total_env_steps=ITER), tmp_path / "g",
-                 progress=False)
+    # (the wrapper has no stagger hook: compare with an unstaggered run of the plain toy env)
+    train(PointMassEnv(), dataclasses.replace(cfg, total_env_steps=ITER, stagger_start=False),
+          tmp_path / "g", progress=False)
     with np.load(run / "policy.npz") as a, np.load(tmp_path / "g" / "policy.npz") as b:
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k])  # same seed, same first iteration
