@@ -116,3 +116,19 @@ def test_breakdown_summary_scales_penalties_and_counts_the_clip() -> None:
     assert rows[1]["shares"]["action_rate"] == pytest.approx(-0.5)
     assert rows[1]["raw_total"] == pytest.approx(-0.01) and rows[1]["clipped_steps"] == 0.5
     assert rows[1]["mean_episode_s"] == pytest.approx(0.04) and rows[1]["fall_per_episode"] == 1
+
+
+def test_tracking_term_without_dt_and_every_penalty_still_with_it() -> None:
+    """tracking_times_dt off: the eq. 3 term counts per step, the Table III rows stay x dt."""
+    x = _inputs(lin_vel_world=jnp.array([1.0, 0.0, 0.0]), torque=jnp.full(12, 10.0),
+                goal_reached=jnp.asarray(1.0))
+    with_dt, terms_dt = rw.compute_rewards(x, rw.RewardConfig(), jnp.asarray(1.0))
+    no_dt, terms = rw.compute_rewards(x, rw.RewardConfig(tracking_times_dt=False),
+                                      jnp.asarray(1.0))
+    assert float(terms_dt["tracking"]) == pytest.approx(0.6 * 0.02)  # min(1.0, v_t 0.6) x dt
+    assert float(terms["tracking"]) == pytest.approx(0.6)
+    assert float(terms["torque"]) == pytest.approx(-2e-4 * 0.02 * 1200.0, rel=1e-5)
+    assert float(terms["goal_reached"]) == pytest.approx(60 * 0.02)
+    # totals: 0.6 + 1.2 - 0.0048 vs 0.012 + 1.2 - 0.0048
+    assert float(no_dt) == pytest.approx(1.7952, rel=1e-5)
+    assert float(with_dt) == pytest.approx(1.2072, rel=1e-5)

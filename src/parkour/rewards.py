@@ -1,8 +1,11 @@
 """Reward: the eq. 3 tracking term plus every Table III term, as small named functions.
 
-r_raw = dt * ( c_track * r_tracking + c_goal * 1[goal reached]
-              - penalty_scale * sum_k c_k * penalty_k )
+r_raw = dt_track * c_track * r_tracking
+        + dt * ( c_goal * 1[goal reached] - penalty_scale * sum_k c_k * penalty_k )
 r     = max(r_raw, 0)   if RewardConfig.clip_negative (the lineages' convention), else r_raw
+
+dt_track = dt if RewardConfig.tracking_times_dt (every term x dt, as legged_gym / Playground),
+else 1 (only the Table III rows x dt, as the paper's Table III caption says).
 
 Every ``penalty_k`` below is a non-negative raw value; its Table III coefficient c_k lives in
 :class:`RewardConfig`. ``penalty_scale`` is the curriculum's RP scale (beta for the rp / dr_rp
@@ -22,7 +25,15 @@ from parkour import checks
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Coefficients (Table III), the targets some terms need, and the step-total clip."""
+    """Coefficients (Table III), the targets some terms need, which terms are x dt, and the
+    step-total clip."""
+
+    tracking_times_dt: bool = True
+    """Multiply the eq. 3 tracking term by dt too, like every Table III row (legged_gym /
+    Extreme Parkour and Playground multiply every term by dt). Off: only the Table III rows (the
+    penalties and the reached-goal reward) are x dt, as the paper's Table III caption says ("All
+    penalties are multiplied by the simulation time step dt"), and the tracking term counts
+    min(<v, h_t>, v_t) per step."""
 
     clip_negative: bool = True
     """Clip the step total at 0: r = max(sum of the x dt terms, 0). The convention of both code
@@ -224,7 +235,7 @@ def compute_rewards(
     terms: dict[str, jax.Array] = {}
     for name in TERMS:
         raw = _FUNCS[name](x, c)
-        w = getattr(c, name) * x.dt
+        w = getattr(c, name) * (x.dt if name != "tracking" or c.tracking_times_dt else 1.0)
         if name in PENALTIES:
             terms[name] = -w * penalty_scale * raw
         else:
