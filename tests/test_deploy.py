@@ -634,3 +634,81 @@ def test_sim2sim_robot_uses_the_sidecar_torque_limits(params):
     setup = EpisodeSetup(BoxPose((0.0, 0.0), (0.8, 1.4, 0.1)), (-1.6, 0.0), 0.0, WAYPOINTS, 0.5)
     run_episode(ZERO_POLICY, p, robot, setup, episode_s=0.1)
     assert np.abs(robot.data.ctrl).max() <= 1.0 + 1e-9  # 1 N m cannot hold the stand
+
+
+# ------------------------------------------------------------------------------------------------
+# sim2sim --dr-scale: Table V randomization in plain MuJoCo
+# ------------------------------------------------------------------------------------------------
+def test_dr_sample_is_written_into_the_model_and_read_back(params):
+    """Scale 1: every model row of the sample is in the MjModel (read back), the broadphase
+    radii follow the sizes, the box stays where set_box put it, and None restores the
+    nominal model exactly."""
+    from parkour.deploy.randomize import EpisodeDR
+    from parkour.randomization import DRConfig, nominal_from_model
+
+    robot = MujocoRobot(torque_limits=params.torque_limits)
+    box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.3))
+    robot.set_box(box)
+    before = {k: np.array(getattr(robot.model, k)) for k in ("geom_size", "body_mass",
+                                                             "dof_damping", "geom_rbound")}
+    nominal = nominal_from_model(robot.model, robot.ids, 0.02)
+    ep = EpisodeDR.draw(np.random.default_rng(3), DRConfig(), nominal, 1.0)
+    robot.randomize(ep)
+    m, ids, s = robot.model, robot.ids, ep.sample
+    feet, dofs = np.asarray(ids.foot_geoms), np.asarray(ids.qvel_joints)
+    np.testing.assert_allclose(m.geom_size[feet, 0], s["foot_radius"], rtol=1e-6)
+    np.testing.assert_allclose(m.geom_rbound[feet], s["foot_radius"], rtol=1e-6)
+    np.testing.assert_allclose(m.geom_size[ids.trunk_geom, :2],
+                               [s["trunk_radius"], s["trunk_half_length"]], rtol=1e-6)
+    np.testing.assert_allclose(m.geom_friction[feet], np.tile(s["foot_friction"], (4, 1)),
+                               rtol=1e-6)
+    np.testing.assert_allclose(m.body_mass[ids.base_body],
+                               before["body_mass"][ids.base_body] + s["trunk_mass_delta"],
+                               rtol=1e-6)
+    np.testing.assert_allclose(m.dof_damping[dofs], s["joint_damping"], rtol=1e-6)
+    np.testing.assert_allclose(m.dof_frictionloss[dofs], s["joint_frictionloss"], rtol=1e-6)
+    np.testing.assert_allclose(m.opt.gravity, s["gravity"], rtol=1e-6)
+    assert not np.allclose(m.dof_damping[dofs], before["dof_damping"][dofs])  # it did change
+    np.testing.assert_allclose(m.geom_size[ids.box_geom], [0.4, 0.7, 0.15])  # box kept
+    robot.randomize(None)
+    for k, v in before.items():
+        np.testing.assert_array_equal(np.asarray(getattr(m, k)), v, err_msg=k)
+
+
+def test_dr_pd_law_equals_the_training_pd_law():
+    """The plain-MuJoCo PD law with the control hooks against parkour.sim.pd_torque (JAX)."""
+    import jax.numpy as jnp
+
+    from parkour.deploy import JointCommand
+    from parkour.deploy.randomize import pd_torque as np_pd
+    from parkour.sim import PDParams, SimConfig
+    from parkour.sim import pd_torque as jax_pd
+
+    rng = np.random.default_rng(0)
+    q, qd, a = rng.normal(0, 0.3, 12), rng.normal(0, 3, 12), rng.uniform(-1, 1, 12)
+    hooks = {"motor_strength": rng.uniform(0.5, 1.5, 12), "kp_factor": rng.uniform(0.8, 1.2, 12),
+             "kd_factor": rng.uniform(0.8, 1.2, 12), "asymmetry": rng.uniform(0.98, 1.02, 12),
+             "joint_offset": rng.uniform(-0.02, 0.02, 12)}
+    cfg = SimConfig()
+    q_nom = np.asarray(go2.Q_NOM)
+    command = JointCommand(q_target=q_nom + cfg.action_scale * a, kp=np.full(12, cfg.kp),
+                           kd=np.full(12, cfg.kd))
+    limit = np.asarray(go2.TORQUE_LIMITS)
+    ours = np_pd(command, q, qd, limit, hooks)
+    ref = jax_pd(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(a),
+                 PDParams(**{k: jnp.asarray(v) for k, v in hooks.items()}), cfg,
+                 jnp.asarray(q_nom), jnp.asarray(limit))
+    np.testing.assert_allclose(ours, np.asarray(ref), rtol=1e-5, atol=1e-5)
+
+
+def test_sim2sim_dr_scale(onnx_policy, tmp_path):
+    out = tmp_path / "dr"
+    rc = sim2sim_main([str(onnx_policy.path), "--out", str(out), "--heights", "0.1",
+                       "--orientations", "width", "--trials", "2", "--episode-s", "0.5",
+                       "--no-velocity-sweep", "--dr-scale", "1"])
+    assert rc == 0
+    proto = json.loads((out / "height_sweep.json").read_text())["protocol"]
+    assert proto["dr_scale"] == 1.0 and "Table V" in proto["domain_randomization"]
+    assert sim2sim_main([str(onnx_policy.path), "--out", str(tmp_path / "x"),
+                         "--dr-scale", "2"]) == 2
+    assert not (tmp_path / "x").exists()

@@ -180,16 +180,7 @@ class BoxClimbEnv:
         self.variant = cur.get_variant(self.cfg.curriculum.variant)
         m = self.sim.mj_model
         self._base_params = self.sim.default_params()
-        self._nominal = dr.NominalParams(
-            foot_friction=tuple(float(v) for v in m.geom_friction[self.ids.foot_geoms[0]]),
-            solref=tuple(float(v) for v in m.geom_solref[self.ids.foot_geoms[0]]),
-            impratio=float(m.opt.impratio),
-            gravity=tuple(float(v) for v in m.opt.gravity),
-            lidar_radius=float(m.geom_size[self.ids.lidar_geom, 0]),
-            trunk_mass=float(m.body_mass[self.ids.base_body]),
-            q_nom=tuple(float(v) for v in go2.Q_NOM),
-            dt=self.cfg.sim.ctrl_dt,
-        )
+        self._nominal = dr.nominal_from_model(m, self.ids, self.cfg.sim.ctrl_dt)
         self._offsets = jnp.asarray(tr.map_offsets(self.cfg.terrain))
         self._hgrid = jnp.asarray(tr.hfield_grid(self.cfg.terrain))
         self._vel_limit = jnp.asarray(go2.VELOCITY_LIMITS)

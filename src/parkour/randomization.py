@@ -360,6 +360,23 @@ class NominalParams:
             raise ValueError(f"{own}.solref entries must be > 0, got {self.solref}")
 
 
+def nominal_from_model(model, ids, dt: float) -> NominalParams:
+    """The :class:`NominalParams` of a compiled Go2 model (``mujoco.MjModel``) and its
+    ``parkour.robot.go2.Go2Ids``: the values the Table V factors multiply, as the model holds
+    them (the MJX env and the plain-MuJoCo robot both start from these)."""
+    foot = ids.foot_geoms[0]
+    return NominalParams(
+        foot_friction=tuple(float(v) for v in model.geom_friction[foot]),
+        solref=tuple(float(v) for v in model.geom_solref[foot]),
+        impratio=float(model.opt.impratio),
+        gravity=tuple(float(v) for v in model.opt.gravity),
+        lidar_radius=float(model.geom_size[ids.lidar_geom, 0]),
+        trunk_mass=float(model.body_mass[ids.base_body]),
+        q_nom=_go2_q_nom(),
+        dt=dt,
+    )
+
+
 def check_compatible(cfg: DRConfig, nominal: NominalParams) -> None:
     """Raise ``ValueError`` where a config and nominal values together give invalid samples."""
     if nominal.trunk_mass + cfg.trunk_mass_delta.lo <= 0:

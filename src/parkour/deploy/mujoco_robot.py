@@ -3,6 +3,9 @@
 Same model as training (``parkour.sim.build_model``), same physics step (0.005 s) and the PD law
 of eq. 1 recomputed at every substep from the held :class:`JointCommand`, with the torque
 limits. The box is the model's box geom, resized and placed by :meth:`MujocoRobot.set_box`.
+:meth:`MujocoRobot.randomize` puts one episode's Table V sample in place (model rows, PD hooks,
+action delay, initial state; pushes through :meth:`MujocoRobot.push`), or the nominal robot
+back (``parkour.deploy.randomize``).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from parkour.deploy import randomize as rnd
 from parkour.deploy.geometry import projected_gravity, quat_from_yaw
 from parkour.deploy.interfaces import BoxPose, JointCommand, Pose, RobotState
 from parkour.deploy.observation import box_height_at
@@ -43,7 +47,21 @@ class MujocoRobot:
         self._body = {self.ids.trunk_geom, self.ids.lidar_geom}
         self.command: JointCommand | None = None
         self.box = _HIDDEN_BOX
+        self.dr: rnd.EpisodeDR | None = None
+        self._nominal = rnd.nominal_rows(self.model)
+        self._received: JointCommand | None = None  # the last command sent (for the delay)
+        self._delay_rng = np.random.default_rng(0)
         self.set_box(box)
+
+    def randomize(self, episode: rnd.EpisodeDR | None) -> None:
+        """Use one episode's DR sample (None: the nominal robot) from the next reset on."""
+        self.dr = episode
+        if episode is None:
+            rnd.restore(self.model, self._nominal)
+        else:
+            episode.write(self.model, self.ids, self._nominal)
+            self._delay_rng = np.random.default_rng(episode.push_key)
+        self.set_box(self.box)  # the box rows were part of the nominal ones
 
     # --- scene -----------------------------------------------------------------------------
     def set_box(self, box: BoxPose | None) -> None:
@@ -65,7 +83,12 @@ class MujocoRobot:
         self.data.qpos[:3] = [xy[0], xy[1], z]
         self.data.qpos[3:7] = quat_from_yaw(yaw)
         self.data.qpos[self._jq] = go2.Q_NOM if q is None else q
-        self.command = None
+        if self.dr is not None:  # the sampled initial orientation, joints and velocities
+            quat, joints, qvel = self.dr.initial_state(yaw)
+            self.data.qpos[3:7] = quat
+            self.data.qpos[self._jq] = joints if q is None else q
+            self.data.qvel[:] = qvel
+        self.command = self._received = None
         mujoco.mj_forward(self.model, self.data)
 
     # --- RobotInterface --------------------------------------------------------------------
@@ -79,14 +102,29 @@ class MujocoRobot:
         )
 
     def send_command(self, cmd: JointCommand) -> None:
-        self.command = cmd
+        """Hold ``cmd``; with DR, with the sample's delay probability the previous command
+        is applied for one more control step instead (``randomization.delay_action``)."""
+        prev, self._received = self._received, cmd
+        delayed = (self.dr is not None and prev is not None
+                   and self._delay_rng.random() < self.dr.delay_prob)
+        self.command = prev if delayed else cmd
+
+    def push(self, step: int, dt: float) -> None:
+        """With DR: this control step's possible push of the trunk (``maybe_push``)."""
+        if self.dr is not None:
+            self.data.qvel[:3] = self.dr.maybe_push(step, self.data.qvel[:3], dt)
 
     def step_time(self, dt: float) -> None:
         """``dt / timestep`` physics steps; with a command, tau of eq. 1 at every one of them
         (zero torque before the first command)."""
         n = max(1, int(round(dt / self.model.opt.timestep)))
         for _ in range(n):
-            if self.command is not None:
+            if self.command is not None and self.dr is not None:
+                self.data.ctrl[:] = rnd.pd_torque(
+                    self.command, self.data.qpos[self._jq], self.data.qvel[self._jv],
+                    self.torque_limits, self.dr.pd,
+                )
+            elif self.command is not None:
                 self.data.ctrl[:] = pd_torque(
                     self.command, self.data.qpos[self._jq], self.data.qvel[self._jv],
                     self.torque_limits,

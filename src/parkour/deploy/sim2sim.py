@@ -42,6 +42,8 @@ from parkour.deploy.interfaces import BoxPose
 from parkour.deploy.mujoco_robot import MujocoRobot
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.deploy.pose import SimPoseSource
+from parkour.deploy.randomize import EpisodeDR
+from parkour.randomization import DRConfig, nominal_from_model
 from parkour.sim import SimConfig
 from parkour.stats import HEIGHT_COLUMNS, VELOCITY_COLUMNS, summarize, write_sweep
 from parkour.stats import wilson_interval as wilson_interval
@@ -129,6 +131,7 @@ def run_episode(
         steps += 1
         lat.append(ctl.step().latency_s)
         robot.step_time(params.control_dt)
+        robot.push(steps, params.control_dt)  # a Table V push (only with --dr-scale)
         fell, box_hit = failure_events(robot, fall_tilt, fall_height)
         ctl.commander.advance(robot.base_pose().position[:2])
         if fell or box_hit or ctl.commander.done:
@@ -164,10 +167,12 @@ def sim_config(params: ControlParams, mujoco_opts: dict[str, Any] | None = None)
 
 @dataclass(frozen=True)
 class Layout:
-    """The episode layout configs: box sides (terrain) and waypoints / speeds (commands)."""
+    """The episode layout configs: box sides (terrain), waypoints / speeds (commands) and the
+    Table V ranges (dr) of the run."""
 
     terrain: TerrainConfig = dataclasses.field(default_factory=TerrainConfig)
     commands: CommandConfig = dataclasses.field(default_factory=CommandConfig)
+    dr: DRConfig = dataclasses.field(default_factory=DRConfig)
 
 
 def layout_of(run: Path) -> Layout:
@@ -180,20 +185,23 @@ def layout_of(run: Path) -> Layout:
             env = load_env_config(run_dir_of(cand))
         except (FileNotFoundError, ValueError):
             continue
-        return Layout(env.terrain, env.commands)
+        return Layout(env.terrain, env.commands, env.dr)
     return Layout()
 
 
 def sweep(
     policy: Policy, params: ControlParams, cells: Sequence[dict[str, Any]], trials: int,
     seed: int, episode_s: float, mujoco_opts: dict[str, Any] | None = None,
-    layout: Layout | None = None,
+    layout: Layout | None = None, dr_scale: float = 0.0,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run ``trials`` episodes per cell {height_m, orientation, v_target (None: sampled)};
-    returns (table rows, episode records). Episode k of a cell uses seed (seed, cell, k)."""
+    returns (table rows, episode records). Episode k of a cell uses seed (seed, cell, k) for
+    its layout and (seed, cell, k, 1) for its Table V sample at scale ``dr_scale`` (0: the
+    nominal robot)."""
     lay = layout or Layout()
     robot = MujocoRobot(sim_cfg=sim_config(params, mujoco_opts), terrain_cfg=lay.terrain,
                         torque_limits=params.torque_limits)
+    nominal = nominal_from_model(robot.model, robot.ids, params.control_dt)
     rows, episodes = [], []
     by_value: dict[tuple, list[EpisodeResult]] = {}
     for ci, cell in enumerate(cells):
@@ -202,6 +210,8 @@ def sweep(
             rng = np.random.default_rng([seed, ci, k])
             setup = episode_setup(rng, cell["height_m"], cell["orientation"], cell["v_target"],
                                   terrain=lay.terrain, commands=lay.commands)
+            robot.randomize(EpisodeDR.draw(np.random.default_rng([seed, ci, k, 1]), lay.dr,
+                                           nominal, dr_scale) if dr_scale > 0 else None)
             res = run_episode(policy, params, robot, setup, episode_s,
                               reach_radius=lay.commands.reach_radius)
             results.append(res)
@@ -263,11 +273,17 @@ def sim2sim_main(argv: list[str]) -> int:
         """Time limit of an episode (s)."""
         no_height_sweep: bool = False
         no_velocity_sweep: bool = False
+        dr_scale: float = 0.0
+        """Table V randomization at this scale in [0, 1] (model, PD hooks, action delay,
+        pushes, initial state; the run's ranges), as ``parkour eval --dr-scale``; default 0,
+        the nominal robot."""
 
     a = parse_cli(Args, args=argv, prog="parkour sim2sim",
                  description="Box-height and target-speed sweeps in plain MuJoCo.")
     problem = _argument_problem(a.orientations, a.trials, a.episode_s, a.heights, a.velocities,
                                 a.velocity_height)
+    if problem is None and not 0.0 <= a.dr_scale <= 1.0:
+        problem = f"--dr-scale must lie in [0, 1], got {a.dr_scale}"
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
@@ -288,26 +304,30 @@ def sim2sim_main(argv: list[str]) -> int:
     opts = (policy.robot or {}).get("mujoco")
     layout = layout_of(run)
     proto = {"policy": str(policy.path), "simulator": "plain MuJoCo (parkour sim2sim)",
-             "trials": a.trials, "seed": a.seed, "episode_length_s": a.episode_s}
+             "trials": a.trials, "seed": a.seed, "episode_length_s": a.episode_s,
+             "dr_scale": a.dr_scale, "domain_randomization": (
+                 "none (the nominal robot)" if a.dr_scale == 0 else
+                 f"scale {a.dr_scale:g} of the run's Table V ranges")}
     if not a.no_height_sweep:
         cells = [{"height_m": h, "orientation": o, "v_target": a.v_target}
                  for h in a.heights for o in a.orientations]
-        rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts, layout)
+        rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts, layout,
+                          a.dr_scale)
         write_sweep(out, "height_sweep", rows, HEIGHT_COLUMNS,
                     {**proto, "sweep": "box height", "heights_m": list(a.heights)})
         doc["height_sweep"], doc["height_episodes"] = rows, eps
-        _print_table("box height sweep", rows, HEIGHT_COLUMNS)
+        _print_table(f"box height sweep (DR scale {a.dr_scale:g})", rows, HEIGHT_COLUMNS)
     if not a.no_velocity_sweep:
         cells = [{"height_m": a.velocity_height, "orientation": o, "v_target": v}
                  for v in a.velocities for o in a.orientations]
         rows, eps = sweep(policy, params, cells, a.trials, a.seed + 1, a.episode_s, opts,
-                          layout)
+                          layout, a.dr_scale)
         rows = [_velocity_row(r) for r in rows]
         write_sweep(out, "velocity_sweep", rows, VELOCITY_COLUMNS,
                     {**proto, "sweep": "target velocity", "velocities_mps": list(a.velocities),
                      "height_m": a.velocity_height})
         doc["velocity_sweep"], doc["velocity_episodes"] = rows, eps
-        _print_table("target speed sweep", rows, VELOCITY_COLUMNS)
+        _print_table(f"target speed sweep (DR scale {a.dr_scale:g})", rows, VELOCITY_COLUMNS)
     doc["wall_s"] = time.perf_counter() - t0
     (out / "sim2sim.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"results: {out} ({doc['wall_s']:.1f} s)")

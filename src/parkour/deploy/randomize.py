@@ -1,0 +1,145 @@
+"""Table V domain randomization for the plain-MuJoCo robot (``parkour sim2sim --dr-scale``).
+
+The samples are training's own (:func:`parkour.randomization.sample_dr` and
+``sample_initial_state``, drawn with JAX from a numpy-seeded key) at one DR scale s; this module
+only turns them into numpy and writes them where plain MuJoCo keeps them:
+
+- model rows (:meth:`EpisodeDR.write`): foot / trunk / lidar geom sizes (with the bounding radii
+  MuJoCo's broadphase reads), foot friction, every geom's solref, trunk mass and COM, joint
+  damping / armature / frictionloss, gravity, impratio; each episode starts from the nominal
+  model, so nothing accumulates;
+- the PD law (:func:`pd_torque`, eq. 1 with the control hooks, as ``parkour.sim.pd_torque``),
+  the action delay and the pushes (:meth:`EpisodeDR.maybe_push`), applied by
+  :class:`parkour.deploy.mujoco_robot.MujocoRobot`;
+- the initial state (:meth:`EpisodeDR.initial_state`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from parkour.deploy.interfaces import JointCommand
+
+if TYPE_CHECKING:  # JAX is imported only when a sample is drawn (the real-robot path has none)
+    from parkour import randomization as dr
+
+MODEL_ROWS = ("geom_size", "geom_rbound", "geom_friction", "geom_solref", "body_mass",
+              "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
+"""MjModel arrays a DR sample writes (saved once as the nominal model)."""
+
+
+def nominal_rows(model: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """Copies of the rows :meth:`EpisodeDR.write` changes, plus gravity and impratio."""
+    rows = {k: np.array(getattr(model, k), copy=True) for k in MODEL_ROWS}
+    rows["gravity"] = np.array(model.opt.gravity, copy=True)
+    rows["impratio"] = np.array(model.opt.impratio, copy=True)
+    return rows
+
+
+def restore(model: mujoco.MjModel, rows: dict[str, np.ndarray]) -> None:
+    """Write the nominal rows back."""
+    for k in MODEL_ROWS:
+        getattr(model, k)[:] = rows[k]
+    model.opt.gravity[:] = rows["gravity"]
+    model.opt.impratio = float(rows["impratio"])
+
+
+def _numpy(tree: Any) -> dict[str, np.ndarray]:
+    return {f.name: np.asarray(getattr(tree, f.name), np.float64) for f in fields(tree)}
+
+
+def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarray,
+              pd: dict[str, np.ndarray]) -> np.ndarray:
+    """Eq. 1 with the Table V control hooks (``parkour.sim.pd_torque``):
+
+    tau_pd = kp kp_f ((q* + offset) - q) + kd kd_f (qd* - qd) + tau_ff
+    tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
+    """
+    tau = (cmd.kp * pd["kp_factor"] * ((cmd.q_target + pd["joint_offset"]) - q)
+           + cmd.kd * pd["kd_factor"] * (cmd.qd_target - qd) + cmd.tau_ff)
+    tau = tau * np.where(tau > 0, pd["asymmetry"], 2.0 - pd["asymmetry"]) * pd["motor_strength"]
+    return np.clip(tau, -limit, limit)
+
+
+@dataclass(frozen=True)
+class EpisodeDR:
+    """One episode's randomization at DR scale ``scale`` (numpy arrays)."""
+
+    scale: float
+    sample: dict[str, np.ndarray]  # the DRSample fields
+    init: dict[str, np.ndarray]  # the InitSample fields
+    cfg: dr.DRConfig
+    push_key: int  # seed of this episode's push stream
+
+    @staticmethod
+    def draw(rng: np.random.Generator, cfg: dr.DRConfig, nominal: dr.NominalParams,
+             scale: float) -> EpisodeDR:
+        """Sample the model / control rows and the initial state of one episode."""
+        import jax
+
+        from parkour import randomization as dr
+
+        key = jax.random.PRNGKey(int(rng.integers(2**31)))
+        k_dr, k_init = jax.random.split(key)
+        s = dr.sample_dr(k_dr, cfg, nominal, scale)
+        init = dr.sample_initial_state(k_init, cfg, nominal, scale)
+        return EpisodeDR(float(scale), _numpy(s), _numpy(init), cfg, int(rng.integers(2**31)))
+
+    @property
+    def pd(self) -> dict[str, np.ndarray]:
+        """The PD hooks of :func:`pd_torque`."""
+        return {k: self.sample[k] for k in ("motor_strength", "kp_factor", "kd_factor",
+                                            "asymmetry", "joint_offset")}
+
+    @property
+    def delay_prob(self) -> float:
+        return float(self.sample["delay_prob"])
+
+    def write(self, model: mujoco.MjModel, ids: Any, nominal: dict[str, np.ndarray]) -> None:
+        """The model rows of this sample (from the nominal ones), as ``BoxClimbEnv._apply_dr``
+        writes them into the MJX model; bounding radii follow the new sizes."""
+        restore(model, nominal)
+        s = self.sample
+        feet = np.asarray(ids.foot_geoms)
+        model.geom_size[feet, 0] = s["foot_radius"]
+        model.geom_rbound[feet] = s["foot_radius"]
+        model.geom_size[ids.trunk_geom, :2] = [s["trunk_radius"], s["trunk_half_length"]]
+        model.geom_rbound[ids.trunk_geom] = s["trunk_radius"] + s["trunk_half_length"]
+        model.geom_size[ids.lidar_geom, 0] = s["lidar_radius"]
+        model.geom_rbound[ids.lidar_geom] = s["lidar_radius"]
+        model.geom_friction[feet] = s["foot_friction"]
+        model.geom_solref[:] = s["solref"]
+        b = ids.base_body
+        model.body_mass[b] = nominal["body_mass"][b] + s["trunk_mass_delta"]
+        model.body_ipos[b] = nominal["body_ipos"][b] + s["com_offset"]
+        dofs = np.asarray(ids.qvel_joints)
+        model.dof_damping[dofs] = s["joint_damping"]
+        model.dof_armature[dofs] = s["joint_armature"]
+        model.dof_frictionloss[dofs] = s["joint_frictionloss"]
+        model.opt.gravity[:] = s["gravity"]
+        model.opt.impratio = float(s["impratio"])
+
+    def initial_state(self, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(trunk quaternion [4] facing ``yaw`` plus the sampled yaw / roll / pitch, joint
+        positions [12], qvel [18] = linear world velocity, body angular velocity, joints)."""
+        from parkour.observations import euler_to_quat
+
+        i = self.init
+        quat = np.asarray(euler_to_quat(i["roll"], i["pitch"], yaw + i["yaw"]), np.float64)
+        qvel = np.concatenate([i["lin_vel"], i["ang_vel"], i["joint_vel"]])
+        return quat, i["joint_pos"], qvel
+
+    def maybe_push(self, step: int, base_linvel: np.ndarray, dt: float) -> np.ndarray:
+        """The trunk's linear velocity after this control step's possible push
+        (``parkour.randomization.maybe_push`` with this episode's push stream)."""
+        import jax
+
+        from parkour import randomization as dr
+
+        key = jax.random.fold_in(jax.random.PRNGKey(self.push_key), step)
+        v, _ = dr.maybe_push(key, base_linvel, self.cfg, float(self.sample["push_scale"]), dt)
+        return np.asarray(v, np.float64)
