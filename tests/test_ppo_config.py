@@ -38,7 +38,7 @@ def test_round_trip_dict():
         (dict(num_envs=8000), 3, "not divisible by the number of devices"),
         (dict(num_envs=4, unroll_length=3, num_minibatches=4), 2, "per-device batch"),
         (dict(gamma=1.5), 1, "gamma"),
-        (dict(num_envs=0), 1, "num_envs must be a positive"),
+        (dict(num_envs=0), 1, r"num_envs must be an integer in \[1, "),
         (dict(network=NetworkConfig(actor_hidden=())), 1, "non-empty"),
     ],
 )

@@ -223,12 +223,16 @@ def test_non_finite_loss_keeps_the_last_good_state(tmp_path) -> None:
     # the saved networks are finite and are the ones of iteration 1
     with np.load(run / "policy.npz") as data:
         assert all(np.isfinite(data[k]).all() for k in data.files)
-    # (the wrapper has no stagger hook: compare with an unstaggered run of the plain toy env)
-    train(PointMassEnv(), dataclasses.replace(cfg, total_env_steps=ITER, stagger_start=False),
-          tmp_path / "g", progress=False)
-    with np.load(run / "policy.npz") as a, np.load(tmp_path / "g" / "policy.npz") as b:
-        for k in a.files:
-            np.testing.assert_array_equal(a[k], b[k])  # same seed, same first iteration
+    # (the wrapper has no stagger hook: compare with unstaggered runs of the plain toy env; the
+    # wrapper's extra ops may fuse differently on another CPU, so equal means within 1e-6, while
+    # one more PPO iteration moves the weights by far more than that)
+    for n in (1, 2):
+        plain = dataclasses.replace(cfg, total_env_steps=n * ITER, stagger_start=False)
+        train(PointMassEnv(), plain, tmp_path / f"g{n}", progress=False)
+    with (np.load(run / "policy.npz") as a, np.load(tmp_path / "g1" / "policy.npz") as b1,
+          np.load(tmp_path / "g2" / "policy.npz") as b2):
+        assert max(float(np.abs(a[k] - b1[k]).max()) for k in a.files) < 1e-6
+        assert max(float(np.abs(a[k] - b2[k]).max()) for k in a.files) > 1e-4
 
 
 # --- bad values and bad files: one line, exit code 2 -----------------------------------------
