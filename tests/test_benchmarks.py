@@ -1,5 +1,6 @@
 """The CPU benchmark scripts run and print one JSON line per case (subprocesses, tiny sizes).
 
+Both under ``-m slow`` (a subprocess that imports JAX and compiles, 1-2 min each on 2 cores).
 ``gpu_bench.py`` has its own smoke test (tests/test_gpu_smoke.py); ``env_throughput.py`` is not
 run here (three MJX compiles at 1,024 envs), only by hand.
 """
@@ -11,6 +12,10 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 

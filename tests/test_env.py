@@ -157,21 +157,26 @@ def test_box_contact_is_a_penalty_by_default(env, step4) -> None:
     assert m["episode/fall"][2] == 0.0
 
 
-def test_terminations_fall_box_contact_nan_and_auto_reset(env_terminal) -> None:
-    env = env_terminal
-    step4 = jax.jit(jax.vmap(env.step))
+def _terminal_batch(env):
+    """Four reset envs; env 1 upside down (quat (0, 1, 0, 0)), env 2 with its trunk 2 cm inside
+    the box top, env 3 with a non-finite velocity; env 0 stays as reset."""
     s = _batch(env)
     q = s.data.qpos
-    # env 1: upside down (quat (0, 1, 0, 0)); env 2: trunk inside the box top;
-    # env 3: non-finite velocity. env 0 stays as reset.
     q = q.at[1, 3:7].set(jnp.array([0.0, 1.0, 0.0, 0.0]))
     q = q.at[2, 0:3].set(jnp.array([0.0, 0.0, 0.0])).at[2, 2].set(s.box.half[2, 2] * 2 - 0.02)
     v = s.data.qvel.at[3, 0].set(jnp.nan)
-    s = s.replace(data=s.data.replace(qpos=q, qvel=v))
+    return s.replace(data=s.data.replace(qpos=q, qvel=v))
+
+
+def test_terminations_fall_nan_and_auto_reset(env, step4) -> None:
+    s = _terminal_batch(env)
     out = step4(s, jnp.zeros((4, 12)))
     m = jax.device_get(out.metrics)
     np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 1, 1])
-    assert m["episode/fall"][1] == 1.0 and m["episode/box_contact"][2] == 1.0
+    # env 2: the trunk 2 cm below the box top under its whole footprint is a fall; its box
+    # contact is logged but is not the reason the episode ended (a penalty by default)
+    assert m["episode/fall"][1] == 1.0 and m["episode/fall"][2] == 1.0
+    assert m["env/box_contact"][2] == 1.0 and m["episode/box_contact"][2] == 0.0
     assert m["env/nan_resets"][3] == 1.0 and m["env/nan_resets"][:3].sum() == 0
     assert np.asarray(out.truncation).sum() == 0
     # Done envs were reset: upright again, at their start, every number finite, step counter 0.
@@ -186,6 +191,17 @@ def test_terminations_fall_box_contact_nan_and_auto_reset(env_terminal) -> None:
     # Reward and observations of the NaN step are finite.
     assert np.isfinite(np.asarray(out.reward)).all()
     assert np.isfinite(np.asarray(out.obs["actor"])).all()
+
+
+@pytest.mark.slow  # a second compiled env step (~2 min on 2 cores)
+def test_box_contact_ends_the_episode_when_asked(env_terminal) -> None:
+    """As in evaluation: the same batch with contact termination on counts env 2 as a box
+    contact, the others as before."""
+    out = jax.jit(jax.vmap(env_terminal.step))(_terminal_batch(env_terminal), jnp.zeros((4, 12)))
+    m = jax.device_get(out.metrics)
+    np.testing.assert_array_equal(np.asarray(out.done), [0, 1, 1, 1])
+    assert m["episode/box_contact"][2] == 1.0 and m["episode/fall"][1] == 1.0
+    assert m["env/nan_resets"][3] == 1.0
 
 
 def test_random_actions_no_nan_and_shapes(env, step4) -> None:
@@ -267,7 +283,9 @@ def test_summary_metrics_over_the_batch(env) -> None:
     assert hist == pytest.approx([0.25, 0.25, 0, 0, 0, 0.25, 0, 0, 0, 0.25])
 
 
-@pytest.mark.parametrize("variant", ["none", "dr", "rp", "dr_rp"])
+# none / dr_rp here (the study's two); dr and rp (one more compiled reset each) under -m slow
+@pytest.mark.parametrize("variant", ["none", pytest.param("dr", marks=pytest.mark.slow),
+                                     pytest.param("rp", marks=pytest.mark.slow), "dr_rp"])
 def test_variant_scales_and_dr_spread_follow_beta(variant) -> None:
     """Resets at levels 0 / 100 / 200 (beta 0, 0.5, 1): the env's DR and penalty scales follow
     the variant, and the sampled motor strength (Table V range 0.5-1.5) and trunk mass delta
@@ -304,8 +322,14 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     mujoco.mj_forward(m, d)
     geoms = [*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, *ids.leg_geoms]
     box = make_box(jnp.asarray(0.3), jnp.asarray(1.4), jnp.asarray(0.8), jnp.asarray(ORIENT_WIDTH))
-    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
-    depth = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
+    mx = mjx.put_model(m)
+
+    @jax.jit  # one compiled program for the three poses (MJX run eagerly takes minutes)
+    def probe(dx):  # -> (depth [14], leg-box contact)
+        dx = mjx.forward(mx, dx)
+        return env._geom_depth(dx, jnp.asarray(m.geom_size), box), env._contacts(dx, box)[3]
+
+    depth, _ = (np.asarray(x) for x in probe(mjx.put_data(m, d)))
     # Robot 2 m from the box centre: flat floor, depth = max(r - z_low, 0), z_low the lower end.
     for k, g in enumerate(geoms):
         half = m.geom_size[g, 1] if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
@@ -316,16 +340,14 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     # The same pose with the robot over the 0.3 m box top: every depth grows by 0.3 m where > 0.
     d.qpos[0] = 0.0
     mujoco.mj_forward(m, d)
-    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
-    over = np.asarray(env._geom_depth(dx, jnp.asarray(m.geom_size), box))
+    over, leg_box = (np.asarray(x) for x in probe(mjx.put_data(m, d)))
     np.testing.assert_allclose(over[depth > 0], depth[depth > 0] + 0.3, atol=1e-5)
     # env/leg_contact: the shins deep in the compiled box (0.8 m half sides at the origin) touch
     # it; 2 m away, with shins in the floor, nothing touches (legs meet the box only).
-    assert bool(env._contacts(dx, box)[3])
+    assert bool(leg_box)
     d.qpos[0] = -2.0
     mujoco.mj_forward(m, d)
-    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
-    assert not bool(env._contacts(dx, box)[3])
+    assert not bool(probe(mjx.put_data(m, d))[1])
 
 
 def test_step_batch_equals_vmapped_step_on_both_branches(env, step4) -> None:

@@ -1,7 +1,8 @@
 """The GPU check runs end to end at tiny sizes on CPU: ``benchmarks/gpu_bench.py --smoke`` (in a
 subprocess, as ``benchmarks/gpu.sh`` runs it) prints only JSON lines with the common keys and
-positive finite rates, and ``benchmarks/gpu.sh`` parses. The whole ``gpu.sh --smoke`` (venv
-detection + bench + a 3-iteration ``parkour train``) is under ``-m slow``.
+positive finite rates, and ``benchmarks/gpu.sh`` parses. Only the parse check runs by default:
+the bench smoke and the whole ``gpu.sh --smoke`` (venv detection + bench + a 3-iteration
+``parkour train``) are under ``-m slow`` (run them before a GPU session).
 
 Cost: three MJX programs (train step, physics scan, env scan) compiled at
 ``--xla_backend_optimization_level=0``: ~1.5-2 min on the shared 2-core CPU, seconds on reruns
@@ -52,6 +53,7 @@ def smoke(tmp_path_factory) -> tuple[list[dict[str, Any]], Path, subprocess.Comp
     return rows, out, proc
 
 
+@pytest.mark.slow
 def test_smoke_lines_have_the_keys(smoke) -> None:
     rows, out, _ = smoke
     for row in rows:
@@ -66,6 +68,7 @@ def test_smoke_lines_have_the_keys(smoke) -> None:
     assert rows[-1]["value"] is None or _positive_finite(rows[-1]["value"])
 
 
+@pytest.mark.slow
 def test_smoke_rates_are_positive_and_finite(smoke) -> None:
     rows, _, _ = smoke
     rates = [r for r in rows if r["units"] == "env_steps/s" and "skipped" not in r]
@@ -80,6 +83,7 @@ def test_smoke_rates_are_positive_and_finite(smoke) -> None:
         assert r["finite_fraction"] == 1.0, r
 
 
+@pytest.mark.slow
 def test_smoke_train_line(smoke) -> None:
     rows, _, _ = smoke
     (train,) = [r for r in rows if r["bench"] == "train"]
@@ -91,6 +95,7 @@ def test_smoke_train_line(smoke) -> None:
     assert math.isclose(train["value"], train["batch_size"] / train["iteration_s"])
 
 
+@pytest.mark.slow
 def test_smoke_warp_line(smoke) -> None:
     """Warp is measured where MJX's warp backend is usable, else one line says why it was
     skipped."""

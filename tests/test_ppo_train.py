@@ -108,6 +108,7 @@ def test_metric_names(learned):
     assert [json.loads(x)["iteration"] for x in lines] == list(range(1, 41))
 
 
+@pytest.mark.slow  # the Table I widths on the toy env: ~35 s of compilation
 def test_table_i_network_trains_without_nan(tmp_path):
     """The default (Table I) network trains; with ONE epoch of ONE minibatch the update sees
     the same normalizer and params as the rollout, so the first step's ratio is exactly 1."""
@@ -152,15 +153,6 @@ class _NaNRewardEnv:
         out = self.inner.step(state, action)
         bad = jnp.logical_and(state.steps >= 19, out.done == 0)
         return out.replace(reward=jnp.where(bad, jnp.nan, out.reward))
-
-
-def test_non_finite_loss_raises_with_iteration(tmp_path):
-    cfg = toy_ppo_config(total_env_steps=4 * 1024)
-    # iteration 1 covers episode steps 1..16 (finite); iteration 2 reaches step 20
-    with pytest.raises(FloatingPointError, match="iteration 2"):
-        train(_NaNRewardEnv(), cfg, tmp_path / "nan", progress=False)
-    lines = (tmp_path / "nan" / "metrics.jsonl").read_text().splitlines()
-    assert len(lines) == 1  # the bad iteration was not logged as if it were fine
 
 
 def test_toy_env_dynamics_and_auto_reset():

@@ -220,6 +220,9 @@ def test_non_finite_loss_keeps_the_last_good_state(tmp_path) -> None:
     assert "\n" not in msg and "at iteration 2" in msg and "losses/" in msg
     assert "iteration 1) is saved" in msg and "--resume" in msg
     assert [i for i, _ in list_checkpoints(run / "checkpoints")] == [1]
+    # iteration 1 covers episode steps 1..16 (finite); iteration 2 reaches step 20 and is not
+    # logged as if it were fine
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 1
     # the saved networks are finite and are the ones of iteration 1
     with np.load(run / "policy.npz") as data:
         assert all(np.isfinite(data[k]).all() for k in data.files)

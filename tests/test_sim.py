@@ -222,7 +222,8 @@ def test_mjx_leg_capsule_contact_agrees_with_c() -> None:
     m, d, ids, shin = _shin_before_box("box")
     box = ids.box_geom
     c_dist = min(d.contact.dist[_pair(d, shin, box)])
-    dx = mjx.forward(mjx.put_model(m), mjx.put_data(m, d))
+    mx = mjx.put_model(m)
+    dx = jax.jit(lambda dx: mjx.forward(mx, dx))(mjx.put_data(m, d))
     con = dx._impl.contact
     g1, g2, dist = (np.asarray(x) for x in (con.geom1, con.geom2, con.dist))
     pair = ((g1 == shin) & (g2 == box)) | ((g1 == box) & (g2 == shin))
