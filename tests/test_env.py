@@ -40,7 +40,7 @@ def test_tracking_reward_eq3_below_and_above_target() -> None:
     x = _inputs(lin_vel_world=jnp.array([1.0, 0.0, 0.0]))
     assert float(rw.tracking(x, c)) == pytest.approx(0.6)
     total, terms = rw.compute_rewards(x, c, jnp.asarray(0.0))
-    assert float(terms["tracking"]) == pytest.approx(0.6 * 0.02)  # x dt
+    assert float(terms["tracking"]) == pytest.approx(0.6)  # per step (not x dt) by default
 
 
 def test_penalties_hand_computed_and_scaled() -> None:
@@ -387,9 +387,9 @@ def test_reset_fraction_is_checked() -> None:
 
 
 def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4) -> None:
-    """Level 200 (beta 1): penalty scale 1 under dr_rp. Holding q_nom (a = 0) earns no
+    """Level 200 (beta 1): penalty scale 1 under dr_rp. Holding q_nom (a = 0) earns almost no
     tracking reward and pays torque / heading / base-height penalties, so the raw step total is
-    negative; with the clip (the default) every step reward is >= 0, and exactly
+    mostly negative; with the clip (the default) every step reward is >= 0, and exactly
     max(raw, 0)."""
     assert env.cfg.rewards.clip_negative
     keys = jax.random.split(jax.random.PRNGKey(11), 4)
@@ -402,5 +402,7 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
         rewards.append(np.asarray(s.reward))
     raw, reward = np.stack(raws), np.stack(rewards)
     assert (reward >= 0.0).all()
-    assert (raw < 0.0).mean() > 0.9  # the clip is what keeps them at 0
+    # the clip is what keeps most of them at 0 (the settling trunk's small velocity toward the
+    # waypoint earns some tracking reward per step: 61 % of these raw totals are negative)
+    assert (raw < 0.0).mean() > 0.5
     np.testing.assert_allclose(reward, np.maximum(raw, 0.0), atol=1e-7)

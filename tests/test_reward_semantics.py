@@ -21,7 +21,9 @@ def test_clip_zeroes_a_negative_total_and_keeps_a_positive_one() -> None:
     # -> -30 * 0.02 * 0.01 = -0.006. Raw total at scale 1: 0.01 - 0.0048 - 0.006 = -0.0008.
     x = _inputs(lin_vel_world=jnp.array([0.5, 0.0, 0.0]), torque=jnp.full(12, 10.0),
                 base_height=jnp.asarray(0.17))
-    off, on = rw.RewardConfig(clip_negative=False), rw.RewardConfig()
+    # (the tracking term x dt here, so that penalties and tracking are of one size)
+    off = rw.RewardConfig(clip_negative=False, tracking_times_dt=True)
+    on = rw.RewardConfig(tracking_times_dt=True)
     assert on.clip_negative  # the default
     raw, terms = rw.compute_rewards(x, off, jnp.asarray(1.0))
     assert float(raw) == pytest.approx(-0.0008, abs=1e-7)
@@ -119,12 +121,14 @@ def test_breakdown_summary_scales_penalties_and_counts_the_clip() -> None:
 
 
 def test_tracking_term_without_dt_and_every_penalty_still_with_it() -> None:
-    """tracking_times_dt off: the eq. 3 term counts per step, the Table III rows stay x dt."""
+    """tracking_times_dt off (the default): the eq. 3 term counts per step, the Table III rows
+    stay x dt; on, the tracking term is x dt too."""
     x = _inputs(lin_vel_world=jnp.array([1.0, 0.0, 0.0]), torque=jnp.full(12, 10.0),
                 goal_reached=jnp.asarray(1.0))
-    with_dt, terms_dt = rw.compute_rewards(x, rw.RewardConfig(), jnp.asarray(1.0))
-    no_dt, terms = rw.compute_rewards(x, rw.RewardConfig(tracking_times_dt=False),
-                                      jnp.asarray(1.0))
+    assert not rw.RewardConfig().tracking_times_dt
+    with_dt, terms_dt = rw.compute_rewards(x, rw.RewardConfig(tracking_times_dt=True),
+                                           jnp.asarray(1.0))
+    no_dt, terms = rw.compute_rewards(x, rw.RewardConfig(), jnp.asarray(1.0))
     assert float(terms_dt["tracking"]) == pytest.approx(0.6 * 0.02)  # min(1.0, v_t 0.6) x dt
     assert float(terms["tracking"]) == pytest.approx(0.6)
     assert float(terms["torque"]) == pytest.approx(-2e-4 * 0.02 * 1200.0, rel=1e-5)

@@ -4,8 +4,8 @@ r_raw = dt_track * c_track * r_tracking
         + dt * ( c_goal * 1[goal reached] - penalty_scale * sum_k c_k * penalty_k )
 r     = max(r_raw, 0)   if RewardConfig.clip_negative (the lineages' convention), else r_raw
 
-dt_track = dt if RewardConfig.tracking_times_dt (every term x dt, as legged_gym / Playground),
-else 1 (only the Table III rows x dt, as the paper's Table III caption says).
+dt_track = 1 by default (only the Table III rows x dt, as the paper's Table III caption says),
+dt with RewardConfig.tracking_times_dt (every term x dt, as legged_gym / Playground).
 
 Every ``penalty_k`` below is a non-negative raw value; its Table III coefficient c_k lives in
 :class:`RewardConfig`. ``penalty_scale`` is the curriculum's RP scale (beta for the rp / dr_rp
@@ -28,12 +28,14 @@ class RewardConfig:
     """Coefficients (Table III), the targets some terms need, which terms are x dt, and the
     step-total clip."""
 
-    tracking_times_dt: bool = True
+    tracking_times_dt: bool = False
     """Multiply the eq. 3 tracking term by dt too, like every Table III row (legged_gym /
-    Extreme Parkour and Playground multiply every term by dt). Off: only the Table III rows (the
-    penalties and the reached-goal reward) are x dt, as the paper's Table III caption says ("All
-    penalties are multiplied by the simulation time step dt"), and the tracking term counts
-    min(<v, h_t>, v_t) per step."""
+    Extreme Parkour and Playground multiply every term by dt). Off (the default): only the Table
+    III rows (the penalties and the reached-goal reward) are x dt, as the paper's Table III
+    caption says ("All penalties are multiplied by the simulation time step dt"), and the
+    tracking term counts min(<v, h_t>, v_t) per step. Measured (docs/results.md, dr_rp, same
+    seed and budget): per step, the policy reaches 1.95 waypoints per episode at 0.3M env steps
+    against 0.77 with the term x dt, whose 0.01 per step a walking gait's penalties cancel."""
 
     clip_negative: bool = True
     """Clip the step total at 0: r = max(sum of the x dt terms, 0). The convention of both code
@@ -226,7 +228,7 @@ _FUNCS = {name: globals()[name] for name in TERMS}
 def compute_rewards(
     x: RewardInputs, c: RewardConfig, penalty_scale: jax.Array
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Step reward and the weighted terms (each already x dt, penalties x penalty_scale).
+    """Step reward and the weighted terms (x dt as the config says, penalties x penalty_scale).
 
     Returns (reward [], {"<name>": [] for every term}); the env logs them as ``reward/<name>``.
     The terms are the unclipped parts: their sum is the raw total, and the reward is
