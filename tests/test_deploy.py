@@ -680,7 +680,7 @@ def test_dr_pd_law_equals_the_training_pd_law():
     import jax.numpy as jnp
 
     from parkour.deploy import JointCommand
-    from parkour.deploy.randomize import pd_torque as np_pd
+    from parkour.deploy.safety import pd_torque as np_pd
     from parkour.sim import PDParams, SimConfig
     from parkour.sim import pd_torque as jax_pd
 

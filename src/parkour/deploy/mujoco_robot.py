@@ -119,15 +119,10 @@ class MujocoRobot:
         (zero torque before the first command)."""
         n = max(1, int(round(dt / self.model.opt.timestep)))
         for _ in range(n):
-            if self.command is not None and self.dr is not None:
-                self.data.ctrl[:] = rnd.pd_torque(
-                    self.command, self.data.qpos[self._jq], self.data.qvel[self._jv],
-                    self.torque_limits, self.dr.pd,
-                )
-            elif self.command is not None:
+            if self.command is not None:
                 self.data.ctrl[:] = pd_torque(
                     self.command, self.data.qpos[self._jq], self.data.qvel[self._jv],
-                    self.torque_limits,
+                    self.torque_limits, None if self.dr is None else self.dr.pd,
                 )
             else:
                 self.data.ctrl[:] = 0.0

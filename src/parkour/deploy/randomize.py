@@ -8,8 +8,8 @@ only turns them into numpy and writes them where plain MuJoCo keeps them:
   MuJoCo's broadphase reads), foot friction, every geom's solref, trunk mass and COM, joint
   damping / armature / frictionloss, gravity, impratio; each episode starts from the nominal
   model, so nothing accumulates;
-- the PD law (:func:`pd_torque`, eq. 1 with the control hooks, as ``parkour.sim.pd_torque``),
-  the action delay and the pushes (:meth:`EpisodeDR.maybe_push`), applied by
+- the PD hooks (:attr:`EpisodeDR.pd`, for ``parkour.deploy.safety.pd_torque``), the action
+  delay and the pushes (:meth:`EpisodeDR.maybe_push`), applied by
   :class:`parkour.deploy.mujoco_robot.MujocoRobot`;
 - the initial state (:meth:`EpisodeDR.initial_state`).
 """
@@ -21,8 +21,6 @@ from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
-
-from parkour.deploy.interfaces import JointCommand
 
 if TYPE_CHECKING:  # JAX is imported only when a sample is drawn (the real-robot path has none)
     from parkour import randomization as dr
@@ -52,19 +50,6 @@ def _numpy(tree: Any) -> dict[str, np.ndarray]:
     return {f.name: np.asarray(getattr(tree, f.name), np.float64) for f in fields(tree)}
 
 
-def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarray,
-              pd: dict[str, np.ndarray]) -> np.ndarray:
-    """Eq. 1 with the Table V control hooks (``parkour.sim.pd_torque``):
-
-    tau_pd = kp kp_f ((q* + offset) - q) + kd kd_f (qd* - qd) + tau_ff
-    tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
-    """
-    tau = (cmd.kp * pd["kp_factor"] * ((cmd.q_target + pd["joint_offset"]) - q)
-           + cmd.kd * pd["kd_factor"] * (cmd.qd_target - qd) + cmd.tau_ff)
-    tau = tau * np.where(tau > 0, pd["asymmetry"], 2.0 - pd["asymmetry"]) * pd["motor_strength"]
-    return np.clip(tau, -limit, limit)
-
-
 @dataclass(frozen=True)
 class EpisodeDR:
     """One episode's randomization at DR scale ``scale`` (numpy arrays)."""
@@ -91,7 +76,7 @@ class EpisodeDR:
 
     @property
     def pd(self) -> dict[str, np.ndarray]:
-        """The PD hooks of :func:`pd_torque`."""
+        """The PD hooks of ``parkour.deploy.safety.pd_torque``."""
         return {k: self.sample[k] for k in ("motor_strength", "kp_factor", "kd_factor",
                                             "asymmetry", "joint_offset")}
 

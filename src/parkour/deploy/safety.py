@@ -13,9 +13,21 @@ def clamp_targets(target: np.ndarray, joint_range: np.ndarray, margin: float = 0
     return np.clip(target, jr[:, 0] + margin, jr[:, 1] - margin).astype(np.float32)
 
 
-def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarray) -> np.ndarray:
-    """tau = clip(kp (q* - q) + kd (qd* - qd) + tau_ff, -limit, limit)  (paper eq. 1)."""
-    tau = cmd.kp * (cmd.q_target - q) + cmd.kd * (cmd.qd_target - qd) + cmd.tau_ff
+def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarray,
+              hooks: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    """tau = clip(kp (q* - q) + kd (qd* - qd) + tau_ff, -limit, limit)  (paper eq. 1).
+
+    With the Table V control ``hooks`` (a DR sample, as ``parkour.sim.pd_torque``):
+    tau_pd = kp kp_f ((q* + offset) - q) + kd kd_f (qd* - qd) + tau_ff
+    tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
+    """
+    if hooks is None:
+        tau = cmd.kp * (cmd.q_target - q) + cmd.kd * (cmd.qd_target - qd) + cmd.tau_ff
+        return np.clip(tau, -limit, limit)
+    h = hooks
+    tau = (cmd.kp * h["kp_factor"] * ((cmd.q_target + h["joint_offset"]) - q)
+           + cmd.kd * h["kd_factor"] * (cmd.qd_target - qd) + cmd.tau_ff)
+    tau = tau * np.where(tau > 0, h["asymmetry"], 2.0 - h["asymmetry"]) * h["motor_strength"]
     return np.clip(tau, -limit, limit)
 
 
