@@ -281,7 +281,7 @@ def paper_ppo(args: argparse.Namespace) -> Any:
 
 def bench_train(rep: Reporter, args: argparse.Namespace) -> None:
     from parkour.ppo import param_count
-    from parkour.ppo.train import make_trainer
+    from parkour.ppo.trainer import make_trainer
 
     backend = args.train_backend
     cfg = paper_ppo(args)

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 
 from parkour.ppo import param_count, ppo_cpu, ppo_paper
 from parkour.ppo.config import PPOConfig
-from parkour.ppo.train import make_trainer
+from parkour.ppo.trainer import make_trainer
 
 DEFAULT_ENV = "parkour.toy_envs:PointMassEnv"
 DEFAULT_ENV_KWARGS = '{"height_grid": 28, "grid_spacing": 0.05}'
@@ -118,7 +118,7 @@ def measure(env_factory: Callable[[], Any], cfg: PPOConfig, iterations: int = 3)
 
 def final_value_cost(env_factory: Callable[[], Any], cfg: PPOConfig, iterations: int = 3) -> dict:
     """Rollout env-steps/s: V(final_obs) at every step vs only where an episode ended."""
-    from parkour.ppo.train import Trainer
+    from parkour.ppo.trainer import Trainer
 
     class EveryStep(Trainer):
         def _final_values(self, params, normalizer, critic_obs, done):

@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from parkour.ppo.train import Trainer, TrainState, make_trainer
+from parkour.ppo.trainer import Trainer, TrainState, make_trainer
 from parkour.toy_envs import PointMassEnv, toy_ppo_config
 
 OK_DTYPES = {"float32", "int32", "uint32", "bool"}

@@ -10,9 +10,33 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import struct
 
 from parkour import curriculum as cur
 from parkour.curriculum import CurriculumConfig
+
+
+# --- a batch of envs' curriculum state (test helper around cur.update_on_done) ----------------
+@struct.dataclass
+class CurriculumState:
+    """Curriculum state of a batch of environments (a JAX pytree)."""
+
+    level: jax.Array  # int32 [num_envs], in 0 .. top_level
+
+    def beta(self, cfg: CurriculumConfig) -> jax.Array:
+        return cur.beta_of(self.level, cfg)
+
+
+def init_state(num_envs: int) -> CurriculumState:
+    return CurriculumState(level=jnp.zeros((num_envs,), jnp.int32))
+
+
+def update_state(state, done, waypoints_reached, progress, path_length, truncated, v_target,
+                 at_max_height, cfg):
+    level, promoted, demoted = cur.update_on_done(state.level, done, waypoints_reached, progress,
+                                                  path_length, truncated, v_target,
+                                                  at_max_height, cfg)
+    return state.replace(level=level), promoted, demoted
 
 CFG = CurriculumConfig()
 TOP = 200  # independent of the code: the paper's step of 1/200 means levels 0..200
@@ -144,18 +168,18 @@ def test_update_on_done_masks_unfinished_envs() -> None:
 
 
 def test_state_init_and_update() -> None:
-    state = cur.init_state(6)
+    state = init_state(6)
     assert state.level.shape == (6,)
     assert state.level.dtype == jnp.int32
     np.testing.assert_array_equal(np.asarray(state.level), np.zeros(6))
     np.testing.assert_array_equal(np.asarray(state.beta(CFG)), np.zeros(6))
-    step = jax.jit(cur.update_state, static_argnames="cfg")
+    step = jax.jit(update_state, static_argnames="cfg")
     done = jnp.array([True, True, False, True, True, True])
     w = jnp.array([3, 3, 3, 3, 0, 3])
     v = jnp.array([1.0, 1.0, 1.0, 0.0, 1.0, 1.0])
     at_max = jnp.array([True, True, True, True, True, False])
     state, promoted, demoted = step(state, done, w, 0.0, PATH_LENGTH, False, v, at_max, cfg=CFG)
-    assert isinstance(state, cur.CurriculumState)
+    assert isinstance(state, CurriculumState)
     np.testing.assert_array_equal(np.asarray(state.level), [1, 1, 0, 0, 0, 0])
     assert int(promoted.sum()) == 2
     assert int(demoted.sum()) == 1  # env 4: a demotion at level 0, clipped
@@ -311,7 +335,7 @@ def test_simulated_batch_over_many_episodes() -> None:
     d[1::2, gated] = 1.5
     at_max[:, groups["random_height"]] = False
     v[:, groups["zero_speed"]] = 0.0
-    init = cur.init_state(n)
+    init = init_state(n)
     init = init.replace(level=init.level.at[gated].set(100))
 
     m = groups["mixed"]
@@ -324,7 +348,7 @@ def test_simulated_batch_over_many_episodes() -> None:
 
     def body(state, xs):
         dn, wi, di, ti, vi, ai = xs
-        state, promoted, demoted = cur.update_state(state, dn, wi, di, PATH_LENGTH, ti, vi, ai, CFG)
+        state, promoted, demoted = update_state(state, dn, wi, di, PATH_LENGTH, ti, vi, ai, CFG)
         return state, (state.level, promoted, demoted)
 
     final, (history, promoted, demoted) = jax.jit(lambda s, xs: jax.lax.scan(body, s, xs))(

@@ -600,16 +600,9 @@ def test_episode_setup_reads_the_configs():
     assert d.v_target == rng.uniform(0.4, 1.0)
 
 
-def test_deploy_copies_agree_with_the_training_modules():
-    """The JAX-free copies in parkour.deploy equal the training definitions."""
-    from parkour.deploy import observation as dob
-    from parkour.deploy.geometry import map_offsets
-
+def test_deploy_commander_default_agrees_with_the_training_commands():
+    """The commander's default reach radius is the training CommandConfig's."""
     assert WaypointCommander(WAYPOINTS, 0.5).reach_radius == cmd.CommandConfig().reach_radius
-    assert dob.NUM_WAYPOINTS == cmd.NUM_WAYPOINTS
-    cfg = tr.TerrainConfig()
-    np.testing.assert_array_equal(map_offsets(cfg.map_size, cfg.map_spacing),
-                                  tr.map_offsets(cfg))
 
 
 def test_real_robot_path_does_not_import_jax():

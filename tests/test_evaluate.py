@@ -15,7 +15,6 @@ from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.evaluate import (
     HEIGHT_COLUMNS,
     VELOCITY_COLUMNS,
-    _from_dict,
     baseline_policy,
     empty_record,
     eval_env_config,
@@ -28,6 +27,7 @@ from parkour.evaluate import (
     velocity_trials,
     wilson_interval,
 )
+from parkour.runs import config_from_dict
 
 # --- statistics ------------------------------------------------------------------------------
 
@@ -122,10 +122,10 @@ def test_env_config_round_trip_and_eval_config() -> None:
         cfg, terrain=dataclasses.replace(cfg.terrain, long_side=(1.3, 1.5)),
         curriculum=dataclasses.replace(cfg.curriculum, variant="dr"),
     )
-    back = _from_dict(EnvConfig(), json.loads(json.dumps(to_dict(cfg))))
+    back = config_from_dict(EnvConfig(), json.loads(json.dumps(to_dict(cfg))))
     assert back == cfg and isinstance(back.terrain.long_side, tuple)
     with pytest.raises(ValueError, match="unknown"):
-        _from_dict(EnvConfig(), {"not_a_field": 1})
+        config_from_dict(EnvConfig(), {"not_a_field": 1})
     ev = eval_env_config(cfg, episode_length_s=1.0)
     assert ev.curriculum.variant == "none" and ev.fixed_level == ev.curriculum.top_level
     assert ev.episode_length_s == 1.0 and ev.terrain == cfg.terrain

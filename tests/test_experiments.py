@@ -9,10 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from parkour.config import expand_shorthands, split_preset
-from parkour.evaluate import height_trials, sweep_rows, write_sweep
-from parkour.experiments import (
-    ablate_main,
+from parkour.ablation_results import (
     beta_series,
     collect_results,
     final_beta,
@@ -20,9 +17,11 @@ from parkour.experiments import (
     parse_run_name,
     relative_improvement,
     results_markdown,
-    run_status,
     write_results,
 )
+from parkour.config import expand_shorthands, split_preset
+from parkour.evaluate import height_trials, sweep_rows, write_sweep
+from parkour.experiments import ablate_main, run_status
 
 
 def write_run(root, name, betas, step=100, success=None):

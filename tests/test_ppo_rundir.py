@@ -59,7 +59,7 @@ def test_load_policy_from_run_dir_and_checkpoint(straight):
     p = straight.state.params["actor"]
     st = straight.state.normalizer["actor"]
     x = jnp.concatenate([(obs[:, :4] - st.mean) / (jnp.sqrt(st.var) + 1e-2), obs[:, 4:]], -1)
-    from parkour.ppo.train import make_trainer
+    from parkour.ppo.trainer import make_trainer
 
     nets = make_trainer(PointMassEnv(), toy_ppo_config()).networks
     mu = nets.actor.apply({"params": p}, x)[:, :2]
@@ -244,7 +244,7 @@ def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
 def test_interrupt_before_the_first_iteration_saves_nothing(tmp_path, monkeypatch):
     """Ctrl-C while the train step compiles (no iteration ran): no iteration-0 checkpoint and no
     untrained policy.npz are written."""
-    from parkour.ppo.train import Trainer
+    from parkour.ppo.trainer import Trainer
 
     def interrupted(self, iterations=1):
         raise KeyboardInterrupt  # the user's Ctrl-C arriving during compilation
@@ -255,3 +255,16 @@ def test_interrupt_before_the_first_iteration_saves_nothing(tmp_path, monkeypatc
         train(PointMassEnv(), toy_ppo_config(total_env_steps=2 * ITER), run, progress=False)
     assert list_checkpoints(run / "checkpoints") == []
     assert not (run / "policy.npz").exists()
+
+
+def test_a_checkpoint_of_another_tree_is_one_clear_line(tmp_path):
+    """Restoring into a state of a different structure (another trainer version or config):
+    one line naming the checkpoint, the cause and what to do (the CLI prints only line 1)."""
+    saved = {"a": jnp.zeros(3), "b": jnp.ones(2)}
+    path = save_checkpoint(tmp_path / "ckpts", 7, saved, {"iteration": 7})
+    with pytest.raises(CheckpointError) as info:
+        restore_checkpoint(path, {"a": jnp.zeros(3), "c": {"d": jnp.ones(2)}})
+    msg = str(info.value)
+    assert "\n" not in msg and not msg.rstrip().endswith(":")
+    assert f"could not restore checkpoint {path}" in msg
+    assert "another version of parkour" in msg and "start a new run" in msg

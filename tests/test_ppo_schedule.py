@@ -10,7 +10,9 @@ import pytest
 
 from parkour.ppo import distribution as dist
 from parkour.ppo.losses import adapt_learning_rate, gae
-from parkour.ppo.train import AXIS, WARN_EVERY, _UpdateHealth, make_trainer, train
+from parkour.ppo.progress import WARN_EVERY, UpdateHealth
+from parkour.ppo.train import train
+from parkour.ppo.trainer import AXIS, make_trainer
 from parkour.toy_envs import PointMassEnv, toy_ppo_config
 
 RULE = dict(desired_kl=0.01, factor=1.5, lr_min=1e-5, lr_max=1e-2)
@@ -205,7 +207,7 @@ def test_fixed_rate_and_logged_schedule_metrics(tmp_path) -> None:
 
 
 def test_health_warning_fires_outside_the_band_and_is_rate_limited() -> None:
-    h = _UpdateHealth(toy_ppo_config(warn_kl=0.1, warn_clip_frac=0.5))
+    h = UpdateHealth(toy_ppo_config(warn_kl=0.1, warn_clip_frac=0.5))
     assert h.check(1, {"losses/approx_kl": 0.05, "losses/clip_frac": 0.2}) is None
     msg = h.check(2, {"losses/approx_kl": 0.9, "losses/clip_frac": 0.97})
     assert msg is not None and "iteration 2" in msg and "approx KL 0.9 > 0.1" in msg

@@ -23,19 +23,34 @@ from parkour.randomization import (
     NominalParams,
     Range,
     apply_push,
+    as_scale,
     check_compatible,
     delay_action,
     maybe_push,
     push_probability,
     push_velocity,
     sample_dr,
-    sample_dr_batch,
     sample_initial_state,
-    sample_initial_state_batch,
     sample_push,
     scaled_factor,
     scaled_range,
 )
+
+
+def _batch_scale(keys, s):
+    """[N] curriculum levels for N keys (a scalar ``s`` is broadcast)."""
+    return jnp.broadcast_to(as_scale(s), (keys.shape[0],))
+
+
+def sample_dr_batch(keys, cfg, nominal, s):
+    """``sample_dr`` vmapped over ``keys`` [N] and ``s`` ([] or [N]) (the env's per-env use)."""
+    return jax.vmap(lambda k, si: sample_dr(k, cfg, nominal, si))(keys, _batch_scale(keys, s))
+
+
+def sample_initial_state_batch(keys, cfg, nominal, s):
+    """``sample_initial_state`` vmapped over ``keys`` [N] and ``s`` ([] or [N])."""
+    fn = lambda k, si: sample_initial_state(k, cfg, nominal, si)
+    return jax.vmap(fn)(keys, _batch_scale(keys, s))
 
 N = 20_000
 CFG = DRConfig()
@@ -569,3 +584,17 @@ def test_probability_and_dt_validation() -> None:
         maybe_push(jax.random.key(0), jnp.zeros(3), CFG, 0.5, 0.0)
     with pytest.raises(ValueError, match="dt"):
         maybe_push(jax.random.key(0), jnp.zeros(3), CFG, 0.5, 5.0)
+
+
+def test_motor_strength_per_robot_is_one_multiplier_for_all_motors():
+    per_robot = dataclasses.replace(CFG, motor_strength_per_joint=False)
+    keys = _keys(21, 400)
+    ms = np.asarray(sample_dr_batch(keys, per_robot, NOM, 1.0).motor_strength)  # [400, 12]
+    assert ms.shape == (400, 12)
+    np.testing.assert_array_equal(ms, np.repeat(ms[:, :1], 12, axis=1))  # one value per robot
+    assert 0.5 <= ms.min() and ms.max() <= 1.5 and ms[:, 0].std() > 0.25  # U(0.5, 1.5): 0.289
+    # the draw is the scalar range sample of the same stream: at s = 0 the midpoint 1.0
+    np.testing.assert_array_equal(
+        np.asarray(sample_dr_batch(keys[:3], per_robot, NOM, 0.0).motor_strength), 1.0)
+    per_joint = np.asarray(sample_dr_batch(keys, CFG, NOM, 1.0).motor_strength)
+    assert np.all(per_joint.std(axis=1) > 0)  # the default: 12 independent multipliers

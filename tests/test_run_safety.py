@@ -273,7 +273,7 @@ def box_run(tmp_path_factory) -> Path:
     a Table I policy written by ckpt.save_policy (no training needed for the readers)."""
     from parkour.config import preset, to_dict
     from parkour.env import BoxClimbEnv
-    from parkour.ppo.train import make_trainer
+    from parkour.ppo.trainer import make_trainer
 
     cfg = preset("cpu")
     trainer = make_trainer(BoxClimbEnv(cfg.env), dataclasses.replace(cfg.ppo, num_envs=2,
@@ -351,7 +351,7 @@ def test_bad_run_files_are_one_line(command, case, box_run, tmp_path, capsys) ->
 
 def test_readers_accept_the_intact_run(box_run, tmp_path) -> None:
     """The fixture run itself loads (so the corruptions above are what fails)."""
-    from parkour.evaluate import load_env_config
+    from parkour.config import load_env_config
     from parkour.ppo import load_policy
 
     apply_fn, params, norm = load_policy(box_run)

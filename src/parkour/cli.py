@@ -52,13 +52,14 @@ def train_main(argv: list[str]) -> int:
         description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
         f"({', '.join(PRESETS)}); every field below can be overridden.",
     )
-    from parkour.training import run_dir_of, train_from_config
+    from parkour.runs import CURVES_FILE
+    from parkour.training import run_dir_for, train_from_config
 
     result = train_from_config(
         cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
     )
     if cfg.plot:
-        print(f"curves: {run_dir_of(cfg) / 'curves.png'}")
+        print(f"curves: {run_dir_for(cfg) / CURVES_FILE}")
     print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
           f"{result.policy_path})")
     return 0

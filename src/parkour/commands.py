@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import checks
+from parkour import checks, spec
 from parkour.terrain import Box
 
-NUM_WAYPOINTS = 3
+NUM_WAYPOINTS = spec.NUM_WAYPOINTS
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,18 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 from parkour.env import EnvConfig
 from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
-from parkour.runs import check_run_name
+from parkour.runs import (
+    CONFIG_FILE,
+    RunFileError,
+    check_run_name,
+    config_from_dict,
+    env_config_dict,
+)
 
 Preset = Literal["cpu", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "paper")
@@ -109,3 +116,14 @@ def split_preset(argv: Sequence[str]) -> tuple[str, list[str]]:
             rest.append(a)
         i += 1
     return name, rest
+
+
+def load_env_config(run_dir: str | Path) -> EnvConfig:
+    """The ``EnvConfig`` a run was trained with (:func:`parkour.runs.env_config_dict`, the
+    inverse of :func:`to_dict`); a RunFileError naming ``config.json`` when it is not valid."""
+    env = env_config_dict(run_dir)
+    try:
+        return config_from_dict(EnvConfig(), env)
+    except (TypeError, ValueError) as err:
+        raise RunFileError(Path(run_dir) / CONFIG_FILE,
+                           f"extra.train.env is not a valid env config: {err}") from None

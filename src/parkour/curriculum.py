@@ -32,7 +32,6 @@ from typing import Literal
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax.typing import ArrayLike
 
 from parkour import checks
@@ -279,54 +278,6 @@ def update_on_done(
     done_b = jnp.asarray(done, jnp.bool_)
     lvl = jnp.broadcast_to(jnp.asarray(level, jnp.int32), new_level.shape)
     return jnp.where(done_b, new_level, lvl), promoted & done_b, demoted & done_b
-
-
-# --------------------------------------------------------------------------------------------
-# Per-env state
-# --------------------------------------------------------------------------------------------
-
-
-@struct.dataclass
-class CurriculumState:
-    """Curriculum state of a batch of environments (a JAX pytree)."""
-
-    level: jax.Array
-    """Integer level per environment, int32 ``[num_envs]``, in ``0 .. top_level``."""
-
-    def beta(self, cfg: CurriculumConfig) -> jax.Array:
-        """Beta per environment."""
-        return beta_of(self.level, cfg)
-
-
-def init_state(num_envs: int) -> CurriculumState:
-    """All ``num_envs`` environments at level 0 (beta = 0)."""
-    return CurriculumState(level=jnp.zeros((num_envs,), jnp.int32))
-
-
-def update_state(
-    state: CurriculumState,
-    done: ArrayLike,
-    waypoints_reached: ArrayLike,
-    progress: ArrayLike,
-    path_length: ArrayLike,
-    truncated: ArrayLike,
-    v_target: ArrayLike,
-    at_max_height: ArrayLike,
-    cfg: CurriculumConfig,
-) -> tuple[CurriculumState, jax.Array, jax.Array]:
-    """:func:`update_on_done` on a :class:`CurriculumState`: ``(state, promoted, demoted)``."""
-    level, promoted, demoted = update_on_done(
-        state.level,
-        done,
-        waypoints_reached,
-        progress,
-        path_length,
-        truncated,
-        v_target,
-        at_max_height,
-        cfg,
-    )
-    return state.replace(level=level), promoted, demoted
 
 
 # --------------------------------------------------------------------------------------------

@@ -39,24 +39,26 @@ import numpy as np
 import tyro
 from flax import struct
 
+from parkour import runs
 from parkour.cliargs import parse as parse_cli
+from parkour.config import load_env_config
 from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
     HEIGHT_COLUMNS,
+    HEIGHT_RANGE_M,
+    ORIENTATIONS,
+    VELOCITIES_MPS,
     VELOCITY_COLUMNS,
+    VELOCITY_SWEEP_HEIGHT_M,
     Z95,
     wilson_interval,
     write_sweep,
 )
 from parkour.stats import summarize as summarize_arrays
 
-HEIGHT_RANGE_M = (0.02, 0.45)
-VELOCITIES_MPS = (0.4, 0.5, 0.6, 0.7, 0.8)
-VELOCITY_SWEEP_HEIGHT_M = 0.275
-ORIENTATIONS = ("width", "length")
-HEIGHT_FILE = "height_sweep"
-VELOCITY_FILE = "velocity_sweep"
+HEIGHT_FILE = runs.HEIGHT_SWEEP
+VELOCITY_FILE = runs.VELOCITY_SWEEP
 
 PolicyKind = Literal["trained", "random", "zero"]
 
@@ -216,7 +218,7 @@ def baseline_policy(kind: str, action_size: int = 12) -> Policy:
 def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
     """A run's (or checkpoint's) policy: tanh(mu) if ``deterministic`` else a tanh-normal sample.
     """
-    from parkour.ppo.train import load_policy
+    from parkour.ppo.policy import load_policy, load_policy_spec
 
     apply_fn, actor, norm = load_policy(source, deterministic=deterministic)
 
@@ -228,15 +230,7 @@ def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
 
     shapes = json.dumps(jax.tree.map(lambda x: list(np.shape(x)), actor), sort_keys=True)
     return Policy(str(source), act, {"actor": actor, "normalizer": norm},
-                  ("trained", deterministic, shapes, *policy_program_key(policy_spec_of(source))))
-
-
-def policy_spec_of(source: str | Path) -> dict[str, Any]:
-    """The ``policy_spec`` that ``load_policy`` builds ``apply_fn`` from (same file lookup:
-    the run's ``policy.npz``, else the given or latest checkpoint)."""
-    from parkour.ppo.train import load_policy_spec
-
-    return load_policy_spec(source)
+                  ("trained", deterministic, shapes, *policy_program_key(load_policy_spec(source))))
 
 
 def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, str, int]:
@@ -250,50 +244,6 @@ def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, str, int]:
 # ------------------------------------------------------------------------------------------------
 # Env and rollout
 # ------------------------------------------------------------------------------------------------
-def _from_dict(default: Any, value: Any) -> Any:
-    """Rebuild a (nested, frozen) dataclass config from its JSON dict; lists become tuples."""
-    if dataclasses.is_dataclass(default) and isinstance(value, dict):
-        names = {f.name for f in dataclasses.fields(default) if f.init}
-        unknown = sorted(set(value) - names)
-        if unknown:
-            raise ValueError(
-                f"unknown {type(default).__name__} fields in the run config: {unknown}"
-            )
-        kw = {k: _from_dict(getattr(default, k), v) for k, v in value.items()}
-        return dataclasses.replace(default, **kw)
-    if isinstance(value, list):
-        return tuple(_from_dict(None, v) for v in value)
-    return value
-
-
-def run_dir_of(source: str | Path) -> Path:
-    """The run directory of a run dir or of one of its checkpoints (``.../checkpoints/step_N``)."""
-    p = Path(source)
-    if (p / "config.json").is_file():
-        return p
-    if p.parent.name == "checkpoints" and (p.parent.parent / "config.json").is_file():
-        return p.parent.parent
-    raise FileNotFoundError(f"{p} is neither a run directory (with config.json) nor a checkpoint "
-                            "inside one")
-
-
-def load_env_config(run_dir: str | Path) -> EnvConfig:
-    """The ``EnvConfig`` a run was trained with (``config.json`` -> extra -> train -> env)."""
-    from parkour.runs import CONFIG_FILE, RunFileError, get_key, read_json
-
-    path = Path(run_dir) / CONFIG_FILE
-    doc = read_json(path)
-    env = ((doc.get("extra") or {}).get("train") or {}).get("env") if isinstance(
-        doc.get("extra"), dict) else None
-    if env is None:
-        raise RunFileError(path, "has no extra.train.env: not a 'parkour train' run")
-    env = get_key(doc, path, "extra", "train", "env", kind=dict)
-    try:
-        return _from_dict(EnvConfig(), env)
-    except (TypeError, ValueError) as err:
-        raise RunFileError(path, f"extra.train.env is not a valid env config: {err}") from None
-
-
 def eval_env_config(
     cfg: EnvConfig, episode_length_s: float | None = None, dr_scale: float | None = None
 ) -> EnvConfig:
@@ -471,15 +421,16 @@ def default_out_dir(cfg: EvalConfig) -> Path:
         return Path(cfg.out)
     if cfg.run is None:
         return Path("runs") / f"eval-{cfg.policy}"
-    run_dir = run_dir_of(cfg.run)
+    run_dir = runs.run_dir_of(cfg.run)
     src = Path(cfg.run)
-    return run_dir / "eval" if src.resolve() == run_dir.resolve() else run_dir / "eval" / src.name
+    out = run_dir / runs.EVAL_DIR
+    return out if src.resolve() == run_dir.resolve() else out / src.name
 
 
 def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, Path]:
     """Run the configured sweeps and write their files; returns {stem: json path}."""
     cfg.validate()
-    env_cfg = load_env_config(run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
+    env_cfg = load_env_config(runs.run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
     env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s, cfg.dr_scale))
     if cfg.policy == "trained":
         policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
@@ -499,7 +450,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
                                  f"scale {cfg.dr_scale:g} of every Table V range (--dr-scale)"),
         "dr_scale": 1.0 if cfg.dr_scale is None else cfg.dr_scale,
         "orientations": "trial i uses orientation i % 2 (0 width, 1 length)",
-        "env_steps_trained": _trained_steps(cfg.run),
+        "env_steps_trained": runs.trained_env_steps(cfg.run),
     }
     conditions = f"DR scale {base['dr_scale']:g}"
     written: dict[str, Path] = {}
@@ -534,22 +485,6 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         written[VELOCITY_FILE], _ = write_sweep(out, VELOCITY_FILE, rows, VELOCITY_COLUMNS, proto)
         log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy}, {conditions})"))
     return written
-
-
-def _trained_steps(source: str | None) -> int | None:
-    """Env steps of the run's last metrics row (None without a run)."""
-    if source is None:
-        return None
-    path = run_dir_of(source) / "metrics.jsonl"
-    if not path.is_file():
-        return None
-    last = None
-    for line in path.read_text().splitlines():
-        try:
-            last = json.loads(line).get("env_steps", last)
-        except json.JSONDecodeError:
-            continue
-    return last
 
 
 def format_table(rows: list[dict], value_column: str, title: str) -> str:

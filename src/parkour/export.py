@@ -1,6 +1,6 @@
 """Export a trained actor to ONNX with a JSON sidecar, and load it back for deployment.
 
-The exported graph is the deterministic policy of ``parkour.ppo.train.load_policy``:
+The exported graph is the deterministic policy of ``parkour.ppo.policy.load_policy``:
 
     x = obs [B, P + H]                                            (raw, unnormalized)
     proprio = (x[:, :P] - mean) / (sqrt(var) + std_eps)           (observation normalization)
@@ -39,6 +39,7 @@ import numpy as np
 import tyro
 
 from parkour.cliargs import parse as parse_cli
+from parkour.spec import ACTOR_PROPRIO, observation_layout
 
 FORMAT = "parkour-onnx-policy"
 FORMAT_VERSION = 1
@@ -48,19 +49,6 @@ ONNX_FILE = "policy.onnx"
 OPSET = 17  # LayerNormalization needs >= 17
 PARITY_TOL = 1e-5
 LAYERNORM_EPS = 1e-6  # flax.linen.LayerNorm default
-
-# The Go2 actor observation (observations.actor_vector + the flattened height map).
-GO2_PROPRIO_BLOCKS: tuple[tuple[str, int, str], ...] = (
-    ("joint_pos", 12, "q - q_nom (rad), joint order of robot.joint_names"),
-    ("joint_vel", 12, "qd / qd_max (qd_max = observation.qd_max)"),
-    ("last_action", 12, "previous policy output in [-1, 1]"),
-    ("ang_vel", 3, "trunk angular velocity, body frame (rad/s)"),
-    ("projected_gravity", 3, "R^T (0, 0, -1), body frame, unit"),
-    ("heading", 2, "unit vector to the current waypoint in the robot's yaw frame"),
-    ("v_target", 1, "target speed (m/s)"),
-)
-GO2_PROPRIO = sum(n for _, n, _ in GO2_PROPRIO_BLOCKS)  # 45
-
 
 class ExportError(ValueError):
     """The run cannot be exported, or an exported policy / sidecar is invalid."""
@@ -125,7 +113,7 @@ def actor_arrays(
 def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
     """The policy spec of a run dir (``policy.json``) or checkpoint (``meta.json``), resolved
     the same way as ``load_policy``."""
-    from parkour.ppo.train import load_policy_spec
+    from parkour.ppo.policy import load_policy_spec
 
     try:
         return load_policy_spec(run_dir_or_ckpt)
@@ -135,14 +123,15 @@ def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
 
 def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
     """(SimConfig, TerrainConfig) the run trained with, read strictly from its ``config.json``
-    (``parkour.evaluate.load_env_config``: ``extra.train.env``).
+    (``parkour.config.load_env_config``: ``extra.train.env``).
 
     The run dir is ``run_dir_or_ckpt`` itself or, for a checkpoint ``RUN/checkpoints/step_N``,
     ``RUN``. Only a run without any ``config.json`` gets the defaults (``SimConfig()``,
     ``TerrainConfig()``); a ``config.json`` that is not valid JSON, lacks ``extra.train.env`` or
     holds unknown fields raises :class:`ExportError`.
     """
-    from parkour.evaluate import load_env_config, run_dir_of
+    from parkour.config import load_env_config
+    from parkour.runs import run_dir_of
     from parkour.sim import SimConfig
     from parkour.terrain import TerrainConfig
 
@@ -257,27 +246,6 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def observation_layout(proprio_dim: int, height_dim: int) -> list[dict[str, Any]]:
-    """Blocks of the actor observation: name, [start, stop), normalized flag, description.
-
-    The Go2 layout (45 + H) names every proprio block; any other layout is one 'proprio' block.
-    """
-    blocks: list[dict[str, Any]] = []
-    start = 0
-    named = GO2_PROPRIO_BLOCKS if proprio_dim == GO2_PROPRIO else (
-        ("proprio", proprio_dim, "proprioceptive observation"),
-    )
-    for name, n, desc in named:
-        blocks.append({"name": name, "start": start, "stop": start + n, "normalized": True,
-                       "description": desc})
-        start += n
-    if height_dim:
-        blocks.append({"name": "height_map", "start": start, "stop": start + height_dim,
-                       "normalized": False,
-                       "description": "terrain height minus trunk height at the grid points"})
-    return blocks
-
-
 def robot_section(sim_cfg: Any) -> dict[str, Any]:
     """Go2 low-level control constants (paper eq. 1) for the deployment side."""
     from parkour.robot import go2
@@ -324,7 +292,7 @@ def height_map_section(terrain_cfg: Any, sim_cfg: Any) -> dict[str, Any]:
 def is_go2_layout(arrays: ActorArrays) -> bool:
     """The Go2 actor (45 proprio + height map -> 12 joints): its sidecar gets the robot section
     and the lidar height-map section, both from the run's SimConfig / TerrainConfig."""
-    return arrays.proprio_dim == GO2_PROPRIO and arrays.action_size == 12
+    return arrays.proprio_dim == ACTOR_PROPRIO and arrays.action_size == 12
 
 
 def make_sidecar(
@@ -374,7 +342,7 @@ def make_sidecar(
                        if go2_like and arrays.height_dim else None),
         "robot": robot_section(sim_cfg) if go2_like else None,
         "parity": {"max_abs_diff": max_abs_diff, "batch": check_batch, "tolerance": PARITY_TOL,
-                   "reference": "parkour.ppo.train.load_policy(deterministic=True)"},
+                   "reference": "parkour.ppo.policy.load_policy(deterministic=True)"},
     }
 
 
@@ -430,7 +398,7 @@ def export_policy(
     import jax.numpy as jnp
 
     from parkour.ppo.checkpoint import CheckpointError
-    from parkour.ppo.train import load_policy
+    from parkour.ppo.policy import load_policy
     from parkour.runs import RunFileError
 
     if builder not in ("onnx", "jax2onnx"):

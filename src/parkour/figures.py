@@ -30,10 +30,11 @@ import tyro  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
+from parkour import runs as run_files  # noqa: E402
+from parkour.ablation_results import beta_series, parse_run_name  # noqa: E402
 from parkour.cliargs import parse as parse_cli  # noqa: E402
 from parkour.curriculum import VARIANTS  # noqa: E402
-from parkour.experiments import beta_series, parse_run_name  # noqa: E402
-from parkour.plots import read_metrics  # noqa: E402
+from parkour.runs import read_metrics  # noqa: E402
 
 LABELS = {"none": "None", "dr": "DR", "rp": "RP", "dr_rp": "DR+RP"}
 COLORS = {"none": "tab:gray", "dr": "tab:blue", "rp": "tab:orange", "dr_rp": "tab:green"}
@@ -61,11 +62,11 @@ def _color(name: str, i: int) -> str:
 # Finding runs
 # ------------------------------------------------------------------------------------------------
 def _run_variant(run: Path) -> str:
-    """The curriculum variant of a run's ``config.json`` (``parkour.evaluate.load_env_config``:
+    """The curriculum variant of a run's ``config.json`` (``parkour.config.load_env_config``:
     an invalid config is a ValueError); the directory name when the run has no config.json."""
-    from parkour.evaluate import load_env_config
+    from parkour.config import load_env_config
 
-    if not (run / "config.json").is_file():
+    if not run_files.has_config(run):
         return run.name
     return load_env_config(run).curriculum.variant
 
@@ -74,12 +75,12 @@ def discover_runs(path: str | Path) -> Runs:
     """``{label: [run dirs]}``: one run dir (label = its variant), or an ablation root whose
     sub-folders ``<variant>-s<seed>`` are grouped by variant (other run folders by name)."""
     path = Path(path)
-    if (path / "metrics.jsonl").is_file():
+    if run_files.has_metrics(path):
         return {_run_variant(path): [path]}
     runs: Runs = {}
     subdirs = sorted(p for p in path.iterdir() if p.is_dir()) if path.is_dir() else []
     for d in subdirs:
-        if not (d / "metrics.jsonl").is_file():
+        if not run_files.has_metrics(d):
             continue
         parsed = parse_run_name(d.name)
         runs.setdefault(parsed[0] if parsed else d.name, []).append(d)
@@ -88,7 +89,7 @@ def discover_runs(path: str | Path) -> Runs:
 
 
 def _sweep_rows(run: Path, stem: str, orientation: str) -> list[dict]:
-    path = run / "eval" / f"{stem}.json"
+    path = run_files.sweep_file(run, stem)
     if not path.is_file():
         return []
     rows = json.loads(path.read_text())["rows"]
@@ -167,13 +168,14 @@ def _success_figure(runs: Runs, stem: str, x_col: str, xlabel: str, title: str,
 
 def fig5_success(runs: Runs, orientation: str = "all") -> Figure:
     """Success rate (%) vs box height (m), one line per variant (``eval/height_sweep.json``)."""
-    return _success_figure(runs, "height_sweep", "height_m", "box height (m)",
+    return _success_figure(runs, run_files.HEIGHT_SWEEP, "height_m", "box height (m)",
                            "Success vs box height", orientation)
 
 
 def fig6_velocity(runs: Runs, orientation: str = "all") -> Figure:
     """Success rate (%) vs target speed (m/s), one line per variant / run."""
-    return _success_figure(runs, "velocity_sweep", "v_target_mps", "target velocity v_t (m/s)",
+    return _success_figure(runs, run_files.VELOCITY_SWEEP, "v_target_mps",
+                           "target velocity v_t (m/s)",
                            "Success vs target velocity at a 0.275 m box", orientation)
 
 
@@ -299,7 +301,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def _has(runs: Runs, stem: str) -> bool:
-    return any((d / "eval" / f"{stem}.json").is_file() for ds in runs.values() for d in ds)
+    return any(run_files.sweep_file(d, stem).is_file() for ds in runs.values() for d in ds)
 
 
 def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list[Path]:
@@ -313,9 +315,9 @@ def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list
     if not runs:
         raise FileNotFoundError(f"no training runs (metrics.jsonl) in or under {path}")
     written.append(_save(fig5_curriculum(runs), out / FILES["fig5_curriculum"]))
-    if _has(runs, "height_sweep"):
+    if _has(runs, run_files.HEIGHT_SWEEP):
         written.append(_save(fig5_success(runs), out / FILES["fig5_success"]))
-    if _has(runs, "velocity_sweep"):
+    if _has(runs, run_files.VELOCITY_SWEEP):
         written.append(_save(fig6_velocity(runs), out / FILES["fig6_velocity"]))
     return written
 

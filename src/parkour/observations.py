@@ -1,4 +1,5 @@
 """Actor and critic observations (paper section III.C) and the Table IV observation noise.
+The layout is :mod:`parkour.spec`'s (its blocks, in its order); this module computes them.
 
 Actor proprio [45] = joint positions q - q_nom (12) + joint velocities qd / qd_max (12) + last
 action (12) + trunk angular velocity in the body frame (3) + projected gravity (3) + command
@@ -16,10 +17,10 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import checks
+from parkour import checks, spec
 
-ACTOR_PROPRIO = 45
-CRITIC_PROPRIO = 53
+ACTOR_PROPRIO = spec.ACTOR_PROPRIO  # 45
+CRITIC_PROPRIO = spec.CRITIC_PROPRIO  # 53
 
 
 @dataclass(frozen=True)
@@ -139,17 +140,26 @@ class Proprio:
     contacts: jax.Array  # [4] foot contact flags
 
 
+def _block_values(p: Proprio, vel_limit: jax.Array) -> dict[str, jax.Array]:
+    """Every proprio block of :mod:`parkour.spec` by name (qd normalized: qd / qd_max)."""
+    return {"joint_pos": p.joint_pos, "joint_vel": p.joint_vel / vel_limit,
+            "last_action": p.last_action, "ang_vel": p.ang_vel, "projected_gravity": p.gravity,
+            "heading": p.heading, "v_target": p.v_target, "lin_vel": p.lin_vel,
+            "height": p.height, "contacts": p.contacts}
+
+
 def actor_vector(p: Proprio, vel_limit: jax.Array) -> jax.Array:
-    """[45]: joint pos, qd / qd_max, last action, angular velocity, gravity, h_t, v_t."""
-    return jnp.concatenate([
-        p.joint_pos, p.joint_vel / vel_limit, p.last_action, p.ang_vel, p.gravity, p.heading,
-        p.v_target[None],
-    ])
+    """[45]: ``spec.ACTOR_PROPRIO_BLOCKS``: joint pos, qd / qd_max, last action, angular
+    velocity, gravity, h_t, v_t."""
+    return spec.concat_blocks(spec.ACTOR_PROPRIO_BLOCKS, _block_values(p, vel_limit),
+                              jnp.concatenate, jnp.reshape)
 
 
 def critic_vector(p: Proprio, vel_limit: jax.Array) -> jax.Array:
-    """[53]: the clean actor vector + body linear velocity, height above terrain, contacts."""
-    return jnp.concatenate([actor_vector(p, vel_limit), p.lin_vel, p.height[None], p.contacts])
+    """[53]: ``spec.CRITIC_PROPRIO_BLOCKS``: the clean actor blocks + body linear velocity,
+    height above terrain, foot contacts."""
+    return spec.concat_blocks(spec.CRITIC_PROPRIO_BLOCKS, _block_values(p, vel_limit),
+                              jnp.concatenate, jnp.reshape)
 
 
 def noisy_proprio(key: jax.Array, p: Proprio, cfg: NoiseConfig) -> Proprio:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,6 +10,8 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+
+from parkour.runs import CURVES_FILE, read_metrics  # noqa: E402
 
 CURVES: tuple[tuple[str, str], ...] = (
     ("train/episode_return", "episode return"),
@@ -28,32 +29,6 @@ COMPARE_CURVES: tuple[tuple[str, str], ...] = (
     ("losses/approx_kl", "approx KL of the update"),
     ("reward/tracking", "tracking reward per step"),
 )
-
-
-def read_metrics(run_dir: str | Path) -> list[dict]:
-    """The rows of ``metrics.jsonl``; a missing file is a FileNotFoundError naming the run, a
-    bad line a RunFileError naming file and line (a torn LAST line, what a killed trainer
-    leaves, is skipped)."""
-    from parkour.runs import RunFileError
-
-    path = Path(run_dir) / "metrics.jsonl"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: is {run_dir} a training run directory?")
-    lines = path.read_text().splitlines()
-    rows = []
-    for i, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as err:
-            if i == len(lines):
-                continue
-            raise RunFileError(path, f"line {i} is not valid JSON: {err}") from None
-        if not isinstance(row, dict) or not isinstance(row.get("env_steps"), int):
-            raise RunFileError(path, f"line {i} is not a metrics row (no integer env_steps)")
-        rows.append(row)
-    return rows
 
 
 def smooth(y: Sequence[float], window: int) -> np.ndarray:
@@ -97,7 +72,7 @@ def plot_compare(
 def plot_curves(run_dir: str | Path, out: str | Path | None = None) -> Path:
     """Plot the main training curves against env steps; returns the PNG path."""
     rows = read_metrics(run_dir)
-    out = Path(out) if out is not None else Path(run_dir) / "curves.png"
+    out = Path(out) if out is not None else Path(run_dir) / CURVES_FILE
     fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
     for ax, (key, label) in zip(axes.ravel(), CURVES, strict=True):
         pts = [(r["env_steps"], r[key]) for r in rows if key in r and r[key] is not None]

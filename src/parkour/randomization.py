@@ -148,7 +148,11 @@ class DRConfig:
 
     # --- Control -------------------------------------------------------------------------
     motor_strength: Range = Range(0.5, 1.5)
-    """Table V "Motor strength": per-joint multiplier on the PD torque (range, [12])."""
+    """Table V "Motor strength": multiplier on the PD torque (range; per joint or per robot,
+    :attr:`motor_strength_per_joint`)."""
+    motor_strength_per_joint: bool = True
+    """True: 12 independent multipliers (legged_gym / Extreme Parkour's shape); False: one per
+    robot shared by its 12 motors (Table V does not say which; docs/choices.md)."""
     kp_factor: Range = Range(0.8, 1.2)
     """Table V "p_gain_factor": per-joint multiplier on the P gain (range, [12])."""
     kd_factor: Range = Range(0.8, 1.2)
@@ -578,7 +582,7 @@ def _gravity(keys: dict[str, Array], cfg: DRConfig, nominal: NominalParams, s: A
 def sample_dr(key: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike) -> DRSample:
     """Sample one environment's randomized parameters at curriculum level ``s`` (pure).
 
-    ``vmap`` over ``key`` and ``s`` for a batch (see :func:`sample_dr_batch`).
+    ``vmap`` over ``key`` and ``s`` for a batch.
     """
     check_compatible(cfg, nominal)
     s = _effective_scale(cfg, s)  # []
@@ -600,7 +604,8 @@ def sample_dr(key: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike) -
     delay_prob = s * (cfg.delay_probability if cfg.action_delay_steps >= 1 else 0.0)
     push_scale = s if cfg.push_enabled else jnp.zeros_like(s)
     return DRSample(
-        motor_strength=rng("motor_strength", j),
+        motor_strength=(rng("motor_strength", j) if cfg.motor_strength_per_joint
+                        else jnp.broadcast_to(rng("motor_strength"), j)),  # [12]
         kp_factor=rng("kp_factor", j),
         kd_factor=rng("kd_factor", j),
         asymmetry=rng("asymmetry", j),
@@ -624,16 +629,6 @@ def sample_dr(key: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike) -
         delay_prob=jnp.asarray(delay_prob, _DTYPE),
         push_scale=push_scale,
     )
-
-
-def _batch_scale(keys: Array, s: ArrayLike) -> Array:
-    """[N] curriculum levels for N keys (a scalar ``s`` is broadcast)."""
-    return jnp.broadcast_to(as_scale(s), (keys.shape[0],))
-
-
-def sample_dr_batch(keys: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike) -> DRSample:
-    """``sample_dr`` vmapped over ``keys`` [N] and ``s`` ([] or [N]); fields get a leading N."""
-    return jax.vmap(lambda k, si: sample_dr(k, cfg, nominal, si))(keys, _batch_scale(keys, s))
 
 
 # --------------------------------------------------------------------------------------------
@@ -681,14 +676,6 @@ def sample_initial_state(
         pitch=scaled_range(k_p, cfg.init_pitch, s),
         yaw=scaled_range(k_y, cfg.init_yaw, s),
     )
-
-
-def sample_initial_state_batch(
-    keys: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike
-) -> InitSample:
-    """``sample_initial_state`` vmapped over ``keys`` [N] and ``s`` ([] or [N])."""
-    fn = lambda k, si: sample_initial_state(k, cfg, nominal, si)
-    return jax.vmap(fn)(keys, _batch_scale(keys, s))
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,5 +1,18 @@
-"""Run directories: names, the one-writer lock, what ``--overwrite`` may delete, and the error
-class of every run-file reader. JAX-free (imported by the CLI before anything heavy).
+"""Run directories: the one owner of their layout (file names, config / metrics readers, run
+names), the one-writer lock, what ``--overwrite`` may delete, and the error class of every
+run-file reader. JAX-free (imported by the CLI before anything heavy).
+
+Layout of a run dir ``RUN`` (every other module takes these names from here)::
+
+    RUN/config.json            CONFIG_FILE       resolved config (ppo, env under extra.train.env)
+    RUN/metrics.jsonl          METRICS_FILE      one JSON row per iteration (env_steps, ...)
+    RUN/checkpoints/step_N/    CHECKPOINT_DIR    orbax checkpoints (parkour.ppo.checkpoint)
+    RUN/policy.npz             POLICY_FILE       final actor params + normalizer (no pickle)
+    RUN/policy.json            POLICY_SPEC_FILE  what builds the actor from policy.npz
+    RUN/tb/                    TB_DIR            TensorBoard events
+    RUN/eval/height_sweep.json EVAL_DIR, HEIGHT_SWEEP / VELOCITY_SWEEP (.json, .csv): parkour eval
+    RUN/curves.png             CURVES_FILE       training curves
+    RUN/.parkour-run, RUN/.lock                  marker and one-writer lock (below)
 
 Safety rules (users' folders are never touched outside the run they named):
 - a run name is one path component: not empty, no separator, not ``.`` / ``..``, not absolute;
@@ -15,6 +28,7 @@ Safety rules (users' folders are never touched outside the run they named):
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -27,6 +41,26 @@ LOCK_FILE = ".lock"
 """The lock file inside a run dir (holds the writer's pid and start time)."""
 CONFIG_FILE = "config.json"
 """The resolved config of a run (written by the trainer)."""
+METRICS_FILE = "metrics.jsonl"
+"""One JSON row per training iteration."""
+CHECKPOINT_DIR = "checkpoints"
+"""Folder of the run's orbax checkpoints ``step_NNNNNNNNN``."""
+POLICY_FILE = "policy.npz"
+"""The final (or last good) actor params and normalizer, plain npz."""
+POLICY_SPEC_FILE = "policy.json"
+"""What builds the actor network for :data:`POLICY_FILE` (network config, layout, eps)."""
+TB_DIR = "tb"
+"""TensorBoard event folder."""
+EVAL_DIR = "eval"
+"""``parkour eval``'s default output folder inside a run."""
+HEIGHT_SWEEP = "height_sweep"
+"""Stem of the height sweep's files (``.json`` / ``.csv``) in an eval folder."""
+VELOCITY_SWEEP = "velocity_sweep"
+"""Stem of the velocity sweep's files in an eval folder."""
+CURVES_FILE = "curves.png"
+"""The training curves ``parkour train`` / ``parkour plot RUN`` draw."""
+ENV_CONFIG_KEYS = ("extra", "train", "env")
+"""Where the env config sits inside :data:`CONFIG_FILE`."""
 
 
 class RunFileError(ValueError):
@@ -186,3 +220,111 @@ def mark_run_dir(run_dir: str | Path) -> None:
 def only_lock(run_dir: str | Path) -> bool:
     """Whether ``run_dir`` holds nothing but (possibly) our lock file and marker."""
     return all(c.name in (LOCK_FILE, RUN_MARKER) for c in Path(run_dir).iterdir())
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading a run
+# ------------------------------------------------------------------------------------------------
+def has_metrics(run_dir: str | Path) -> bool:
+    """Whether ``run_dir`` holds a :data:`METRICS_FILE` (a training run, finished or not)."""
+    return (Path(run_dir) / METRICS_FILE).is_file()
+
+
+def has_config(run_dir: str | Path) -> bool:
+    """Whether ``run_dir`` holds a trainer's :data:`CONFIG_FILE`."""
+    return (Path(run_dir) / CONFIG_FILE).is_file()
+
+
+def sweep_file(run_dir: str | Path, stem: str) -> Path:
+    """``RUN/eval/<stem>.json``: a sweep :func:`parkour.evaluate.evaluate` writes by default."""
+    return Path(run_dir) / EVAL_DIR / f"{stem}.json"
+
+
+def run_dir_of(source: str | Path) -> Path:
+    """The run directory of a run dir or of one of its checkpoints (``RUN/checkpoints/step_N``).
+    FileNotFoundError when ``source`` is neither."""
+    p = Path(source)
+    if has_config(p):
+        return p
+    if p.parent.name == CHECKPOINT_DIR and has_config(p.parent.parent):
+        return p.parent.parent
+    raise FileNotFoundError(f"{p} is neither a run directory (with {CONFIG_FILE}) nor a "
+                            "checkpoint inside one")
+
+
+def env_config_dict(run_dir: str | Path) -> dict[str, Any]:
+    """The env config a run was trained with, as the JSON dict the trainer wrote
+    (``config.json`` -> extra -> train -> env); a RunFileError when it has none."""
+    path = Path(run_dir) / CONFIG_FILE
+    doc = read_json(path)
+    extra = doc.get("extra")
+    if not isinstance(extra, dict) or not isinstance(extra.get("train"), dict) or (
+            extra["train"].get("env") is None):
+        raise RunFileError(path, "has no extra.train.env: not a 'parkour train' run")
+    return get_key(doc, path, *ENV_CONFIG_KEYS, kind=dict)
+
+
+def config_from_dict(default: Any, value: Any) -> Any:
+    """Rebuild a (nested, frozen) dataclass config from its JSON dict (the inverse of
+    ``parkour.config.to_dict``): fields not in ``value`` keep ``default``'s, lists become
+    tuples; a field the dataclass does not have is a ValueError naming it."""
+    if dataclasses.is_dataclass(default) and isinstance(value, dict):
+        names = {f.name for f in dataclasses.fields(default) if f.init}
+        unknown = sorted(set(value) - names)
+        if unknown:
+            raise ValueError(
+                f"unknown {type(default).__name__} fields in the run config: {unknown}"
+            )
+        kw = {k: config_from_dict(getattr(default, k), v) for k, v in value.items()}
+        return dataclasses.replace(default, **kw)
+    if isinstance(value, list):
+        return tuple(config_from_dict(None, v) for v in value)
+    return value
+
+
+def read_metrics(run_dir: str | Path) -> list[dict]:
+    """The rows of :data:`METRICS_FILE`; a missing file is a FileNotFoundError naming the run, a
+    bad line a RunFileError naming file and line (a torn LAST line, what a killed trainer
+    leaves, is skipped)."""
+    path = Path(run_dir) / METRICS_FILE
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: is {run_dir} a training run directory?")
+    lines = path.read_text().splitlines()
+    rows = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as err:
+            if i == len(lines):
+                continue
+            raise RunFileError(path, f"line {i} is not valid JSON: {err}") from None
+        if not isinstance(row, dict) or not isinstance(row.get("env_steps"), int):
+            raise RunFileError(path, f"line {i} is not a metrics row (no integer env_steps)")
+        rows.append(row)
+    return rows
+
+
+def read_metrics_or_empty(run_dir: str | Path) -> list[dict]:
+    """:func:`read_metrics`, or [] when the run has no metrics file yet."""
+    return read_metrics(run_dir) if has_metrics(run_dir) else []
+
+
+def trained_env_steps(source: str | Path | None) -> int | None:
+    """Env steps of the last metrics row of the run of ``source`` (a run dir or one of its
+    checkpoints); None without a source or metrics. A torn or bad line is skipped."""
+    if source is None:
+        return None
+    path = run_dir_of(source) / METRICS_FILE
+    if not path.is_file():
+        return None
+    last = None
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(row, dict):
+            last = row.get("env_steps", last)
+    return last

@@ -14,6 +14,17 @@ from typing import Any
 
 import numpy as np
 
+# The paper's evaluation protocol (section IV-A, Fig. 5 right / Fig. 6): one owner for both
+# ``parkour eval`` and ``parkour sim2sim``.
+HEIGHT_RANGE_M = (0.02, 0.45)
+"""Box heights of the height sweep (m): the curriculum's range."""
+VELOCITIES_MPS = (0.4, 0.5, 0.6, 0.7, 0.8)
+"""Target speeds of the velocity sweep (m/s), the lab experiment's (Fig. 6)."""
+VELOCITY_SWEEP_HEIGHT_M = 0.275
+"""Box height of the velocity sweep (m): the lab box of Fig. 1 / Fig. 6."""
+ORIENTATIONS = ("width", "length")
+"""Box orientations: long side across the path (a hurdle) or along it (balance on top)."""
+
 Z95 = 1.959963984540054
 """Two-sided 95 % standard-normal quantile."""
 CSV_FLOAT_FORMAT = ".6g"

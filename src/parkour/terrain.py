@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from parkour import checks
+from parkour import checks, spec
 
 ORIENT_WIDTH = 0  # long side along y (across the walking direction)
 ORIENT_LENGTH = 1  # long side along x (along the walking direction)
@@ -148,15 +148,9 @@ def height_at(points: jax.Array, box: Box) -> jax.Array:
 
 
 def map_offsets(cfg: TerrainConfig) -> np.ndarray:
-    """Height-map grid offsets [784, 2] in the yaw frame, centred at 0.
-
-    Point k = i * map_size + j sits at ((i - (n-1)/2) * s, (j - (n-1)/2) * s): i runs along the
-    robot's forward axis (back to front), j along its left axis (right to left).
-    """
-    n, s = cfg.map_size, cfg.map_spacing
-    a = (np.arange(n, dtype=np.float32) - (n - 1) / 2) * s
-    gx, gy = np.meshgrid(a, a, indexing="ij")
-    return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(np.float32)
+    """Height-map grid offsets [784, 2] in the yaw frame, centred at 0: the one grid,
+    :func:`parkour.spec.map_grid`, at the config's size and spacing."""
+    return spec.map_grid(cfg.map_size, cfg.map_spacing)
 
 
 def map_points(center_xy: jax.Array, yaw: jax.Array, offsets: jax.Array) -> jax.Array:

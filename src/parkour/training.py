@@ -13,7 +13,7 @@ from parkour.ppo.train import TrainResult, train
 from parkour.runs import run_dir_in
 
 
-def run_dir_of(cfg: TrainConfig) -> Path:
+def run_dir_for(cfg: TrainConfig) -> Path:
     """``runs_dir / run_name`` of a config, checked to lie inside the runs dir
     (:func:`parkour.runs.run_dir_in`)."""
     return run_dir_in(cfg.runs_dir, cfg.resolved_run_name())
@@ -25,10 +25,11 @@ def train_from_config(
     """Build the env, train (the run directory records the whole config under ``extra.train``),
     and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.train.train`
     raises (existing run, missing / corrupt checkpoint, changed config on resume)."""
-    run_dir = run_dir_of(cfg)
+    run_dir = run_dir_for(cfg)
     result = train(
         BoxClimbEnv(cfg.env), cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
         extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))}, progress=progress,
+        show_metric=("beta", "curriculum/beta_mean"),
     )
     if cfg.plot:
         plot_curves(run_dir)

@@ -6,8 +6,8 @@ The real-robot path (``controller``, ``dds``, ``observation``, ``geometry``, ``p
 ``ControlParams.default`` and the packaged model's lidar offset) and does not import JAX.
 The sim-to-sim side does: ``mujoco_robot`` and ``sim2sim`` build the training model through
 ``parkour.sim`` / ``parkour.terrain`` and read ``parkour.commands``, which import JAX.
-``geometry.map_offsets`` therefore repeats ``parkour.terrain.map_offsets`` (numpy, but its module
-imports JAX); a test checks the two grids are equal.
+The observation layout, the height-map grid and the waypoint count come from the JAX-free
+``parkour.spec``, which the env, the export sidecar and this package share.
 """
 
 from parkour.deploy.controller import (

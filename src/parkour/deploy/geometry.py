@@ -7,6 +7,8 @@ import functools
 
 import numpy as np
 
+from parkour import spec
+
 F32 = np.float32
 
 
@@ -47,11 +49,8 @@ def to_yaw_frame(v_xy: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]], F32)
 
 
-def map_offsets(size: int, spacing: float) -> np.ndarray:
-    """Grid offsets [size^2, 2] in the yaw frame (``terrain.map_offsets``)."""
-    a = (np.arange(size, dtype=F32) - (size - 1) / 2) * spacing
-    gx, gy = np.meshgrid(a, a, indexing="ij")
-    return np.stack([gx.ravel(), gy.ravel()], axis=-1).astype(F32)
+map_offsets = spec.map_grid
+"""Grid offsets [size^2, 2] in the yaw frame: the one grid of :mod:`parkour.spec`."""
 
 
 @functools.lru_cache(maxsize=1)

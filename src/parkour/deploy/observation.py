@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from parkour import spec
 from parkour.deploy.geometry import (
     F32,
     go2_lidar_offset,
@@ -29,7 +30,7 @@ from parkour.deploy.geometry import (
 )
 from parkour.deploy.interfaces import BoxPose, Pose, PoseSource, RobotState
 
-NUM_WAYPOINTS = 3  # parkour.commands.NUM_WAYPOINTS (JAX-free copy; a test checks they agree)
+NUM_WAYPOINTS = spec.NUM_WAYPOINTS
 
 
 def actor_observation(
@@ -47,16 +48,17 @@ def actor_observation(
         if state.quat is None:
             raise ValueError("the robot state needs a quaternion or a projected gravity")
         gravity = projected_gravity(state.quat)
-    return np.concatenate([
-        np.asarray(state.q, F32) - np.asarray(q_nom, F32),
-        np.asarray(state.qd, F32) / np.asarray(qd_max, F32),
-        np.asarray(last_action, F32),
-        np.asarray(state.gyro, F32),
-        np.asarray(gravity, F32),
-        np.asarray(heading_yaw, F32),
-        np.asarray([v_target], F32),
-        np.asarray(height_map, F32),
-    ]).astype(F32)
+    parts = {
+        "joint_pos": np.asarray(state.q, F32) - np.asarray(q_nom, F32),
+        "joint_vel": np.asarray(state.qd, F32) / np.asarray(qd_max, F32),
+        "last_action": np.asarray(last_action, F32),
+        "ang_vel": np.asarray(state.gyro, F32),
+        "projected_gravity": np.asarray(gravity, F32),
+        "heading": np.asarray(heading_yaw, F32),
+        "v_target": np.asarray([v_target], F32),
+    }
+    proprio = spec.concat_blocks(spec.ACTOR_PROPRIO_BLOCKS, parts, np.concatenate, np.reshape)
+    return np.concatenate([proprio, np.asarray(height_map, F32).reshape(-1)]).astype(F32)
 
 
 def lidar_xy(pose: Pose, lidar_offset: Sequence[float]) -> np.ndarray:

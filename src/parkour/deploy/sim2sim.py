@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 import tyro
 
+from parkour import runs as run_files
 from parkour.cliargs import parse as parse_cli
 from parkour.commands import NUM_WAYPOINTS, CommandConfig
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
@@ -45,11 +46,17 @@ from parkour.deploy.pose import SimPoseSource
 from parkour.deploy.randomize import EpisodeDR
 from parkour.randomization import DRConfig, nominal_from_model
 from parkour.sim import SimConfig
-from parkour.stats import HEIGHT_COLUMNS, VELOCITY_COLUMNS, summarize, write_sweep
+from parkour.stats import (
+    HEIGHT_COLUMNS,
+    ORIENTATIONS,
+    VELOCITIES_MPS,
+    VELOCITY_COLUMNS,
+    VELOCITY_SWEEP_HEIGHT_M,
+    summarize,
+    write_sweep,
+)
 from parkour.stats import wilson_interval as wilson_interval
 from parkour.terrain import TerrainConfig
-
-ORIENTATIONS = ("width", "length")
 
 
 @dataclass(frozen=True)
@@ -178,11 +185,11 @@ class Layout:
 def layout_of(run: Path) -> Layout:
     """The run's terrain and command configs when ``run`` is (or sits in) a ``parkour train``
     run directory, else the defaults."""
-    from parkour.evaluate import load_env_config, run_dir_of
+    from parkour.config import load_env_config
 
     for cand in (run, run.parent) if run.is_file() else (run,):
         try:
-            env = load_env_config(run_dir_of(cand))
+            env = load_env_config(run_files.run_dir_of(cand))
         except (FileNotFoundError, ValueError):
             continue
         return Layout(env.terrain, env.commands, env.dr)
@@ -258,9 +265,9 @@ def sim2sim_main(argv: list[str]) -> int:
         """Output directory (default: RUN's directory / sim2sim)."""
         heights: tuple[float, ...] = (0.05, 0.15, 0.25, 0.35, 0.45)
         """Box heights (m) of the height sweep."""
-        velocities: tuple[float, ...] = (0.4, 0.5, 0.6, 0.7, 0.8)
+        velocities: tuple[float, ...] = VELOCITIES_MPS
         """Target speeds (m/s) of the velocity sweep."""
-        velocity_height: float = 0.275
+        velocity_height: float = VELOCITY_SWEEP_HEIGHT_M
         """Box height (m) of the velocity sweep."""
         orientations: tuple[str, ...] = ORIENTATIONS
         """Box orientations ('width', 'length')."""
@@ -313,9 +320,9 @@ def sim2sim_main(argv: list[str]) -> int:
                  for h in a.heights for o in a.orientations]
         rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts, layout,
                           a.dr_scale)
-        write_sweep(out, "height_sweep", rows, HEIGHT_COLUMNS,
+        write_sweep(out, run_files.HEIGHT_SWEEP, rows, HEIGHT_COLUMNS,
                     {**proto, "sweep": "box height", "heights_m": list(a.heights)})
-        doc["height_sweep"], doc["height_episodes"] = rows, eps
+        doc[run_files.HEIGHT_SWEEP], doc["height_episodes"] = rows, eps
         _print_table(f"box height sweep (DR scale {a.dr_scale:g})", rows, HEIGHT_COLUMNS)
     if not a.no_velocity_sweep:
         cells = [{"height_m": a.velocity_height, "orientation": o, "v_target": v}
@@ -323,10 +330,10 @@ def sim2sim_main(argv: list[str]) -> int:
         rows, eps = sweep(policy, params, cells, a.trials, a.seed + 1, a.episode_s, opts,
                           layout, a.dr_scale)
         rows = [_velocity_row(r) for r in rows]
-        write_sweep(out, "velocity_sweep", rows, VELOCITY_COLUMNS,
+        write_sweep(out, run_files.VELOCITY_SWEEP, rows, VELOCITY_COLUMNS,
                     {**proto, "sweep": "target velocity", "velocities_mps": list(a.velocities),
                      "height_m": a.velocity_height})
-        doc["velocity_sweep"], doc["velocity_episodes"] = rows, eps
+        doc[run_files.VELOCITY_SWEEP], doc["velocity_episodes"] = rows, eps
         _print_table(f"target speed sweep (DR scale {a.dr_scale:g})", rows, VELOCITY_COLUMNS)
     doc["wall_s"] = time.perf_counter() - t0
     (out / "sim2sim.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")

@@ -13,15 +13,10 @@ from parkour.ppo.config import NetworkConfig, PPOConfig, ppo_cpu, ppo_paper
 from parkour.ppo.losses import gae, ppo_loss_terms
 from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks, param_count
 from parkour.ppo.normalizer import RunningStats
+from parkour.ppo.policy import load_policy
 from parkour.ppo.protocol import Env, EnvState
-from parkour.ppo.train import (
-    Trainer,
-    TrainResult,
-    TrainState,
-    load_policy,
-    make_trainer,
-    train,
-)
+from parkour.ppo.train import TrainResult, train
+from parkour.ppo.trainer import Trainer, TrainState, make_trainer
 
 __all__ = [
     "CheckpointError",

@@ -42,12 +42,10 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
 
-from parkour.runs import RunFileError, read_json
+from parkour.runs import POLICY_FILE, POLICY_SPEC_FILE, RunFileError, read_json
 
 META_FILE = "meta.json"
 STATE_DIR = "state"
-POLICY_FILE = "policy.npz"
-POLICY_SPEC_FILE = "policy.json"
 _STEP_RE = re.compile(r"^step_(\d{9})$")
 
 
@@ -222,12 +220,14 @@ def restore_checkpoint(path: Path, like: Any) -> Any:
         checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
         restored = checkpointer.restore(path / STATE_DIR, abstract)
     except Exception as err:  # orbax/tensorstore raise many types
+        # orbax's messages run over several lines (a tree dump): keep the first, one line in all
+        first = (str(err).strip().splitlines() or [""])[0].strip().rstrip(":")
         raise CheckpointError(
-            f"could not restore checkpoint {path}: {type(err).__name__}: {err}\n"
-            "It is corrupt, or was written by a different config / env or another version of "
-            "parkour (shapes or tree structure differ). A corrupt one: delete that directory to "
-            "resume from the previous checkpoint; another version: resume with that version, "
-            "or start a new run."
+            f"could not restore checkpoint {path} ({type(err).__name__}: {first}): it is "
+            "corrupt, or was written by a different config / env or another version of parkour "
+            "(shapes or tree structure differ). A corrupt one: delete that directory to resume "
+            "from the previous checkpoint; another version: resume with that version, or start "
+            "a new run."
         ) from err
     return _from_savable(restored, like)
 

@@ -44,11 +44,16 @@ Optional hooks
     ``env.step_batch(batched_state, actions [B, A]) -> batched_state``: used instead of
     ``jax.vmap(env.step)`` when present; it must compute the same function (e.g. a cheaper
     auto-reset, :meth:`parkour.env.BoxClimbEnv.step_batch`).
+    ``env.stagger(state, key) -> state``: applied once to every freshly reset env when
+    ``PPOConfig.stagger_start`` (spread the episodes' clocks so time-outs do not arrive together).
+    Each hook is a typed protocol below (:class:`BatchStepEnv`, :class:`StaggerEnv`,
+    :class:`CountMetricsEnv`, :class:`SummaryEnv`); the trainer checks them with ``isinstance``.
 """
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
 
 import jax
 
@@ -87,6 +92,44 @@ class Env(Protocol):
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         """Advance one env by one control step (auto-resets when done)."""
+        ...
+
+
+@runtime_checkable
+class BatchStepEnv(Protocol):
+    """Optional: a batched step computing the same function as ``vmap(env.step)``."""
+
+    def step_batch(self, state: Any, action: jax.Array) -> Any:
+        """Batched state [B, ...], actions [B, A] -> batched state."""
+        ...
+
+
+@runtime_checkable
+class StaggerEnv(Protocol):
+    """Optional: desynchronize the episodes of freshly reset envs."""
+
+    def stagger(self, state: Any, key: jax.Array) -> Any:
+        """One env's reset state and a key -> its staggered state."""
+        ...
+
+
+@runtime_checkable
+class CountMetricsEnv(Protocol):
+    """Optional: metrics that are 0/1 event flags per step (the trainer adds ``<name>_count``)."""
+
+    count_metrics: tuple[str, ...]
+
+
+@runtime_checkable
+class SummaryEnv(Protocol):
+    """Optional: per-env fields summarized over the whole (all-device) batch."""
+
+    def summary_fields(self, state: Any) -> Mapping[str, jax.Array]:
+        """Batched local state -> {name: [B_local]}."""
+        ...
+
+    def summarize(self, fields: Mapping[str, jax.Array]) -> Mapping[str, jax.Array]:
+        """{name: [B]} over all envs -> {name: []}."""
         ...
 
 

@@ -1,51 +1,9 @@
-"""PPO training: one jitted ``train_step`` per iteration plus a host loop for I/O.
-
-Iteration (all inside one ``jax.jit``, the state donated):
-    1. rollout: ``lax.scan`` over ``unroll_length`` steps of the vmapped ``env.step`` with actions
-       sampled from the tanh-normal policy; V(obs_t) is computed per step, V(final_obs_t) only
-       in steps where an episode ended and used only for those envs (elsewhere final_obs_t =
-       obs_{t+1}, whose value the next step computes; after the last step one more pass gives
-       V(obs_T)); they bootstrap time-outs, see ``losses.gae``;
-    2. GAE over the [T, B] rollout;
-    3. ``num_updates_per_batch`` epochs; each shuffles the batch with the state's key and runs
-       ``num_minibatches`` Adam steps (global-norm clipped) at the state's learning rate, which
-       the ``adaptive_kl`` schedule moves before every step (``losses.adapt_learning_rate``);
-       with ``kl_early_stop`` an epoch's remaining steps are skipped once the KL to the rollout
-       policy exceeds it;
-    4. the observation normalizer merges the rollout's proprio statistics (AFTER the update, so
-       the update sees exactly the normalization the rollout used and the first epoch's ratio
-       is exactly 1).
-
-Data parallelism (``jax.shard_map`` over a 1-D ``Mesh`` named ``"data"``):
-    The env batch is split evenly over ``jax.local_devices()``: every array leaf of the env
-    state and the per-env episode accumulators carries ``PartitionSpec("data")`` on axis 0;
-    params, optimizer state, normalizer, key and counters are replicated (``PartitionSpec()``).
-    Inside the ``shard_map`` each device rolls out its own envs, computes GAE and shuffles its
-    own transitions, and every minibatch step averages the per-device gradients with
-    ``lax.pmean`` (each device holds
-    ``minibatch_size / num_devices`` samples, so the mean of the device means is the mean over
-    the global minibatch). Advantage normalization and normalizer statistics are also computed
-    over all devices. The replicated values stay bitwise identical across devices.
-    Randomness: the action noise of env i at step t comes from ``fold_in(key_t, i)`` with the
-    GLOBAL env index i, so a rollout does not depend on the device count (up to float
-    reduction order); only the minibatch shuffles and entropy-estimate noise use per-device
-    keys (``fold_in(key, axis_index)``).
-
-    Multi-host: call ``jax.distributed.initialize()`` in every process before anything else,
-    build the mesh over ``jax.devices()`` (all hosts) instead of ``jax.local_devices()``, let
-    each process reset only its own ``num_envs / process_count`` envs and assemble the global
-    env state with ``jax.make_array_from_process_local_data``; checkpoint saves are then
-    collective (every process calls them). Only the single-process path is implemented and
-    tested here (``make_trainer(devices=...)`` accepts any device list).
-
-The host loop (``train``) only logs (metrics.jsonl, TensorBoard, rich progress), evaluates,
-checks for non-finite losses and checkpoints.
-"""
+"""The PPO host loop: ``train`` runs the jitted train step of :mod:`parkour.ppo.trainer` and
+does the I/O around it: the run directory (config, metrics.jsonl, TensorBoard, checkpoints,
+the final policy), resume, the non-finite guard, Ctrl-C / SIGTERM, progress and warnings."""
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import json
 import math
 import signal
@@ -58,521 +16,21 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-import optax
-from flax import struct
-from jax.sharding import Mesh, NamedSharding
-from jax.sharding import PartitionSpec as P
 
 from parkour import runs
 from parkour.ppo import checkpoint as ckpt
-from parkour.ppo import distribution as dist
-from parkour.ppo.config import RESUMABLE_FIELDS, NetworkConfig, PPOConfig
-from parkour.ppo.losses import adapt_learning_rate, gae, normalize_advantages, ppo_loss_terms
-from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
-from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
-from parkour.ppo.protocol import Env, check_obs_layout
+from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
+from parkour.ppo.progress import ProgressBar, UpdateHealth
+from parkour.ppo.protocol import Env
+from parkour.ppo.trainer import Trainer, TrainState, make_trainer
 
-AXIS = "data"
-CHECKPOINT_DIR = "checkpoints"
-METRICS_FILE = "metrics.jsonl"
+CHECKPOINT_DIR = runs.CHECKPOINT_DIR
+METRICS_FILE = runs.METRICS_FILE
 CONFIG_FILE = runs.CONFIG_FILE
-TB_DIR = "tb"
+TB_DIR = runs.TB_DIR
 
 
-# ------------------------------------------------------------------------------------------------
-# State
-# ------------------------------------------------------------------------------------------------
-@struct.dataclass
-class EpisodeStats:
-    """Per-env running accumulators (sharded) and the last logged means (replicated)."""
-
-    ret: jax.Array  # [B] return of each env's current episode so far
-    length: jax.Array  # [B] float32 length of each env's current episode so far
-    last_return: jax.Array  # [] mean return of the episodes that ended in the latest
-    #                         iteration that had any (0 before the first)
-    last_length: jax.Array  # []
-
-
-@struct.dataclass
-class TrainState:
-    params: Any  # {"actor": ..., "critic": ...}
-    opt_state: Any  # optax state of the params
-    normalizer: dict[str, RunningStats]  # {"actor": ..., "critic": ...}
-    env_state: Any  # the env's State batched over [B] envs
-    episode: EpisodeStats
-    key: jax.Array  # [2] uint32
-    iteration: jax.Array  # [] int32, completed iterations
-    learning_rate: jax.Array  # [] float32, the Adam step size of the next update
-
-
-@struct.dataclass
-class Transition:
-    """One rollout step for all local envs; stacked by the scan to [T, B, ...]."""
-
-    obs_actor: jax.Array  # [B, A_obs] raw
-    obs_critic: jax.Array  # [B, C_obs] raw
-    raw_action: jax.Array  # [B, A] pre-tanh u
-    logp: jax.Array  # [B] log pi_old(tanh u)
-    mu: jax.Array  # [B, A] rollout policy mean (pre-tanh), for the exact KL
-    sigma: jax.Array  # [B, A] rollout policy std (pre-tanh)
-    value: jax.Array  # [B] V(obs_t)
-    final_value: jax.Array  # [B] V(final_obs_t) where done_t, else 0
-    reward: jax.Array  # [B]
-    done: jax.Array  # [B]
-    truncation: jax.Array  # [B]
-
-
-def _state_specs() -> TrainState:
-    """PartitionSpec prefix tree of a TrainState (env axis sharded, the rest replicated)."""
-    return TrainState(
-        params=P(),
-        opt_state=P(),
-        normalizer=P(),
-        env_state=P(AXIS),
-        episode=EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P()),
-        key=P(),
-        iteration=P(),
-        learning_rate=P(),
-    )
-
-
-# MJX's solver loops (while_loop / cond with constant initial carries) do not type-check under
-# shard_map's varying-manual-axes (vma) tracking, so the sharded programs run with it off. Then
-# gradients w.r.t. replicated params are the local ones and are pmean-ed explicitly.
-# (Note to the PPO author: set by the lead while integrating BoxClimbEnv.)
-_CHECK_VMA = False
-
-
-def _varying(tree: Any) -> Any:
-    """Mark every leaf as varying over the device axis (no-op for leaves that already are, and
-    when vma tracking is off)."""
-    if not _CHECK_VMA:
-        return tree
-
-    def is_varying(x) -> bool:
-        aval = jax.typeof(x)
-        manual = getattr(aval, "manual_axis_type", None)  # jax 0.10
-        return AXIS in (manual.varying if manual is not None else getattr(aval, "vma", ()))
-
-    def cast(x):
-        return x if is_varying(x) else jax.lax.pcast(x, AXIS, to="varying")
-
-    return jax.tree.map(cast, tree)
-
-
-def _expand_prefix(prefix: Any, tree: Any) -> Any:
-    """Broadcast a PartitionSpec prefix tree to the full structure of ``tree``."""
-    return jax.tree.map(
-        lambda spec, sub: jax.tree.map(lambda _: spec, sub),
-        prefix,
-        tree,
-        is_leaf=lambda x: isinstance(x, P),
-    )
-
-
-# ------------------------------------------------------------------------------------------------
-# Trainer: the pure, jitted pieces
-# ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Trainer:
-    """Everything needed to run PPO iterations for one (env, config, devices)."""
-
-    env: Env
-    cfg: PPOConfig
-    networks: PPONetworks
-    optimizer: optax.GradientTransformation
-    mesh: Mesh
-
-    @property
-    def num_devices(self) -> int:
-        return int(self.mesh.devices.size)
-
-    @property
-    def std_eps(self) -> float:
-        # with normalization off the stats stay (mean 0, var 1) and eps 0 makes it the identity
-        return self.cfg.normalizer_std_eps if self.cfg.normalize_observations else 0.0
-
-    # --- init ----------------------------------------------------------------------------------
-    def state_shardings(self, state: TrainState) -> TrainState:
-        specs = _expand_prefix(_state_specs(), state)
-        return jax.tree.map(lambda s: NamedSharding(self.mesh, s), specs)
-
-    def _init(self, key: jax.Array) -> TrainState:
-        k_net, k_env, k_train = jax.random.split(key, 3)
-        params = self.networks.init(k_net)
-        env_keys = jax.random.split(k_env, self.cfg.num_envs)  # [B, 2], device-count independent
-        b = self.cfg.num_envs
-        env_state = jax.vmap(self.env.reset)(env_keys)
-        stagger = getattr(self.env, "stagger", None)
-        if self.cfg.stagger_start and stagger is not None:
-            stagger_keys = jax.random.split(jax.random.fold_in(k_env, 1), b)  # [B, 2]
-            env_state = jax.vmap(stagger)(env_state, stagger_keys)
-        return TrainState(
-            params=params,
-            opt_state=self.optimizer.init(params),
-            normalizer=init_normalizer(self.networks.obs_layout),
-            env_state=env_state,
-            episode=EpisodeStats(
-                ret=jnp.zeros((b,), jnp.float32),
-                length=jnp.zeros((b,), jnp.float32),
-                last_return=jnp.zeros((), jnp.float32),
-                last_length=jnp.zeros((), jnp.float32),
-            ),
-            key=k_train,
-            iteration=jnp.zeros((), jnp.int32),
-            learning_rate=jnp.asarray(self.cfg.learning_rate, jnp.float32),
-        )
-
-    def init_state(self, seed: int | None = None) -> TrainState:
-        """A fresh TrainState placed on the mesh (env state sharded over devices); one jit."""
-        seed = self.cfg.seed if seed is None else seed
-        key = jax.random.PRNGKey(seed)
-        shardings = self.state_shardings(jax.eval_shape(self._init, key))
-        return jax.jit(self._init, out_shardings=shardings)(key)
-
-    # --- per-device pieces (run inside shard_map) ----------------------------------------------
-    def _normalize(self, normalizer, name, obs):
-        return normalize(normalizer[name], obs, self.std_eps)
-
-    def _batch_step(self, env_state, action):
-        """One step of the local env batch: ``env.step_batch`` if the env has it, else vmap."""
-        step_batch = getattr(self.env, "step_batch", None)
-        if step_batch is not None:
-            return step_batch(env_state, action)
-        return jax.vmap(self.env.step)(env_state, action)
-
-    def _value(self, params, normalizer, critic_obs):
-        """V(obs) [N] of raw critic observations [N, C_obs]."""
-        return self.networks.value(params["critic"], self._normalize(normalizer, "critic",
-                                                                     critic_obs))
-
-    def _final_values(self, params, normalizer, critic_obs, done):
-        """V(final_obs) [B_l] where ``done`` [B_l], 0 elsewhere; no critic pass at all in a
-        step where no local env ended. When one did, the whole local batch is evaluated: a
-        gathered subset of rows gives values that differ in the last bit (XLA's dot results
-        depend on the batch size, measured 1e-8 - 5e-7), and this way the GAE is bitwise the
-        one of evaluating V(final_obs) at every step."""
-        ended = done > 0
-        values = jax.lax.cond(
-            jnp.any(ended),
-            lambda obs: self._value(params, normalizer, obs),
-            lambda obs: jnp.zeros(obs.shape[:1], jnp.float32),
-            critic_obs,
-        )
-        return jnp.where(ended, values, 0.0)
-
-    def _rollout(self, params, normalizer, env_state, episode: EpisodeStats, key):
-        """Local rollout over T steps of the local envs. Returns the new env state, the new
-        per-env accumulators, the Transition [T, B_l, ...], V(obs_T) [B_l] of the state
-        reached, and per-step sums/means.
-        ``key`` is replicated; the noise of each env is keyed by its global index."""
-        nets = self.networks
-        b_local = episode.ret.shape[0]
-        env_ids = jax.lax.axis_index(AXIS) * b_local + jnp.arange(b_local)  # [B_l] global ids
-
-        def one_step(carry, k):
-            env_state, ep_ret, ep_len = carry
-            obs = env_state.obs
-            mu, sigma = nets.policy(
-                params["actor"], self._normalize(normalizer, "actor", obs["actor"])
-            )
-            env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
-            u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
-            logp = dist.log_prob(mu, sigma, u)  # [B_l]
-            value = self._value(params, normalizer, obs["critic"])
-            # env outputs that do not depend on the state (constants) must still be marked
-            # device-varying to match the scan carry
-            nxt = _varying(self._batch_step(env_state, jnp.tanh(u)))
-            reward = nxt.reward.astype(jnp.float32)
-            done = nxt.done.astype(jnp.float32)
-            final_value = self._final_values(params, normalizer, nxt.final_obs["critic"], done)
-            ep_ret = ep_ret + reward
-            ep_len = ep_len + 1.0
-            step_stats = {
-                "episodes": jnp.sum(done),
-                "return_sum": jnp.sum(done * ep_ret),
-                "length_sum": jnp.sum(done * ep_len),
-                "env": jax.tree.map(lambda m: jnp.mean(m.astype(jnp.float32)), nxt.metrics),
-            }
-            tr = Transition(
-                obs_actor=obs["actor"],
-                obs_critic=obs["critic"],
-                raw_action=u,
-                logp=logp,
-                mu=mu,
-                sigma=sigma,
-                value=value,
-                final_value=final_value,
-                reward=reward,
-                done=done,
-                truncation=nxt.truncation.astype(jnp.float32),
-            )
-            carry = (nxt, ep_ret * (1.0 - done), ep_len * (1.0 - done))
-            return carry, (tr, step_stats)
-
-        keys = jax.random.split(key, self.cfg.unroll_length)
-        (env_state, ep_ret, ep_len), (traj, stats) = jax.lax.scan(
-            one_step, (env_state, episode.ret, episode.length), keys
-        )
-        last_value = self._value(params, normalizer, env_state.obs["critic"])  # [B_l] V(obs_T)
-        return env_state, ep_ret, ep_len, traj, last_value, stats
-
-    def _minibatch_step(self, data, normalizer, carry, xs):
-        """One Adam step on the local part of a minibatch, gradients averaged over devices.
-        ``xs = (idx [n], key)``: the minibatch is gathered here from ``data`` [N_l, ...], so only
-        one minibatch is ever materialized besides the batch itself.
-        ``carry = (params, opt_state, learning_rate [], stopped [])``: the schedule moves the
-        rate by this minibatch's KL before the step; a stopped epoch (``kl_early_stop``)
-        leaves params and optimizer state as they are."""
-        params, opt_state, lr, stopped = carry
-        idx, k_entropy = xs
-        mb = jax.tree.map(lambda x: x[idx], data)  # [n, ...]
-        cfg = self.cfg
-        adv = mb["advantages"]  # [n]
-        if cfg.normalize_advantages:
-            adv = normalize_advantages(adv, AXIS)
-        noise = jax.random.normal(k_entropy, mb["raw_action"].shape)  # [n, A]
-        obs_a = self._normalize(normalizer, "actor", mb["obs_actor"])
-        obs_c = self._normalize(normalizer, "critic", mb["obs_critic"])
-
-        def loss_fn(p):
-            mu, sigma = self.networks.policy(p["actor"], obs_a)
-            logp = dist.log_prob(mu, sigma, mb["raw_action"])
-            ent = dist.entropy(mu, sigma, noise)
-            v = self.networks.value(p["critic"], obs_c)
-            total, metrics = ppo_loss_terms(
-                logp,
-                mb["logp"],
-                adv,
-                v,
-                mb["returns"],
-                ent,
-                clip_eps=cfg.clip_eps,
-                vf_coef=cfg.vf_coef,
-                entropy_cost=cfg.entropy_cost,
-            )
-            kl = dist.kl_divergence(mb["mu"], mb["sigma"], mu, sigma)  # [n]
-            metrics["losses/kl"] = jax.lax.stop_gradient(jnp.mean(kl))
-            return total, metrics
-
-        # The gradient must be the LOCAL one, averaged explicitly below. With vma checking off
-        # (``_CHECK_VMA = False``) that is what grad returns; with it on, differentiating
-        # w.r.t. a device-varying copy avoids the implicit psum of the broadcast's cotangent.
-        local_params = _varying(params)
-        (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(local_params)
-        grads = jax.lax.pmean(grads, AXIS)
-        metrics = jax.lax.pmean(metrics, AXIS)
-        metrics["losses/grad_norm"] = optax.tree.norm(grads)
-        kl = metrics["losses/kl"]  # [] over the global minibatch, before this step
-        if cfg.kl_early_stop > 0:
-            stopped = stopped | (kl > cfg.kl_early_stop)
-        new_lr = lr
-        if cfg.lr_schedule == "adaptive_kl":
-            new_lr = adapt_learning_rate(lr, kl, desired_kl=cfg.desired_kl, factor=cfg.lr_factor,
-                                         lr_min=cfg.lr_min, lr_max=cfg.lr_max)
-        direction, new_opt_state = self.optimizer.update(grads, opt_state, params)
-        new_params = optax.apply_updates(params, jax.tree.map(lambda d: -new_lr * d, direction))
-        if cfg.kl_early_stop > 0:  # a stopped epoch changes nothing, the rate included
-            keep = lambda old, new: jax.tree.map(lambda a, b: jnp.where(stopped, a, b), old, new)
-            new_params, new_opt_state = keep(params, new_params), keep(opt_state, new_opt_state)
-            new_lr = jnp.where(stopped, lr, new_lr)
-        metrics["losses/early_stopped"] = stopped.astype(jnp.float32)
-        return (new_params, new_opt_state, new_lr, stopped), metrics
-
-    def _update(self, params, opt_state, lr, normalizer, data, key):
-        """``num_updates_per_batch`` shuffled epochs over the local data [N_l, ...]; returns
-        the new params, optimizer state, learning rate and the metrics' means over [E, M]."""
-        cfg = self.cfg
-        n = data["logp"].shape[0]
-        m = cfg.num_minibatches
-
-        step = functools.partial(self._minibatch_step, data, normalizer)
-
-        def epoch(carry, k):
-            k_perm, k_ent = jax.random.split(k)
-            perm = jax.random.permutation(k_perm, n).reshape(m, n // m)  # [M, n]
-            params, opt_state, lr = carry
-            (params, opt_state, lr, _), metrics = jax.lax.scan(
-                step, (params, opt_state, lr, jnp.asarray(False)),
-                (perm, jax.random.split(k_ent, m)),
-            )
-            return (params, opt_state, lr), metrics
-
-        keys = jax.random.split(key, cfg.num_updates_per_batch)
-        (params, opt_state, lr), metrics = jax.lax.scan(epoch, (params, opt_state, lr), keys)
-        return params, opt_state, lr, jax.tree.map(jnp.mean, metrics)
-
-    def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        cfg = self.cfg
-        key, k_roll, k_update = jax.random.split(ts.key, 3)
-        device = jax.lax.axis_index(AXIS)
-        k_update = jax.random.fold_in(k_update, device)
-
-        env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
-            ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
-        )
-        # V(final_obs_t): computed where the episode ended, else V(obs_{t+1}) (the same state)
-        following = jnp.concatenate([traj.value[1:], last_value[None]])  # [T, B_l]
-        next_value = jnp.where(traj.done > 0, traj.final_value, following)
-        advantages, returns = gae(
-            traj.reward,
-            traj.value,
-            next_value,
-            traj.done,
-            traj.truncation,
-            cfg.gamma,
-            cfg.gae_lambda,
-        )  # [T, B_l] each
-        flat = lambda x: x.reshape(-1, *x.shape[2:])  # [T, B_l, ...] -> [T * B_l, ...]
-        data = {
-            "obs_actor": flat(traj.obs_actor),
-            "obs_critic": flat(traj.obs_critic),
-            "raw_action": flat(traj.raw_action),
-            "logp": flat(traj.logp),
-            "mu": flat(traj.mu),
-            "sigma": flat(traj.sigma),
-            "advantages": flat(advantages),
-            "returns": flat(returns),
-        }
-        params, opt_state, lr, loss_metrics = self._update(
-            ts.params, ts.opt_state, ts.learning_rate, ts.normalizer, data, k_update
-        )
-
-        normalizer = ts.normalizer
-        if cfg.normalize_observations:
-            normalizer = {}
-            for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
-                stats_ = ts.normalizer[name]
-                p = stats_.mean.shape[0]
-                normalizer[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
-        # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
-        # the returned state keeps the last good networks (the host loop saves them and stops).
-        learner = (params, opt_state, lr, normalizer)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
-            (learner, loss_metrics))]))
-        params, opt_state, lr, normalizer = jax.tree.map(
-            lambda new, old: jnp.where(finite, new, old), learner,
-            (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
-
-        # episode statistics over all devices
-        episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
-        ret_sum = jax.lax.psum(jnp.sum(stats["return_sum"]), AXIS)
-        len_sum = jax.lax.psum(jnp.sum(stats["length_sum"]), AXIS)
-        any_done = episodes > 0
-        denom = jnp.maximum(episodes, 1.0)
-        last_return = jnp.where(any_done, ret_sum / denom, ts.episode.last_return)
-        last_length = jnp.where(any_done, len_sum / denom, ts.episode.last_length)
-
-        metrics = {
-            "train/episode_return": last_return,
-            "train/episode_length": last_length,
-            "train/episodes": episodes,
-            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
-            "train/learning_rate": lr,
-            **loss_metrics,
-        }
-        env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
-        metrics.update(env_means)
-        # Optional env hooks (see protocol.py): counts per iteration of per-step event flags,
-        # and summaries over the whole env batch (e.g. min / max / histogram of the curriculum).
-        for name in getattr(self.env, "count_metrics", ()):
-            if name in env_means:
-                metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
-        if hasattr(self.env, "summary_fields"):
-            fields = self.env.summary_fields(env_state)  # {name: [B_l]}
-            gathered = jax.tree.map(lambda x: jax.lax.all_gather(x, AXIS, tiled=True), fields)
-            metrics.update(self.env.summarize(gathered))  # {name: []} over all B envs
-        new_state = TrainState(
-            params=params,
-            opt_state=opt_state,
-            normalizer=normalizer,
-            env_state=env_state,
-            episode=EpisodeStats(
-                ret=ep_ret, length=ep_len, last_return=last_return, last_length=last_length
-            ),
-            key=key,
-            iteration=ts.iteration + finite.astype(jnp.int32),
-            learning_rate=lr,
-        )
-        return new_state, metrics
-
-    # --- public jitted functions ---------------------------------------------------------------
-    def make_train_step(
-        self, iterations: int = 1
-    ) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
-        """``train_step(state) -> (state, metrics)``: one full iteration, jitted, the input
-        state donated (do not reuse it after the call). ``iterations > 1``: that many
-        iterations in one dispatch (a ``lax.scan``), metrics stacked to [iterations]."""
-        local = self._local_train_step
-        if iterations > 1:
-            def local(ts: TrainState):
-                return jax.lax.scan(lambda c, _: self._local_train_step(c), ts, None,
-                                    length=iterations)
-
-        sharded = jax.shard_map(
-            local,
-            mesh=self.mesh,
-            in_specs=(_state_specs(),),
-            out_specs=(_state_specs(), P()),
-            check_vma=_CHECK_VMA,
-        )
-        return jax.jit(sharded, donate_argnums=0)
-
-    def make_rollout_fn(self) -> Callable:
-        """``rollout(state) -> (env_state, reward_mean)``: the rollout alone (policy sampling +
-        env stepping, no update), for benchmarking; does not donate."""
-
-        def local(ts: TrainState):
-            env_state, _, _, traj, _, _ = self._rollout(
-                ts.params, ts.normalizer, ts.env_state, ts.episode, ts.key
-            )
-            return env_state, jax.lax.pmean(jnp.mean(traj.reward), AXIS)
-
-        return jax.jit(
-            jax.shard_map(
-                local,
-                mesh=self.mesh,
-                in_specs=(_state_specs(),),
-                out_specs=(P(AXIS), P()),
-                check_vma=_CHECK_VMA,
-            )
-        )
-
-    def policy_spec(self) -> dict[str, Any]:
-        """What ``load_policy`` needs to rebuild the networks."""
-        return {
-            "network": dataclasses.asdict(self.cfg.network),
-            "obs_layout": {k: list(v) for k, v in self.networks.obs_layout.items()},
-            "action_size": self.networks.action_size,
-            "normalizer_std_eps": self.std_eps,
-        }
-
-
-def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
-    """Adam's direction (no step size), after global-norm clipping of the (device-averaged)
-    gradient; the trainer applies ``-learning_rate * direction`` with the rate carried in the
-    TrainState (the same numbers as ``optax.adam(learning_rate)`` for a fixed rate)."""
-    adam = optax.scale_by_adam(eps=cfg.adam_eps)
-    if cfg.max_grad_norm > 0:
-        return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
-    return adam
-
-
-def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
-    """Validate ``cfg`` for ``devices`` (default: all local devices) and build the Trainer."""
-    devices = list(jax.local_devices() if devices is None else devices)
-    cfg.validate(len(devices))
-    layout = check_obs_layout(env.obs_layout)
-    networks = make_networks(layout, int(env.action_size), cfg.network)
-    mesh = Mesh(np.array(devices), (AXIS,))
-    return Trainer(env=env, cfg=cfg, networks=networks, optimizer=make_optimizer(cfg), mesh=mesh)
-
-
-# ------------------------------------------------------------------------------------------------
-# Host loop
-# ------------------------------------------------------------------------------------------------
 @dataclass
 class TrainResult:
     run_dir: Path
@@ -659,98 +117,6 @@ def _truncate_metrics(path: Path, iteration: int) -> None:
     path.write_text("".join(k + "\n" for k in keep))
 
 
-def _si(x: float) -> str:
-    """1234567 -> '1.23M' (compact numbers for the progress bar)."""
-    for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
-        if abs(x) >= scale:
-            return f"{x / scale:.3g}{unit}"
-    return f"{x:.0f}"
-
-
-class _Progress:
-    """A rich progress bar over env steps (no-op when disabled)."""
-
-    def __init__(self, enabled: bool, total: int, start: int):
-        self._progress = None
-        if not enabled:
-            return
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self._progress = Progress(
-            TextColumn("[bold]PPO"),
-            BarColumn(bar_width=20),
-            TextColumn("{task.fields[steps]} steps"),
-            TextColumn("{task.fields[sps]}/s"),
-            TextColumn("r {task.fields[reward]}"),
-            TextColumn("{task.fields[beta]}"),
-            TimeRemainingColumn(),
-        )
-        self._progress.start()
-        self._task = self._progress.add_task(
-            "train", total=total, completed=start, steps=_si(start), sps="-", reward="-", beta=""
-        )
-
-    def update(self, env_steps: int, row: dict[str, Any]) -> None:
-        if self._progress is None:
-            return
-        beta = row.get("curriculum/beta_mean", row.get("curriculum/beta"))
-        self._progress.update(
-            self._task,
-            completed=env_steps,
-            steps=_si(env_steps),
-            sps=_si(row["perf/sps"]),
-            reward=f"{row['train/reward']:.4f}",
-            beta="" if beta is None else f"beta {beta:.3f}",
-        )
-
-    def log(self, message: str) -> None:
-        """One line above the bar (stderr when the bar is off)."""
-        if self._progress is None:
-            print(message, file=sys.stderr)
-        else:
-            self._progress.console.print(message, markup=False, highlight=False)
-
-    def close(self) -> None:
-        if self._progress is not None:
-            self._progress.stop()
-            self._progress = None
-
-
-WARN_EVERY = 50
-"""Iterations between two update-health warnings (the first one is printed at once)."""
-
-
-class _UpdateHealth:
-    """The one-line warning when an update leaves the sane band: approx KL above
-    ``cfg.warn_kl`` or clip fraction above ``cfg.warn_clip_frac`` (a runaway step)."""
-
-    def __init__(self, cfg: PPOConfig):
-        self.cfg = cfg
-        self.last_warned: int | None = None
-        self.unreported = 0
-
-    def check(self, iteration: int, metrics: dict[str, Any]) -> str | None:
-        kl = float(metrics.get("losses/approx_kl", 0.0))
-        clip = float(metrics.get("losses/clip_frac", 0.0))
-        out = []
-        if self.cfg.warn_kl > 0 and not kl <= self.cfg.warn_kl:
-            out.append(f"approx KL {kl:.3g} > {self.cfg.warn_kl:g}")
-        if self.cfg.warn_clip_frac > 0 and not clip <= self.cfg.warn_clip_frac:
-            out.append(f"clip fraction {clip:.3g} > {self.cfg.warn_clip_frac:g}")
-        if not out:
-            return None
-        if self.last_warned is not None and iteration - self.last_warned < WARN_EVERY:
-            self.unreported += 1
-            return None
-        more = f" (and {self.unreported} more since iteration {self.last_warned})" if (
-            self.unreported) else ""
-        self.last_warned, self.unreported = iteration, 0
-        hint = ("" if self.cfg.lr_schedule == "adaptive_kl" else
-                "; --ppo.lr-schedule adaptive_kl or a lower --ppo.learning-rate bounds it")
-        return f"warning: iteration {iteration}: {', '.join(out)}{more}: the policy update is " \
-               f"too large{hint}"
-
-
 def train(
     env: Env,
     cfg: PPOConfig,
@@ -762,6 +128,7 @@ def train(
     progress: bool = True,
     eval_fn: Callable[[TrainState, int], dict[str, float]] | None = None,
     devices: Sequence[jax.Device] | None = None,
+    show_metric: tuple[str, str] | None = None,
 ) -> TrainResult:
     """Train PPO on ``env`` and write a run directory.
 
@@ -775,13 +142,15 @@ def train(
     ``overwrite`` raises ``FileExistsError``. A non-finite loss raises ``FloatingPointError``
     naming the iteration. ``eval_fn(state, iteration) -> {name: value}`` is called every
     ``cfg.eval_every`` iterations and its values are logged with the iteration's metrics.
+    ``show_metric = (label, metric name)``: a task metric the progress bar shows.
     """
     run_dir = Path(run_dir)
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
     _prepare_run_dir(run_dir, resume, overwrite)
     with runs.RunLock(run_dir):  # one writer per run, held until this call returns or raises
         _claim_run_dir(run_dir, resume, overwrite)
-        return _train_claimed(trainer, cfg, run_dir, resume, extra_config, progress, eval_fn)
+        return _train_claimed(trainer, cfg, run_dir, resume, extra_config, progress, eval_fn,
+                              show_metric)
 
 
 def _train_claimed(
@@ -792,6 +161,7 @@ def _train_claimed(
     extra_config: dict[str, Any] | None,
     progress: bool,
     eval_fn: Callable[[TrainState, int], dict[str, float]] | None,
+    show_metric: tuple[str, str] | None = None,
 ) -> TrainResult:
     """The body of :func:`train`, run while holding the run dir's lock."""
     env = trainer.env
@@ -835,10 +205,10 @@ def _train_claimed(
     batch = cfg.batch_size
     total_iters = cfg.num_iterations
     writer = SummaryWriter(str(run_dir / TB_DIR), purge_step=start * batch if resume else None)
-    bar = _Progress(progress, total_iters * batch, start * batch)
+    bar = ProgressBar(progress, total_iters * batch, start * batch, show_metric)
     history: list[dict[str, Any]] = []
     meta_base = {"policy_spec": trainer.policy_spec()}
-    health = _UpdateHealth(cfg)
+    health = UpdateHealth(cfg)
 
     def save(it: int) -> None:
         ckpt.save_checkpoint(
@@ -1001,114 +371,3 @@ def _save_interrupted(
         f"{run_dir}; continue with --resume",
         file=sys.stderr,
     )
-
-
-# ------------------------------------------------------------------------------------------------
-# Loading a trained policy
-# ------------------------------------------------------------------------------------------------
-def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
-    """The networks a policy spec describes; :class:`parkour.runs.RunFileError` naming
-    ``path`` (the file holding the spec) when a key is missing or of the wrong type."""
-    net = runs.get_key(spec, path, "network", kind=dict)
-    layout = runs.get_key(spec, path, "obs_layout", kind=dict)
-    action_size = runs.get_key(spec, path, "action_size", kind=int)
-    runs.get_key(spec, path, "normalizer_std_eps", kind=(int, float))
-    sizes = {}
-    for name in ("actor", "critic"):
-        v = runs.get_key(layout, path, name, kind=list)
-        if len(v) != 2 or not all(isinstance(x, int) and x >= 0 for x in v):
-            raise runs.RunFileError(path, f"obs_layout.{name} must be [proprio, height] "
-                                          f"integers, got {v!r}")
-        sizes[name] = (int(v[0]), int(v[1]))
-    try:
-        cfg = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in net.items()})
-        return make_networks(sizes, action_size, cfg)
-    except (TypeError, ValueError) as err:
-        raise runs.RunFileError(path, f"network spec is not valid: {err}") from None
-
-
-def _check_arrays(got: Any, want: Any, path: Path, what: str) -> None:
-    """``got`` has the tree of keys and the array shapes of ``want`` (RunFileError if not)."""
-    from flax import traverse_util
-
-    flat_got = traverse_util.flatten_dict(got, sep="/") if isinstance(got, dict) else {}
-    flat_want = traverse_util.flatten_dict(want, sep="/")
-    missing = sorted(set(flat_want) - set(flat_got))
-    if missing:
-        raise runs.RunFileError(path, f"lacks the {what} array {missing[0]!r}")
-    for k, ref in flat_want.items():
-        shape = tuple(np.shape(flat_got[k]))
-        if shape != tuple(ref.shape):
-            raise runs.RunFileError(path, f"{what} array {k!r} has shape {shape}, the policy "
-                                          f"spec needs {tuple(ref.shape)}")
-        if not np.all(np.isfinite(flat_got[k])):
-            raise runs.RunFileError(path, f"{what} array {k!r} holds non-finite values")
-
-
-def policy_source(run_dir_or_ckpt: str | Path) -> tuple[str, Path]:
-    """Where a policy is read from: ``("policy", RUN)`` when ``RUN/policy.npz`` exists, else
-    ``("checkpoint", DIR)`` for a checkpoint directory itself or a run's latest complete
-    checkpoint. Raises ``FileNotFoundError`` when there is neither."""
-    path = Path(run_dir_or_ckpt)
-    if (path / ckpt.POLICY_FILE).is_file():
-        return "policy", path
-    if (path / ckpt.META_FILE).is_file():
-        return "checkpoint", path
-    latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
-    if latest is None:
-        raise FileNotFoundError(
-            f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint"
-        )
-    return "checkpoint", latest
-
-
-def load_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
-    """The ``policy_spec`` :func:`load_policy` builds its networks from (``policy.json``, or a
-    checkpoint's ``meta.json``; see :func:`policy_source`), checked by building them."""
-    kind, path = policy_source(run_dir_or_ckpt)
-    if kind == "policy":
-        spec_file = path / ckpt.POLICY_SPEC_FILE
-        spec = runs.read_json(spec_file)
-    else:
-        spec_file = path / ckpt.META_FILE
-        spec = runs.get_key(ckpt.read_meta(path), spec_file, "policy_spec", kind=dict)
-    _networks_from_spec(spec, spec_file)
-    return spec
-
-
-def load_policy(
-    run_dir_or_ckpt: str | Path, *, deterministic: bool = True
-) -> tuple[Callable, Any, RunningStats]:
-    """Load a trained policy: ``(apply_fn, actor_params, actor_normalizer)``.
-
-    ``run_dir_or_ckpt`` is a run dir (its ``policy.npz``, or else its latest checkpoint) or one
-    checkpoint directory (``.../checkpoints/step_XXXXXXXXX``). ``apply_fn(params, normalizer,
-    actor_obs, key=None) -> action`` takes RAW actor observations [..., A_obs] and returns
-    actions in [-1, 1] (tanh(mu) when ``deterministic``).
-    """
-    kind, path = policy_source(run_dir_or_ckpt)
-    if kind == "policy":
-        params, norm, spec = ckpt.read_policy_file(path)
-        spec_file, array_file = path / ckpt.POLICY_SPEC_FILE, path / ckpt.POLICY_FILE
-    else:
-        spec_file = array_file = path / ckpt.META_FILE
-        spec = runs.get_key(ckpt.read_meta(path), spec_file, "policy_spec", kind=dict)
-        raw = ckpt.restore_raw(path)
-        params, norm = raw["params"], raw["normalizer"]
-        array_file = path
-    networks = _networks_from_spec(spec, spec_file)
-    want = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
-    _check_arrays(params.get("actor") if isinstance(params, dict) else None, want["actor"],
-                  array_file, "params/actor")
-    p = networks.obs_layout["actor"][0]
-    stat = jax.ShapeDtypeStruct((p,), jnp.float32)
-    _check_arrays(norm.get("actor") if isinstance(norm, dict) else None,
-                  {"mean": stat, "var": stat, "count": jax.ShapeDtypeStruct((), jnp.float32)},
-                  array_file, "normalizer/actor")
-    actor_norm = RunningStats(**{k: jnp.asarray(norm["actor"][k]) for k in ("mean", "var",
-                                                                            "count")})
-    actor_params = jax.tree.map(jnp.asarray, params["actor"])
-    apply_fn = make_inference_fn(
-        networks, deterministic=deterministic, std_eps=float(spec["normalizer_std_eps"])
-    )
-    return apply_fn, actor_params, actor_norm

@@ -1,0 +1,129 @@
+"""The import rules of docs/architecture.md, read from the source (AST, no import): a lower
+layer never imports a higher one, the learner never imports the task, the JAX-free foundation
+imports only itself, nothing imports the CLI, no import circle, and no run-file name outside
+parkour.runs."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
+
+FOUNDATION = {"parkour", "checks", "cliargs", "runs", "spec", "stats", "versions", "robot",
+              "robot.go2"}
+"""JAX-free: importable by every layer and by the real-robot deployment."""
+CORE = {"terrain", "sim", "commands", "observations", "rewards", "curriculum", "randomization",
+        "env", "toy_envs"}
+"""The task on MJX (pure functions over pytrees)."""
+LEARNER = "ppo"
+"""PPO: knows the Env protocol only, never the task."""
+ENTRY = {"cli"}
+LAYER = {**{m: 0 for m in FOUNDATION}, **{m: 1 for m in CORE}}
+"""Layer per module: 0 foundation, 1 core and learner, 2 applications (everything else), 3 CLI."""
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for f in sorted(SRC.rglob("*.py")):
+        parts = f.relative_to(SRC).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts) or "parkour"
+        out[name] = f
+    return out
+
+
+MODULES = _modules()
+
+
+def _deps(path: Path) -> set[str]:
+    """Parkour modules imported anywhere in the file (function-level imports included)."""
+    deps = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        names: list[str] = []
+        if isinstance(node, ast.ImportFrom) and node.module and (
+                node.module == "parkour" or node.module.startswith("parkour.")):
+            base = node.module.removeprefix("parkour").lstrip(".")
+            for a in node.names:
+                full = f"{base}.{a.name}" if base else a.name
+                names.append(full if full in MODULES else (base or "parkour"))
+        elif isinstance(node, ast.Import):
+            names = [a.name.removeprefix("parkour").lstrip(".") or "parkour" for a in node.names
+                     if a.name == "parkour" or a.name.startswith("parkour.")]
+        deps.update(names)
+    return deps
+
+
+GRAPH = {m: _deps(p) - {m} for m, p in MODULES.items()}
+
+
+def layer(m: str) -> int:
+    if m in ENTRY:
+        return 3
+    if m == LEARNER or m.startswith(LEARNER + "."):
+        return 1
+    return LAYER.get(m, 2)
+
+
+def test_the_graph_is_read():
+    assert "env" in GRAPH["evaluate"] and "runs" in GRAPH["ppo.train"]
+    assert all(m in MODULES for m in FOUNDATION | CORE)
+
+
+@pytest.mark.parametrize("module", sorted(GRAPH))
+def test_no_lower_layer_imports_a_higher_one(module):
+    bad = sorted(d for d in GRAPH[module] if layer(d) > layer(module))
+    assert not bad, f"{module} (layer {layer(module)}) imports higher layers: {bad}"
+
+
+def test_the_learner_never_imports_the_task():
+    for m, deps in GRAPH.items():
+        if m == LEARNER or m.startswith(LEARNER + "."):
+            bad = sorted(d for d in deps if layer(d) == 1 and not d.startswith(LEARNER))
+            assert not bad, f"{m} imports task modules {bad}"
+
+
+def test_the_foundation_imports_only_itself():
+    for m in FOUNDATION:
+        assert GRAPH[m] <= FOUNDATION, f"{m} imports {sorted(GRAPH[m] - FOUNDATION)}"
+
+
+def test_no_import_circle():
+    def reach(a: str) -> set[str]:
+        seen, todo = set(), [a]
+        while todo:
+            for b in GRAPH.get(todo.pop(), ()):
+                if b not in seen:
+                    seen.add(b)
+                    todo.append(b)
+        return seen
+
+    circles = sorted({tuple(sorted((a, b))) for a in GRAPH for b in GRAPH[a]
+                      if b in MODULES and a in reach(b) and not b.startswith(a + ".")
+                      and not a.startswith(b + ".")})
+    # a package's __init__ re-exporting its submodules is not a circle
+    circles = [c for c in circles if not any(x in {"deploy", "ppo"} for x in c)]
+    assert not circles, f"import circles: {circles}"
+
+
+RUN_FILES = {"config.json", "metrics.jsonl", "checkpoints", "policy.npz", "policy.json",
+             "curves.png", "tb", "height_sweep", "velocity_sweep", "height_sweep.json",
+             "velocity_sweep.json"}
+
+
+def test_no_run_file_name_outside_runs():
+    """Run-file names are parkour.runs' constants: no other module spells one as a string
+    (docstrings may name them)."""
+    found = []
+    for m, path in MODULES.items():
+        if m == "runs":
+            continue
+        tree = ast.parse(path.read_text())
+        docs = {id(n.body[0].value) for n in ast.walk(tree)
+                if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef, ast.AsyncFunctionDef))
+                and n.body and isinstance(n.body[0], ast.Expr)
+                and isinstance(n.body[0].value, ast.Constant)}
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Constant) and isinstance(node.value, str)
+                    and id(node) not in docs and node.value in RUN_FILES):
+                found.append(f"{m}: {node.value!r}")
+    assert not found, found
