@@ -19,9 +19,10 @@ from parkour.ablation_results import (
     results_markdown,
     write_results,
 )
+from parkour.cli.ablate import ablate_main
 from parkour.config import expand_shorthands, split_preset
 from parkour.evaluate import height_trials, sweep_rows, write_sweep
-from parkour.experiments import ablate_main, run_status
+from parkour.experiments import run_status
 
 
 def write_run(root, name, betas, step=100, success=None):

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -40,7 +39,6 @@ import tyro
 from flax import struct
 
 from parkour import runs
-from parkour.cliargs import parse as parse_cli
 from parkour.config import load_env_config
 from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
@@ -503,20 +501,3 @@ def format_table(rows: list[dict], value_column: str, title: str) -> str:
             f"{a['mean_waypoints']:6.2f}"
         )
     return "\n".join(lines)
-
-
-def eval_main(argv: list[str]) -> int:
-    """Evaluate a policy: success vs box height and vs target velocity (paper protocol)."""
-    cfg = parse_cli(EvalConfig, args=argv, prog="parkour eval",
-                   description="Success rate of a policy on the box-climbing protocol of the "
-                   "paper: a box-height sweep and a target-velocity sweep.")
-    from parkour.ppo.checkpoint import CheckpointError
-
-    try:
-        written = evaluate(cfg)
-    except (FileNotFoundError, ValueError, KeyError, CheckpointError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    for p in written.values():
-        print(f"wrote {p} (+ .csv)")
-    return 0

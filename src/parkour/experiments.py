@@ -20,17 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
-
-import tyro
+from typing import Any
 
 from parkour import runs as run_files
 from parkour.ablation_results import collect_results, read_rows, run_name, write_results
-from parkour.cliargs import parse as parse_cli
 from parkour.curriculum import VARIANTS, get_variant
 
 
@@ -199,35 +195,3 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
             log(f"figure: {p}")
     res["status"] = status
     return res
-
-
-def ablate_main(argv: list[str]) -> int:
-    """Train and evaluate the curriculum variants over seeds; results table and figures."""
-    from parkour.config import PRESETS, TrainConfig, expand_shorthands, preset, split_preset
-
-    name, rest = split_preset(argv)
-    if name not in PRESETS:
-        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
-              file=sys.stderr)
-        return 2
-    args, cfg = parse_cli(
-        tuple[  # type: ignore[misc]
-            Annotated[AblateArgs, tyro.conf.arg(name="")],
-            Annotated[TrainConfig, tyro.conf.arg(name="")],
-        ],
-        default=(AblateArgs(), preset(name)),
-        args=expand_shorthands(rest),
-        prog="parkour ablate",
-        description="Train the curriculum variants (none, dr, rp, dr_rp) over seeds from one "
-        "preset (--preset cpu|paper) plus overrides (--total-env-steps, --num-envs, "
-        "--unroll-length, --episode-length-s or any --env.* / --ppo.* field), evaluate them and "
-        "write ROOT/results.md, results.json and figures/. Finished work is skipped.",
-    )
-    from parkour.ppo.checkpoint import CheckpointError
-
-    try:
-        ablate(cfg, args)
-    except (ValueError, FileNotFoundError, CheckpointError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -26,13 +25,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-import tyro  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from parkour import runs as run_files  # noqa: E402
 from parkour.ablation_results import beta_series, parse_run_name  # noqa: E402
-from parkour.cliargs import parse as parse_cli  # noqa: E402
 from parkour.curriculum import VARIANTS  # noqa: E402
 from parkour.runs import read_metrics  # noqa: E402
 
@@ -320,27 +317,3 @@ def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list
     if _has(runs, run_files.VELOCITY_SWEEP):
         written.append(_save(fig6_velocity(runs), out / FILES["fig6_velocity"]))
     return written
-
-
-def plot_figures_main(argv: list[str]) -> int:
-    """Draw the paper's figures (4, 5, 6) for a run or an ablation directory."""
-
-    @dataclasses.dataclass(frozen=True)
-    class Args:
-        path: tyro.conf.Positional[str | None] = None
-        """A run directory or an ablation root (runs/ablate); none: only Fig. 4."""
-        out: str | None = None
-        """Output folder (default PATH/figures, or ./figures without PATH)."""
-
-    a = parse_cli(Args, args=argv, prog="parkour plot-figures",
-                 description="Figures 4, 5 and 6 of the paper as PNGs.")
-    if a.path is not None and not Path(a.path).is_dir():
-        print(f"error: {a.path} is not a directory", file=sys.stderr)
-        return 2
-    try:
-        for p in plot_figures(a.path, a.out):
-            print(p)
-    except (FileNotFoundError, ValueError, KeyError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0

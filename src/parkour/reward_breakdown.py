@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -35,7 +34,6 @@ import numpy as np
 import tyro
 
 from parkour import rewards as rw
-from parkour.cliargs import parse as parse_cli
 from parkour.env import BoxClimbEnv, EnvConfig
 
 PolicyName = Literal["zero", "random", "trained"]
@@ -209,21 +207,3 @@ def run_breakdown(cfg: RewardsConfig, log=print) -> Path:
     (out / "rewards.json").write_text(json.dumps(doc, indent=1) + "\n")
     (out / "rewards.md").write_text("```\n" + "\n\n".join(tables) + "\n```\n")
     return out
-
-
-def rewards_main(argv: list[str]) -> int:
-    """Per-term reward breakdown of the zero, random and trained policies at several RP
-    scales, before and after the clip."""
-    cfg = parse_cli(RewardsConfig, args=argv, prog="parkour rewards",
-                   description="Where the step reward comes from: every Table III term's mean "
-                   "per env-step and share, at several penalty scales, with and without the "
-                   "clip at zero, for the zero, random and trained policies.")
-    from parkour.ppo.checkpoint import CheckpointError
-
-    try:
-        out = run_breakdown(cfg)
-    except (FileNotFoundError, ValueError, KeyError, CheckpointError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(f"wrote {out / 'rewards.json'} and {out / 'rewards.md'}")
-    return 0

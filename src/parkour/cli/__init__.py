@@ -1,99 +1,28 @@
 """The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play,
-rewards.
+rewards. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
+library functions; this one dispatches and turns user errors into one ``error:`` line.
+(export, sim2sim and play still keep their argv parsing in their library modules.)
 
 ``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
 """
 
 from __future__ import annotations
 
-import dataclasses
 import sys
-from typing import Annotated
-
-import tyro
-
-from parkour.cliargs import parse as parse_cli
 
 
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
-    from parkour.config import (
-        PRESETS,
-        TrainConfig,
-        expand_shorthands,
-        preset,
-        split_preset,
-    )
+    from parkour.cli.train import train_main as run
 
-    name, rest = split_preset(argv)
-    if name not in PRESETS:
-        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
-              file=sys.stderr)
-        return 2
-
-    @dataclasses.dataclass(frozen=True)
-    class Flags:
-        resume: bool = False
-        """Continue the run from its latest checkpoint."""
-        overwrite: bool = False
-        """Delete an existing run directory of the same name first."""
-        no_progress: bool = False
-        """Hide the progress bar."""
-
-    args = expand_shorthands(rest)
-    cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
-        tuple[  # type: ignore[misc]
-            Annotated[TrainConfig, tyro.conf.arg(name="")],
-            Annotated[Flags, tyro.conf.arg(name="")],
-        ],
-        default=(preset(name), Flags()),
-        args=args,
-        prog="parkour train",
-        description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
-        f"({', '.join(PRESETS)}); every field below can be overridden.",
-    )
-    from parkour.runs import CURVES_FILE
-    from parkour.training import run_dir_for, train_from_config
-
-    result = train_from_config(
-        cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
-    )
-    if cfg.plot:
-        print(f"curves: {run_dir_for(cfg) / CURVES_FILE}")
-    print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
-          f"{result.policy_path})")
-    return 0
+    return run(argv)
 
 
 def plot_main(argv: list[str]) -> int:
     """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
-    from parkour.plots import plot_compare, plot_curves
+    from parkour.cli.plot import plot_main as run
 
-    @dataclasses.dataclass(frozen=True)
-    class Args:
-        runs: tyro.conf.Positional[tuple[str, ...]]
-        """One run directory (holding metrics.jsonl), or several to compare."""
-        out: str | None = None
-        """Output PNG (default RUN/curves.png for one run; needed for several)."""
-        window: int = 20
-        """Comparison plot: trailing mean over this many iterations."""
-
-    a = parse_cli(Args, args=argv, prog="parkour plot")
-    if len(a.runs) > 1 and a.out is None:
-        print("error: comparing several runs needs --out FILE.png", file=sys.stderr)
-        return 2
-    if a.window < 1:
-        print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
-        return 2
-    try:
-        if len(a.runs) == 1:
-            print(plot_curves(a.runs[0], a.out))
-        else:
-            print(plot_compare(a.runs, a.out, a.window))
-    except (FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    return 0
+    return run(argv)
 
 
 def export_main(argv: list[str]) -> int:
@@ -112,28 +41,28 @@ def sim2sim_main(argv: list[str]) -> int:
 
 def eval_main(argv: list[str]) -> int:
     """Success rates vs box height and vs target speed (paper protocol), JSON + CSV."""
-    from parkour.evaluate import eval_main as run
+    from parkour.cli.eval import eval_main as run
 
     return run(argv)
 
 
 def ablate_main(argv: list[str]) -> int:
     """Train + evaluate the four variants none / dr / rp / dr_rp over seeds; results table."""
-    from parkour.experiments import ablate_main as run
+    from parkour.cli.ablate import ablate_main as run
 
     return run(argv)
 
 
 def plot_figures_main(argv: list[str]) -> int:
     """The paper's figures 4, 5 and 6 from runs / an ablation directory (PNG)."""
-    from parkour.figures import plot_figures_main as run
+    from parkour.cli.figures import plot_figures_main as run
 
     return run(argv)
 
 
 def rewards_main(argv: list[str]) -> int:
     """Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / off)."""
-    from parkour.reward_breakdown import rewards_main as run
+    from parkour.cli.rewards import rewards_main as run
 
     return run(argv)
 

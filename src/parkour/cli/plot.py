@@ -1,0 +1,41 @@
+"""``parkour plot``: training curves of one run, or several overlaid (:mod:`parkour.plots`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import tyro
+
+from parkour.cliargs import parse as parse_cli
+
+
+def plot_main(argv: list[str]) -> int:
+    """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
+    from parkour.plots import plot_compare, plot_curves
+
+    @dataclasses.dataclass(frozen=True)
+    class Args:
+        runs: tyro.conf.Positional[tuple[str, ...]]
+        """One run directory (holding metrics.jsonl), or several to compare."""
+        out: str | None = None
+        """Output PNG (default RUN/curves.png for one run; needed for several)."""
+        window: int = 20
+        """Comparison plot: trailing mean over this many iterations."""
+
+    a = parse_cli(Args, args=argv, prog="parkour plot")
+    if len(a.runs) > 1 and a.out is None:
+        print("error: comparing several runs needs --out FILE.png", file=sys.stderr)
+        return 2
+    if a.window < 1:
+        print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
+        return 2
+    try:
+        if len(a.runs) == 1:
+            print(plot_curves(a.runs[0], a.out))
+        else:
+            print(plot_compare(a.runs, a.out, a.window))
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,61 @@
+"""``parkour train``: a preset plus overrides -> one training run (:mod:`parkour.training`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from typing import Annotated
+
+import tyro
+
+from parkour.cliargs import parse as parse_cli
+
+
+def train_main(argv: list[str]) -> int:
+    """Train PPO on the box-climbing task and write a run directory."""
+    from parkour.config import (
+        PRESETS,
+        TrainConfig,
+        expand_shorthands,
+        preset,
+        split_preset,
+    )
+
+    name, rest = split_preset(argv)
+    if name not in PRESETS:
+        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
+              file=sys.stderr)
+        return 2
+
+    @dataclasses.dataclass(frozen=True)
+    class Flags:
+        resume: bool = False
+        """Continue the run from its latest checkpoint."""
+        overwrite: bool = False
+        """Delete an existing run directory of the same name first."""
+        no_progress: bool = False
+        """Hide the progress bar."""
+
+    args = expand_shorthands(rest)
+    cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
+        tuple[  # type: ignore[misc]
+            Annotated[TrainConfig, tyro.conf.arg(name="")],
+            Annotated[Flags, tyro.conf.arg(name="")],
+        ],
+        default=(preset(name), Flags()),
+        args=args,
+        prog="parkour train",
+        description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
+        f"({', '.join(PRESETS)}); every field below can be overridden.",
+    )
+    from parkour.runs import CURVES_FILE
+    from parkour.training import run_dir_for, train_from_config
+
+    result = train_from_config(
+        cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
+    )
+    if cfg.plot:
+        print(f"curves: {run_dir_for(cfg) / CURVES_FILE}")
+    print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "
+          f"{result.policy_path})")
+    return 0
