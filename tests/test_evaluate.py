@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from parkour.cli.eval import eval_main
 from parkour.config import to_dict
 from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.evaluate import (
@@ -18,7 +19,6 @@ from parkour.evaluate import (
     baseline_policy,
     empty_record,
     eval_env_config,
-    eval_main,
     height_grid,
     height_trials,
     record_first,

@@ -7,6 +7,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
+from parkour.cli.figures import plot_figures_main
 from parkour.evaluate import (
     HEIGHT_COLUMNS,
     VELOCITY_COLUMNS,
@@ -24,7 +25,6 @@ from parkour.figures import (
     fig6_velocity,
     mean_band,
     plot_figures,
-    plot_figures_main,
     scene,
 )
 
