@@ -48,12 +48,6 @@ def parse_run_name(name: str) -> tuple[str, int] | None:
 # ------------------------------------------------------------------------------------------------
 # Metrics -> numbers (pure)
 # ------------------------------------------------------------------------------------------------
-def read_rows(run_dir: str | Path) -> list[dict[str, Any]]:
-    """The rows of ``metrics.jsonl`` (:func:`parkour.runs.read_metrics`: a line that is not
-    valid JSON is a ValueError naming it); [] when the file is missing."""
-    return run_files.read_metrics_or_empty(run_dir)
-
-
 def beta_series(rows: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """(env steps, mean beta) of the rows that logged ``curriculum/beta``."""
     pts = [(r["env_steps"], r[BETA_KEY]) for r in rows if r.get(BETA_KEY) is not None]
@@ -98,7 +92,7 @@ def variant_summary(
     """Everything the table needs for one variant from its runs ``{seed: run_dir}``."""
     per_seed: dict[str, dict[str, Any]] = {}
     for seed, run in sorted(runs.items()):
-        rows = read_rows(run)
+        rows = run_files.read_metrics_or_empty(run)
         steps, beta = beta_series(rows)
         sweep_path = run_files.sweep_file(run, run_files.HEIGHT_SWEEP)
         sweep = json.loads(sweep_path.read_text()) if sweep_path.is_file() else {}

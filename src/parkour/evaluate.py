@@ -55,9 +55,6 @@ from parkour.stats import (  # noqa: F401  (re-exported: the tables' single defi
 )
 from parkour.stats import summarize as summarize_arrays
 
-HEIGHT_FILE = runs.HEIGHT_SWEEP
-VELOCITY_FILE = runs.VELOCITY_SWEEP
-
 PolicyKind = Literal["trained", "random", "zero"]
 
 
@@ -470,7 +467,8 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         rows = sweep_rows(rec, grid, heights, "height_m", env.dt, {"v_target": vt})
         proto = {**base, "sweep": "box height", "heights_m": heights, "v_target": vt,
                  "wall_s": round(time.perf_counter() - t0, 2)}
-        written[HEIGHT_FILE], _ = write_sweep(out, HEIGHT_FILE, rows, HEIGHT_COLUMNS, proto)
+        stem = runs.HEIGHT_SWEEP
+        written[stem], _ = write_sweep(out, stem, rows, HEIGHT_COLUMNS, proto)
         log(format_table(rows, "height_m", f"height sweep ({cfg.policy}, {conditions})"))
     if cfg.sweeps in ("both", "velocity"):
         grid = v_grid
@@ -480,7 +478,8 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
                           {"height_m": cfg.velocity_height})
         proto = {**base, "sweep": "target velocity", "velocities_mps": list(cfg.velocities),
                  "height_m": cfg.velocity_height, "wall_s": round(time.perf_counter() - t0, 2)}
-        written[VELOCITY_FILE], _ = write_sweep(out, VELOCITY_FILE, rows, VELOCITY_COLUMNS, proto)
+        stem = runs.VELOCITY_SWEEP
+        written[stem], _ = write_sweep(out, stem, rows, VELOCITY_COLUMNS, proto)
         log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy}, {conditions})"))
     return written
 

@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from parkour import runs as run_files
-from parkour.ablation_results import collect_results, read_rows, run_name, write_results
+from parkour.ablation_results import collect_results, run_name, write_results
 from parkour.curriculum import VARIANTS, get_variant
 
 
@@ -101,7 +101,8 @@ def run_status(run_dir: Path, num_iterations: int) -> str:
 
 def trained_iterations(run_dir: Path) -> int:
     """The last ``iteration`` in ``metrics.jsonl`` (0 without rows)."""
-    return max((int(r.get("iteration", 0)) for r in read_rows(run_dir)), default=0)
+    return max((int(r.get("iteration", 0)) for r in run_files.read_metrics_or_empty(run_dir)),
+               default=0)
 
 
 def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:

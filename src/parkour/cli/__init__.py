@@ -8,70 +8,8 @@ library functions; this one dispatches and turns user errors into one ``error:``
 
 from __future__ import annotations
 
+import importlib
 import sys
-
-
-def train_main(argv: list[str]) -> int:
-    """Train PPO on the box-climbing task and write a run directory."""
-    from parkour.cli.train import train_main as run
-
-    return run(argv)
-
-
-def plot_main(argv: list[str]) -> int:
-    """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
-    from parkour.cli.plot import plot_main as run
-
-    return run(argv)
-
-
-def export_main(argv: list[str]) -> int:
-    """Export a trained actor as ONNX + JSON sidecar (runs without JAX)."""
-    from parkour.export import export_main as run
-
-    return run(argv)
-
-
-def sim2sim_main(argv: list[str]) -> int:
-    """Box-height and target-speed sweeps in plain MuJoCo through the deployment loop."""
-    from parkour.deploy import sim2sim_main as run
-
-    return run(argv)
-
-
-def eval_main(argv: list[str]) -> int:
-    """Success rates vs box height and vs target speed (paper protocol), JSON + CSV."""
-    from parkour.cli.eval import eval_main as run
-
-    return run(argv)
-
-
-def ablate_main(argv: list[str]) -> int:
-    """Train + evaluate the four variants none / dr / rp / dr_rp over seeds; results table."""
-    from parkour.cli.ablate import ablate_main as run
-
-    return run(argv)
-
-
-def plot_figures_main(argv: list[str]) -> int:
-    """The paper's figures 4, 5 and 6 from runs / an ablation directory (PNG)."""
-    from parkour.cli.figures import plot_figures_main as run
-
-    return run(argv)
-
-
-def rewards_main(argv: list[str]) -> int:
-    """Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / off)."""
-    from parkour.cli.rewards import rewards_main as run
-
-    return run(argv)
-
-
-def play_main(argv: list[str]) -> int:
-    """Render a rollout of a trained policy (GIF / MP4, headless EGL or OSMesa)."""
-    from parkour.play import play_main as run
-
-    return run(argv)
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -84,17 +22,36 @@ def _user_errors() -> tuple[type[BaseException], ...]:
             RunLockedError, FloatingPointError, VersionMismatch)
 
 
-COMMANDS = {
-    "train": train_main,
-    "eval": eval_main,
-    "ablate": ablate_main,
-    "plot": plot_main,
-    "plot-figures": plot_figures_main,
-    "export": export_main,
-    "sim2sim": sim2sim_main,
-    "play": play_main,
-    "rewards": rewards_main,
+# command -> (module, function, one-line summary); modules load only when their command runs
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "train": ("parkour.cli.train", "train_main",
+              "Train PPO on the box-climbing task and write a run directory."),
+    "eval": ("parkour.cli.eval", "eval_main",
+             "Success rates vs box height and vs target speed (paper protocol), JSON + CSV."),
+    "ablate": ("parkour.cli.ablate", "ablate_main",
+               "Train + evaluate the four variants none / dr / rp / dr_rp over seeds; results "
+               "table."),
+    "plot": ("parkour.cli.plot", "plot_main",
+             "Plot a run's training curves (PNG in the run directory), or several runs overlaid."),
+    "plot-figures": ("parkour.cli.figures", "plot_figures_main",
+                     "The paper's figures 4, 5 and 6 from runs / an ablation directory (PNG)."),
+    "export": ("parkour.export", "export_main",
+               "Export a trained actor as ONNX + JSON sidecar (runs without JAX)."),
+    "sim2sim": ("parkour.deploy", "sim2sim_main",
+                "Box-height and target-speed sweeps in plain MuJoCo through the deployment "
+                "loop."),
+    "play": ("parkour.play", "play_main",
+             "Render a rollout of a trained policy (GIF / MP4, headless EGL or OSMesa)."),
+    "rewards": ("parkour.cli.rewards", "rewards_main",
+                "Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / "
+                "off)."),
 }
+
+
+def _run(cmd: str, argv: list[str]) -> int:
+    """Import the command's module and run its main on ``argv``."""
+    module, function, _ = COMMANDS[cmd]
+    return getattr(importlib.import_module(module), function)(argv)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,8 +60,8 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: parkour {" + ",".join(COMMANDS) + "} [options]\n")
         print("Go2 box climbing with PPO on MuJoCo MJX and a curriculum over terrain, DR and "
               "reward penalties.\n")
-        for name, fn in COMMANDS.items():
-            print(f"  {name:8s} {fn.__doc__}")
+        for name, (_, _, summary) in COMMANDS.items():
+            print(f"  {name:8s} {summary}")
         print("\nRun 'parkour COMMAND --help' for a command's options.")
         return 0
     cmd, rest = argv[0], argv[1:]
@@ -114,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     user_errors = _user_errors()
     try:
-        return COMMANDS[cmd](rest)
+        return _run(cmd, rest)
     except user_errors as err:
         # a bad value or file, an existing / locked / missing run, a non-finite loss (the last
         # good state saved), mismatched MuJoCo / MJX: one line, no traceback

@@ -17,8 +17,6 @@ from parkour.ppo.config import NetworkConfig
 from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
 from parkour.ppo.normalizer import RunningStats
 
-CHECKPOINT_DIR = runs.CHECKPOINT_DIR
-
 
 def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
     """The networks a policy spec describes; :class:`parkour.runs.RunFileError` naming
@@ -68,7 +66,7 @@ def policy_source(run_dir_or_ckpt: str | Path) -> tuple[str, Path]:
         return "policy", path
     if (path / ckpt.META_FILE).is_file():
         return "checkpoint", path
-    latest = ckpt.latest_checkpoint(path / CHECKPOINT_DIR)
+    latest = ckpt.latest_checkpoint(path / runs.CHECKPOINT_DIR)
     if latest is None:
         raise FileNotFoundError(
             f"{path} holds neither {ckpt.POLICY_FILE} nor a complete checkpoint"

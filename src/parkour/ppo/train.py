@@ -25,11 +25,6 @@ from parkour.ppo.progress import ProgressBar, UpdateHealth
 from parkour.ppo.protocol import Env
 from parkour.ppo.trainer import Trainer, TrainState, make_trainer
 
-CHECKPOINT_DIR = runs.CHECKPOINT_DIR
-METRICS_FILE = runs.METRICS_FILE
-CONFIG_FILE = runs.CONFIG_FILE
-TB_DIR = runs.TB_DIR
-
 
 @dataclass
 class TrainResult:
@@ -72,7 +67,7 @@ def _claim_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
     if resume:
         if not non_empty:
             raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
-        for path in ckpt.clean_leftovers(run_dir / CHECKPOINT_DIR):
+        for path in ckpt.clean_leftovers(run_dir / runs.CHECKPOINT_DIR):
             print(f"removed the unfinished checkpoint folder {path}", file=sys.stderr)
     elif non_empty:
         if not overwrite:
@@ -85,7 +80,7 @@ def _claim_run_dir(run_dir: Path, resume: bool, overwrite: bool) -> None:
 
 
 def _check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
-    path = run_dir / CONFIG_FILE
+    path = run_dir / runs.CONFIG_FILE
     saved = runs.read_json(path)
     old = dict(runs.get_key(saved, path, "ppo", kind=dict))
     new = json.loads(json.dumps(cfg.to_dict()))
@@ -165,8 +160,8 @@ def _train_claimed(
 ) -> TrainResult:
     """The body of :func:`train`, run while holding the run dir's lock."""
     env = trainer.env
-    ckpt_root = run_dir / CHECKPOINT_DIR
-    metrics_path = run_dir / METRICS_FILE
+    ckpt_root = run_dir / runs.CHECKPOINT_DIR
+    metrics_path = run_dir / runs.METRICS_FILE
 
     state = trainer.init_state()
     start = 0
@@ -198,13 +193,13 @@ def _train_claimed(
         "policy_spec": trainer.policy_spec(),
         "extra": extra_config,
     }
-    (run_dir / CONFIG_FILE).write_text(json.dumps(config_doc, indent=1, default=str) + "\n")
+    (run_dir / runs.CONFIG_FILE).write_text(json.dumps(config_doc, indent=1, default=str) + "\n")
 
     from tensorboardX import SummaryWriter
 
     batch = cfg.batch_size
     total_iters = cfg.num_iterations
-    writer = SummaryWriter(str(run_dir / TB_DIR), purge_step=start * batch if resume else None)
+    writer = SummaryWriter(str(run_dir / runs.TB_DIR), purge_step=start * batch if resume else None)
     bar = ProgressBar(progress, total_iters * batch, start * batch, show_metric)
     history: list[dict[str, Any]] = []
     meta_base = {"policy_spec": trainer.policy_spec()}
