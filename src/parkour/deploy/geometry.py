@@ -7,8 +7,6 @@ import functools
 
 import numpy as np
 
-from parkour import spec
-
 F32 = np.float32
 
 
@@ -47,10 +45,6 @@ def to_yaw_frame(v_xy: np.ndarray, yaw: float) -> np.ndarray:
     """World xy vector [2] in the robot's yaw frame: R(-yaw) v."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]], F32)
-
-
-map_offsets = spec.map_grid
-"""Grid offsets [size^2, 2] in the yaw frame: the one grid of :mod:`parkour.spec`."""
 
 
 @functools.lru_cache(maxsize=1)

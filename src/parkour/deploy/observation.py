@@ -22,7 +22,6 @@ from parkour import spec
 from parkour.deploy.geometry import (
     F32,
     go2_lidar_offset,
-    map_offsets,
     projected_gravity,
     quat_to_mat,
     to_yaw_frame,
@@ -88,7 +87,7 @@ def map_world_points(
 ) -> np.ndarray:
     """World xy [size^2, 2] of the height-map grid: centred at the lidar site, rotated by the
     trunk yaw (``terrain.map_points``); ``lidar_offset`` None: the packaged Go2's."""
-    offsets = map_offsets(size, spacing)
+    offsets = spec.map_grid(size, spacing)
     centre = lidar_xy(robot_pose, go2_lidar_offset() if lidar_offset is None else lidar_offset)
     yaw = F32(yaw_of(robot_pose.quat))
     c, s = F32(np.cos(yaw)), F32(np.sin(yaw))
