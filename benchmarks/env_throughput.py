@@ -45,7 +45,7 @@ def main() -> None:
 
     def physics(s):
         def one(st):
-            data, _ = env.sim.step(env.sim.model_for(st.params), st.data, jnp.zeros(12), st.pd)
+            data, _, _ = env.sim.step(st.params, st.data, jnp.zeros(12), st.pd)
             return st.replace(data=data)
 
         return jax.vmap(one)(s)

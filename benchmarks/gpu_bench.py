@@ -205,7 +205,7 @@ def make_scan(env: Any, num_envs: int, steps: int, physics_only: bool) -> Callab
 
     def physics(state: Any, action: jax.Array) -> Any:
         def one(st: Any, a: jax.Array) -> Any:
-            data, _ = env.sim.step(env.sim.model_for(st.params), st.data, a, st.pd)
+            data, _, _ = env.sim.step(st.params, st.data, a, st.pd)
             return st.replace(data=data)
 
         return jax.vmap(one)(state, action)

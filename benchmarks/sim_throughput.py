@@ -82,7 +82,7 @@ def make_initial_carry(sim: Sim, num_envs: int, seed: int) -> Carry:
     def init_one(k: jax.Array, b: jax.Array) -> tuple[Any, PhysicsParams]:
         box = tr.sample_box(k, b, sim.terrain_cfg)
         params = write_box(sim, base, box, grid)
-        data = sim.init_data(sim.model_for(params), qpos0, jnp.zeros(m.nv, jnp.float32))
+        data = sim.init_data(params, qpos0, jnp.zeros(m.nv, jnp.float32))
         return data, params
 
     data, params = jax.jit(jax.vmap(init_one))(jax.random.split(k_box, num_envs), beta)
@@ -98,7 +98,7 @@ def make_rollout(sim: Sim, num_envs: int, steps: int, with_terrain: bool) -> Cal
     lidar = sim.ids.lidar_site
 
     def physics_one(params: PhysicsParams, data: Any, action: jax.Array) -> Any:
-        data, _ = sim.step(sim.model_for(params), data, action, pd)
+        data, _, _ = sim.step(params, data, action, pd)
         return data
 
     def terrain_one(
@@ -106,7 +106,7 @@ def make_rollout(sim: Sim, num_envs: int, steps: int, with_terrain: bool) -> Cal
     ) -> tuple[Any, PhysicsParams, jax.Array]:
         box = tr.sample_box(key, beta, cfg)
         params = write_box(sim, params, box, grid)
-        data, _ = sim.step(sim.model_for(params), data, action, pd)
+        data, _, _ = sim.step(params, data, action, pd)
         lidar_xy = data.site_xpos[lidar, :2]
         hmap = tr.height_map(box, lidar_xy, yaw_from_quat(data.qpos[3:7]), data.qpos[2], cfg)
         return data, params, hmap

@@ -13,9 +13,9 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
 FOUNDATION = {"parkour", "checks", "cliargs", "runs", "spec", "stats", "versions", "robot",
               "robot.go2"}
 """JAX-free: importable by every layer and by the real-robot deployment."""
-CORE = {"terrain", "sim", "commands", "observations", "rewards", "curriculum", "randomization",
-        "env", "toy_envs"}
-"""The task on MJX (pure functions over pytrees)."""
+CORE = {"terrain", "sim", "sim_mujoco", "backends", "commands", "observations", "rewards",
+        "curriculum", "randomization", "env", "toy_envs"}
+"""The task on MJX or MuJoCo C (pure functions over pytrees)."""
 LEARNER = "ppo"
 """PPO: knows the Env protocol only, never the task."""
 ENTRY = {"cli"}

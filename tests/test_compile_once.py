@@ -136,13 +136,15 @@ def test_toy_train_step_compiles_once_and_donates() -> None:
     assert traces(messages, STEP_NAME) == 1
 
 
-def _tiny_box_trainer() -> Trainer:
+def _tiny_box_trainer(backend: str = "jax") -> Trainer:
     """The paper preset (task + Table I networks) at 8 envs x 4 steps, 2 minibatches, 2 epochs:
-    the same sizes as ``benchmarks/gpu_bench.py --smoke``."""
+    the same sizes as ``benchmarks/gpu_bench.py --smoke``; MJX physics unless told."""
     from parkour.config import preset
     from parkour.env import BoxClimbEnv
 
     cfg = preset("paper")
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(
+        cfg.env, sim=dataclasses.replace(cfg.env.sim, backend=backend)))
     ppo = dataclasses.replace(
         cfg.ppo, num_envs=8, unroll_length=4, num_minibatches=2, num_updates_per_batch=2
     )
@@ -212,6 +214,16 @@ def test_box_climb_train_step_has_no_host_round_trips() -> None:
     names = primitives(jax.make_jaxpr(trainer.make_train_step())(state))
     assert "scan" in names and "while" in names  # the rollout and MJX's solver loops are in it
     assert host_round_trips(names) == []
+
+
+def test_mujoco_backend_train_step_leaves_xla_only_for_the_physics() -> None:
+    """With MuJoCo C physics the iteration is still one jitted program; its only host round
+    trip is the physics call (one pure_callback inside the rollout scan)."""
+    trainer = _tiny_box_trainer("mujoco")
+    state = jax.eval_shape(trainer._init, jax.random.PRNGKey(0))
+    jaxpr = jax.make_jaxpr(trainer.make_train_step())(state)
+    assert host_round_trips(primitives(jaxpr)) == ["pure_callback"]
+    assert str(jaxpr).count("pure_callback") == 1
 
 
 def test_toy_train_step_runs_under_disallowed_transfers() -> None:

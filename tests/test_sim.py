@@ -108,11 +108,10 @@ def test_stand_and_per_env_boxes(sim: Sim) -> None:
     )
 
     def run(p, q0):
-        model = sim.model_for(p)
-        d = sim.init_data(model, q0, jnp.zeros(m.nv))
+        d = sim.init_data(p, q0, jnp.zeros(m.nv))
 
         def body(d, _):
-            d, _ = sim.step(model, d, jnp.zeros(12), PDParams.nominal())
+            d, _, _ = sim.step(p, d, jnp.zeros(12), PDParams.nominal())
             return d, d.qpos[2]
 
         d, z = jax.lax.scan(body, d, None, length=250)  # 250 x 0.02 s = 5 s

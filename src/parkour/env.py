@@ -9,6 +9,7 @@ new terrain, DR sample, commands and initial state drawn at the new level.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -25,8 +26,16 @@ from parkour import observations as ob
 from parkour import randomization as dr
 from parkour import rewards as rw
 from parkour import terrain as tr
+from parkour.backends import make_sim
 from parkour.robot import go2
-from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig
+from parkour.sim import (
+    PDParams,
+    PhysicsParams,
+    Readout,
+    SimConfig,
+    collide_geoms,
+    resolve_backend,
+)
 
 
 @dataclass(frozen=True)
@@ -174,8 +183,10 @@ class BoxClimbEnv:
     """The box-climbing environment (protocol of :mod:`parkour.ppo.protocol`)."""
 
     def __init__(self, cfg: EnvConfig | None = None):
-        self.cfg = cfg or EnvConfig()
-        self.sim = Sim(self.cfg.sim, self.cfg.terrain)
+        cfg = cfg or EnvConfig()
+        # 'auto' physics is resolved here, so env.cfg (and a run's config.json) says what ran.
+        self.cfg = dataclasses.replace(cfg, sim=resolve_backend(cfg.sim))
+        self.sim = make_sim(self.cfg.sim, self.cfg.terrain)
         self.ids = self.sim.ids
         self.variant = cur.get_variant(self.cfg.curriculum.variant)
         m = self.sim.mj_model
@@ -188,9 +199,7 @@ class BoxClimbEnv:
         self._jrange = jnp.asarray(self.ids.joint_range)
         # Geoms whose depth below the terrain the below-ground term penalizes: feet, trunk, lidar
         # and the leg capsules (penalized even when SimConfig.leg_collision leaves them inert).
-        self._collide = np.array(
-            [*self.ids.foot_geoms, self.ids.trunk_geom, self.ids.lidar_geom, *self.ids.leg_geoms]
-        )
+        self._collide = collide_geoms(self.ids)  # [14], the order of Readout.geom_pos
         self._capsule = jnp.asarray(
             m.geom_type[self._collide] == mujoco.mjtGeom.mjGEOM_CAPSULE, jnp.float32
         )  # [14] 1 for capsules (depth taken at both ends of the segment)
@@ -468,45 +477,27 @@ class BoxClimbEnv:
 
     # --- one control step ----------------------------------------------------------------
     def _contacts(
-        self, data, box: tr.Box
+        self, r: Readout, qpos: jax.Array, box: tr.Box
     ) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         """Foot contact flags [4], trunk/lidar-box contact [], trunk/lidar-ground contact [],
         and whether any thigh / shin capsule touches the terrain [] (the box, by default)."""
-        con = data._impl.contact
-        touching = con.dist < 0.0
-        g1, g2 = con.geom1, con.geom2
-        ids = self.ids
-        terrain = jnp.asarray(ids.terrain_geoms)
-
-        def pair(a: int, others) -> jax.Array:
-            hit = ((g1 == a)[:, None] & (g2[:, None] == others)) | (
-                (g2 == a)[:, None] & (g1[:, None] == others)
-            )
-            return jnp.any(hit.any(-1) & touching)
-
-        feet = jnp.stack([pair(g, terrain) for g in ids.foot_geoms]).astype(jnp.float32)
-        legs = jnp.asarray(False)
-        if self.cfg.sim.leg_collision != "off":
-            legs = jnp.any(jnp.stack([pair(g, terrain) for g in ids.leg_geoms]))
-        body = (ids.trunk_geom, ids.lidar_geom)
+        feet = r.foot_terrain.astype(jnp.float32)
+        legs = jnp.any(r.leg_terrain) if self.cfg.sim.leg_collision != "off" else jnp.asarray(False)
         if self.cfg.sim.terrain == "hfield":
             # One heightfield: the box is wherever the terrain is raised.
-            hit = jnp.any(jnp.stack([pair(g, terrain) for g in body]))
-            ground_hit = hit & (tr.height_at(data.qpos[:2], box) <= 0)
+            hit = jnp.any(r.body_terrain)
+            ground_hit = hit & (tr.height_at(qpos[:2], box) <= 0)
             return feet, hit & ~ground_hit, ground_hit, legs
-        box_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.box_geom])) for g in body]))
-        floor_hit = jnp.any(jnp.stack([pair(g, jnp.asarray([ids.floor_geom])) for g in body]))
-        return feet, box_hit, floor_hit, legs
+        return feet, jnp.any(r.body_box), jnp.any(r.body_floor), legs
 
-    def _geom_depth(self, data, geom_size: jax.Array, box: tr.Box) -> jax.Array:
+    def _geom_depth(self, r: Readout, geom_size: jax.Array, box: tr.Box) -> jax.Array:
         """Depth [G] of each penalized geom below the terrain under it (m, >= 0).
 
         depth_g = max over the segment ends e of max(h(e_xy) - (e_z - r_g), 0), where the ends are
         c_g +- l_g * z_g (centre, half-length l and axis z of a capsule; a sphere's ends are its
         centre). A geom pushed a few mm into the box side keeps its ends outside the footprint.
         """
-        centre = data.geom_xpos[self._collide]  # [G, 3]
-        axis = data.geom_xmat[self._collide][:, :, 2]  # [G, 3]
+        centre, axis = r.geom_pos, r.geom_zaxis  # [G, 3], [G, 3]
         size = geom_size[self._collide]  # [G, 3]
         half = (size[:, 1] * self._capsule)[:, None]  # [G, 1]
         ends = jnp.stack([centre + half * axis, centre - half * axis])  # [2, G, 3]
@@ -535,8 +526,7 @@ class BoxClimbEnv:
         key, k_delay, k_push, k_obs = jax.random.split(info.key, 4)
         action = jnp.clip(action, -1.0, 1.0)
         applied = dr.delay_action(k_delay, action, info.last_action, info.delay_prob)
-        model = self.sim.model_for(state.params)
-        data, tau = self.sim.step(model, state.data, applied, state.pd)
+        data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
         new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, info.push_scale, self.dt)
         data = data.replace(qvel=data.qvel.at[:3].set(new_v))
         qpos, qvel = data.qpos, data.qvel
@@ -546,22 +536,21 @@ class BoxClimbEnv:
         qpos = jnp.where(finite, qpos, state.data.qpos)
         qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
         tau = jnp.where(finite, tau, 0.0)
-        feet_contact, box_hit, floor_hit, leg_hit = self._contacts(data, state.box)
+        feet_contact, box_hit, floor_hit, leg_hit = self._contacts(readout, data.qpos, state.box)
         box = state.box
         commands, reached = cmd.advance(state.commands, qpos[:2], cfg.commands)
 
         quat = qpos[3:7]
         rot = ob.quat_to_mat(quat)
         gravity = ob.projected_gravity(quat)
-        foot_pos = jnp.where(finite, data.site_xpos[np.asarray(self.ids.foot_sites)],
-                             info.foot_pos_prev)  # [4, 3]
+        foot_pos = jnp.where(finite, readout.foot_pos, info.foot_pos_prev)  # [4, 3]
         foot_r = state.params.geom_size[np.asarray(self.ids.foot_geoms), 0]
         foot_ground = tr.height_at(foot_pos[:, :2], box)
         clearance = foot_pos[:, 2] - foot_r - foot_ground
         foot_speed = jnp.linalg.norm(foot_pos[:, :2] - info.foot_pos_prev[:, :2], axis=-1) / self.dt
         foot_speed = jnp.where(info.step == 0, 0.0, foot_speed)
         air = jnp.where(feet_contact > 0, 0.0, info.air_time + self.dt)
-        depth = jnp.where(finite, self._geom_depth(data, state.params.geom_size, box), 0.0)
+        depth = jnp.where(finite, self._geom_depth(readout, state.params.geom_size, box), 0.0)
         ground = tr.height_at(qpos[:2], box)
         height = qpos[2] - ground
         fwd = rot[:2, 0] / jnp.maximum(jnp.linalg.norm(rot[:2, 0]), 1e-6)

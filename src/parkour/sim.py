@@ -1,5 +1,6 @@
 """Simulation core: model building, backend choice, the PD law (paper eq. 1), decimation, and
-per-env physical parameters carried as batched model fields.
+per-env physical parameters carried as batched model fields, and the :class:`Readout` every
+backend returns.
 
 One MJX model is compiled once. Every environment carries its own :class:`PhysicsParams` (masses,
 COM, damping, armature, friction, contact parameters, gravity, geom sizes and positions, and the
@@ -10,6 +11,7 @@ model with ``tree_replace`` inside the vmapped step, so changing their values ne
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 from dataclasses import dataclass
 from typing import Literal
@@ -38,7 +40,7 @@ WARP_IMPORT_MESSAGE = _mjx_import_output.getvalue().strip()
 from parkour.robot import go2  # noqa: E402
 from parkour.terrain import TerrainConfig, hfield_shape  # noqa: E402
 
-Backend = Literal["jax", "warp"]
+Backend = Literal["auto", "jax", "warp", "mujoco"]
 TerrainBackend = Literal["box", "hfield"]
 
 
@@ -46,8 +48,14 @@ TerrainBackend = Literal["box", "hfield"]
 class SimConfig:
     """Physics and low-level control settings."""
 
-    backend: Backend = "jax"
-    """MJX implementation: 'jax' (default, runs anywhere) or 'warp' (needs mujoco-warp, GPU)."""
+    backend: Backend = "auto"
+    """Physics: 'auto' (default: 'mujoco' where JAX runs on the CPU, 'jax' where it has a GPU;
+    resolved when the env is built, and a run's config.json records the result), MJX's 'jax'
+    implementation (runs anywhere, the whole step one XLA program), MJX's 'warp' (needs
+    mujoco-warp, GPU), or 'mujoco': MuJoCo C stepping every env on a thread pool
+    (``parkour.sim_mujoco``; box terrain), called from inside the jitted step."""
+    threads: int = 0
+    """Threads of the 'mujoco' backend's pool (0 = the cores this process may use)."""
     terrain: TerrainBackend = "box"
     """Terrain representation: a resizable box geom (fast) or a per-env heightfield."""
     ctrl_dt: float = 0.02
@@ -90,8 +98,13 @@ class SimConfig:
             raise ValueError(
                 f"leg_collision must be 'off', 'box' or 'all', got {self.leg_collision!r}"
             )
-        if self.backend not in ("jax", "warp"):
-            raise ValueError(f"backend must be 'jax' or 'warp', got {self.backend!r}")
+        if self.backend not in ("auto", "jax", "warp", "mujoco"):
+            raise ValueError(
+                f"backend must be 'auto', 'jax', 'warp' or 'mujoco', got {self.backend!r}")
+        if self.backend == "mujoco" and self.terrain != "box":
+            raise ValueError("backend 'mujoco' supports terrain 'box' only (per-env heightfields "
+                             "are not written into its per-env models); use backend 'jax'")
+        checks.int_between(self, "threads", 0, 4096)
         if self.terrain not in ("box", "hfield"):
             raise ValueError(f"terrain must be 'box' or 'hfield', got {self.terrain!r}")
         ratio = self.ctrl_dt / self.sim_dt
@@ -109,7 +122,12 @@ class SimConfig:
 
 
 def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
-    """Compile the Go2 + terrain model.
+    """Compile the Go2 + terrain model (:func:`build_spec`)."""
+    return build_spec(cfg, terrain).compile()
+
+
+def build_spec(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjSpec:
+    """The Go2 + terrain model as an editable spec.
 
     The box geom is compiled at the largest box the terrain can ask for (so every quantity MuJoCo
     derives once from the compiled size, e.g. bounding radii, covers every per-env box); with
@@ -156,7 +174,7 @@ def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
             friction=cls_friction,
             rgba=[0.55, 0.55, 0.6, 1.0],
         )
-    return spec.compile()
+    return spec
 
 
 @struct.dataclass
@@ -213,40 +231,100 @@ class PhysicsParams:
     hfield_data: jax.Array | None = None  # [nhfielddata] only for the heightfield backend
 
 
+def collide_geoms(ids: go2.Go2Ids) -> np.ndarray:
+    """The geoms [14] whose pose the task reads (below-ground depth): feet [4], trunk, lidar and
+    the thigh / shin capsules [8], in this order."""
+    return np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, *ids.leg_geoms])
+
+
+@struct.dataclass
+class Readout:
+    """What the task reads from the physics after a control step, the same on every backend:
+    the values MuJoCo computed at the start of the last substep (``mj_forward`` before the
+    integration), as ``mjx.step`` and ``mj_step`` leave them. A contact flag is true when some
+    contact between the pair has a negative distance."""
+
+    foot_terrain: jax.Array  # [4] bool foot touches a terrain geom (floor, box or heightfield)
+    leg_terrain: jax.Array  # [8] bool thigh / shin capsule touches a terrain geom
+    body_terrain: jax.Array  # [2] bool trunk, lidar touch a terrain geom
+    body_box: jax.Array  # [2] bool trunk, lidar touch the box geom (False on a heightfield)
+    body_floor: jax.Array  # [2] bool trunk, lidar touch the floor geom (False on a heightfield)
+    foot_pos: jax.Array  # [4, 3] foot site positions (world)
+    geom_pos: jax.Array  # [14, 3] centres of the collide_geoms (world)
+    geom_zaxis: jax.Array  # [14, 3] their z axes (world; a capsule's axis)
+
+
+def mjx_readout(data, ids: go2.Go2Ids) -> Readout:
+    """:class:`Readout` of one env's MJX data (the one place that reads MJX's contact array,
+    ``data._impl.contact``: MJX has no public per-pair query)."""
+    con = data._impl.contact
+    touching = con.dist < 0.0
+    g1, g2 = con.geom1, con.geom2
+
+    def pair(a: int, others: tuple[int, ...]) -> jax.Array:
+        o = jnp.asarray(others)
+        hit = ((g1 == a)[:, None] & (g2[:, None] == o)) | ((g2 == a)[:, None] & (g1[:, None] == o))
+        return jnp.any(hit.any(-1) & touching)
+
+    terrain = ids.terrain_geoms
+    body = (ids.trunk_geom, ids.lidar_geom)
+    only = lambda g: (g,) if g >= 0 else ()
+    flags = lambda geoms, others: (jnp.stack([pair(g, others) for g in geoms]) if others
+                                   else jnp.zeros(len(geoms), bool))
+    col = collide_geoms(ids)
+    return Readout(
+        foot_terrain=flags(ids.foot_geoms, terrain),
+        leg_terrain=flags(ids.leg_geoms, terrain),
+        body_terrain=flags(body, terrain),
+        body_box=flags(body, only(ids.box_geom)),
+        body_floor=flags(body, only(ids.floor_geom)),
+        foot_pos=data.site_xpos[np.asarray(ids.foot_sites)],
+        geom_pos=data.geom_xpos[col],
+        geom_zaxis=data.geom_xmat[col][:, :, 2],
+    )
+
+
+def default_params(m: mujoco.MjModel, terrain: TerrainBackend) -> PhysicsParams:
+    """The compiled model's own values (one env)."""
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return PhysicsParams(
+        geom_size=f32(m.geom_size),
+        geom_pos=f32(m.geom_pos),
+        geom_friction=f32(m.geom_friction),
+        geom_solref=f32(m.geom_solref),
+        body_mass=f32(m.body_mass),
+        body_ipos=f32(m.body_ipos),
+        dof_damping=f32(m.dof_damping),
+        dof_armature=f32(m.dof_armature),
+        dof_frictionloss=f32(m.dof_frictionloss),
+        gravity=f32(m.opt.gravity),
+        impratio=f32(m.opt.impratio),
+        hfield_data=f32(m.hfield_data) if terrain == "hfield" else None,
+    )
+
+
 class Sim:
-    """The compiled model, its ids, the MJX model and the physics step."""
+    """The compiled model, its ids, the MJX model and the physics step (backends 'jax' and
+    'warp'; :func:`make_sim` picks the class for a config)."""
 
     def __init__(self, cfg: SimConfig | None = None, terrain: TerrainConfig | None = None):
         self.cfg = cfg or SimConfig()
+        if self.cfg.backend == "mujoco":
+            raise ValueError("Sim is the MJX physics; backend 'mujoco' is "
+                             "parkour.sim_mujoco.MujocoSim (parkour.backends.make_sim picks)")
+        self.impl: Backend = "jax" if self.cfg.backend == "auto" else self.cfg.backend
+        """MJX implementation ('jax' or 'warp'; 'auto' means 'jax' for this class)."""
         self.terrain_cfg = terrain or TerrainConfig()
         self.mj_model = build_model(self.cfg, self.terrain_cfg)
         self.ids = go2.lookup_ids(self.mj_model)
-        self.mjx_model = _put_model(self.mj_model, self.cfg.backend)
+        self.mjx_model = _put_model(self.mj_model, self.impl)
         self.q_nom = jnp.asarray(go2.Q_NOM)
         self.torque_limit = jnp.asarray(go2.TORQUE_LIMITS)
 
     # -- per-env parameters ------------------------------------------------------------------
     def default_params(self) -> PhysicsParams:
         """The compiled model's own values (one env)."""
-        m = self.mj_model
-        hfield = None
-        if self.cfg.terrain == "hfield":
-            hfield = jnp.asarray(m.hfield_data, jnp.float32)
-        f32 = lambda x: jnp.asarray(x, jnp.float32)
-        return PhysicsParams(
-            geom_size=f32(m.geom_size),
-            geom_pos=f32(m.geom_pos),
-            geom_friction=f32(m.geom_friction),
-            geom_solref=f32(m.geom_solref),
-            body_mass=f32(m.body_mass),
-            body_ipos=f32(m.body_ipos),
-            dof_damping=f32(m.dof_damping),
-            dof_armature=f32(m.dof_armature),
-            dof_frictionloss=f32(m.dof_frictionloss),
-            gravity=f32(m.opt.gravity),
-            impratio=f32(m.opt.impratio),
-            hfield_data=hfield,
-        )
+        return default_params(self.mj_model, self.cfg.terrain)
 
     def model_for(self, p: PhysicsParams):
         """The shared MJX model with one env's parameters written in (call inside vmap)."""
@@ -270,15 +348,17 @@ class Sim:
     # -- state --------------------------------------------------------------------------------
     def make_data(self):
         """A fresh MJX data for one env."""
-        return mjx.make_data(self.mj_model, impl=self.cfg.backend)
+        return mjx.make_data(self.mj_model, impl=self.impl)
 
-    def init_data(self, model, qpos: jax.Array, qvel: jax.Array):
+    def init_data(self, params: PhysicsParams, qpos: jax.Array, qvel: jax.Array):
         """Data at (qpos [19], qvel [18]) with kinematics computed (one env)."""
         d = self.make_data().replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
-        return mjx.forward(model, d)
+        return mjx.forward(self.model_for(params), d)
 
-    def step(self, model, data, action: jax.Array, pd: PDParams):
-        """One control step (one env): the PD law recomputed at each of the n substeps."""
+    def step(self, params: PhysicsParams, data, action: jax.Array, pd: PDParams):
+        """One control step (one env): the PD law recomputed at each of the n substeps.
+        Returns (data, torques [12] of the last substep, :class:`Readout`)."""
+        model = self.model_for(params)
         j_q = np.asarray(self.ids.qpos_joints)
         j_v = np.asarray(self.ids.qvel_joints)
 
@@ -290,7 +370,16 @@ class Sim:
             return d, tau
 
         data, taus = jax.lax.scan(substep, data, None, length=self.cfg.n_substeps)
-        return data, taus[-1]
+        return data, taus[-1], mjx_readout(data, self.ids)
+
+
+def resolve_backend(cfg: SimConfig) -> SimConfig:
+    """``cfg`` with backend 'auto' replaced by what runs here: 'jax' (MJX) where JAX's default
+    device is an accelerator, 'mujoco' (MuJoCo C on a thread pool) where it is the CPU."""
+    if cfg.backend != "auto":
+        return cfg
+    on_cpu = jax.default_backend() == "cpu"
+    return dataclasses.replace(cfg, backend="mujoco" if on_cpu and cfg.terrain == "box" else "jax")
 
 
 def warp_available() -> bool:

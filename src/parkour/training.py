@@ -26,8 +26,10 @@ def train_from_config(
     and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.train.train`
     raises (existing run, missing / corrupt checkpoint, changed config on resume)."""
     run_dir = run_dir_for(cfg)
+    env = BoxClimbEnv(cfg.env)
+    cfg = dataclasses.replace(cfg, env=env.cfg)  # the physics backend 'auto' resolved
     result = train(
-        BoxClimbEnv(cfg.env), cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
+        env, cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
         extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))}, progress=progress,
         show_metric=("beta", "curriculum/beta_mean"),
     )

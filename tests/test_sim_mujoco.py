@@ -1,0 +1,262 @@
+"""The MuJoCo C backend (``SimConfig.backend='mujoco'``, parkour.sim_mujoco) against MJX, the PD
+law, its per-env models, determinism and non-finite handling."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from parkour.backends import make_sim
+from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.robot import go2
+from parkour.sim import PDParams, Sim, SimConfig, build_spec, pd_torque
+from parkour.sim_mujoco import MujocoSim
+from parkour.terrain import ORIENT_WIDTH, TerrainConfig, box_geom_fields, make_box
+
+C = SimConfig(backend="mujoco")
+
+
+def _box_params(sim, height: float):
+    """The default params with a 1.6 x 1.0 m box of this height centred at x = 0.8 (its near
+    edge at x = 0.3)."""
+    base = sim.default_params()
+    box = make_box(jnp.asarray(height), jnp.asarray(1.6), jnp.asarray(1.0),
+                   jnp.asarray(ORIENT_WIDTH))
+    size, pos = box_geom_fields(box, base.geom_size, base.geom_pos, sim.ids.box_geom)
+    return base.replace(geom_size=size, geom_pos=pos.at[sim.ids.box_geom, 0].set(0.8))
+
+
+def _rollout(sim, params, qpos0, actions):
+    """Trunk xyz [T, 3], joint angles [T, 12], readouts of 2 envs under open-loop actions."""
+    pd = PDParams.nominal()
+
+    def one(p, q0, acts):
+        d = sim.init_data(p, q0, jnp.zeros(sim.mj_model.nv))
+
+        def body(d, a):
+            d, tau, r = sim.step(p, d, a, pd)
+            return d, (d.qpos[:3], d.qpos[7:], tau, r.foot_terrain, r.geom_pos)
+
+        return jax.lax.scan(body, d, acts)[1]
+
+    return jax.jit(jax.vmap(one))(params, qpos0, actions)
+
+
+def test_trajectories_agree_with_mjx_on_flat_ground_and_a_box_edge() -> None:
+    """Same initial states and open-loop actions (a 1.5 Hz joint sweep of amplitude 0.5), 1 s,
+    a 0.1 m box with its near edge at x = 0.3: env 0 stands on flat ground 2.2 m before it, env 1
+    drops from 0.45 m with its front feet over the box top (x 0.37), lands across the edge and
+    rears up (front feet 0.4 m high at the end), env 2 drops with its front feet on the edge
+    itself (x 0.29) and they slide off it to the floor. Same solver algorithm on both (Newton,
+    2 iterations, pyramidal cone, the same warm start); MJX runs in float32 and its collision
+    routines differ in detail, which shows where contacts come and go at the edge. Measured
+    maxima over the second (trunk position / joint angles): flat 2.2e-5 m / 1.2e-4 rad, across
+    the edge 3.4e-3 m / 0.060 rad, on the edge 5.8e-4 m / 0.019 rad; foot contact flags agree
+    in 100 / 93 / 98.5 % of the steps."""
+    mjx_sim, c_sim = Sim(), MujocoSim(C)
+    t = jnp.arange(50) * 0.02
+    phase = jnp.linspace(0.0, 2 * jnp.pi, 12, endpoint=False)
+    acts = 0.5 * jnp.sin(2 * jnp.pi * 1.5 * t[:, None] + phase)  # [50, 12]
+    actions = jnp.stack([acts] * 3)
+    q0 = jnp.asarray(c_sim.mj_model.qpos0, jnp.float32).at[7:].set(go2.Q_NOM)
+    qpos0 = jnp.stack([q0.at[0].set(-2.2).at[2].set(0.3), q0.at[0].set(0.2).at[2].set(0.45),
+                       q0.at[0].set(0.12).at[2].set(0.45)])
+    out = {}
+    for name, sim in (("mjx", mjx_sim), ("c", c_sim)):
+        params = jax.tree.map(lambda *x: jnp.stack(x), *[_box_params(sim, 0.1)] * 3)
+        out[name] = [np.asarray(x) for x in _rollout(sim, params, qpos0, actions)]
+    (xyz_m, q_m, tau_m, feet_m, g_m), (xyz_c, q_c, tau_c, feet_c, g_c) = out["mjx"], out["c"]
+    trunk = np.abs(xyz_m - xyz_c).max(axis=(1, 2))  # [3]
+    joints = np.abs(q_m - q_c).max(axis=(1, 2))
+    print("trunk", trunk, "joints", joints, "tau", np.abs(tau_m - tau_c).max(axis=(1, 2)),
+          "feet agree", (feet_m == feet_c).mean(axis=(1, 2)), "front feet z", g_c[:, -1, :2, 2],
+          g_m[:, -1, :2, 2])
+    assert (trunk < [2e-4, 0.02, 0.01]).all(), trunk
+    assert (joints < [1e-3, 0.15, 0.1]).all(), joints
+    assert ((feet_m == feet_c).mean(axis=(1, 2)) >= [1.0, 0.85, 0.9]).all()
+
+def test_pd_actuators_equal_eq1_with_the_table_v_hooks() -> None:
+    """One substep (ctrl_dt = sim_dt): the jointactuatorfrc sensor is the torque applied at the
+    start of the substep, so it must equal pd_torque(q0, qd0, a) for any motor strength,
+    asymmetry, gain factors and offset, clipping at the torque limits included."""
+    cfg = dataclasses.replace(C, ctrl_dt=0.005)
+    sim = MujocoSim(cfg)
+    n = 16
+    k = jax.random.split(jax.random.PRNGKey(3), 7)
+    u = lambda key, lo, hi: jax.random.uniform(key, (n, 12), minval=lo, maxval=hi)
+    pd = PDParams(motor_strength=u(k[0], 0.5, 1.5), kp_factor=u(k[1], 0.8, 1.2),
+                  kd_factor=u(k[2], 0.8, 1.2), asymmetry=u(k[3], 0.8, 1.2),
+                  joint_offset=u(k[4], -0.05, 0.05))
+    action = u(k[5], -6.0, 6.0)  # up to 1.8 rad off target: many torques clip
+    q0 = jnp.asarray(sim.mj_model.qpos0, jnp.float32).at[2].set(0.4).at[7:].set(go2.Q_NOM)
+    qd0 = jnp.zeros((n, sim.mj_model.nv)).at[:, 6:].set(u(k[6], -5.0, 5.0))
+    qpos0 = jnp.broadcast_to(q0, (n, q0.shape[0]))
+    params = jax.tree.map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), sim.default_params())
+    step = jax.vmap(lambda p, q, qd, a, h: sim.step(p, sim.init_data(p, q, qd), a, h)[1])
+    tau = np.asarray(jax.jit(step)(params, qpos0, qd0, action, pd))
+    want = np.asarray(jax.vmap(lambda q, qd, a, h: pd_torque(
+        q, qd, a, h, cfg, sim.q_nom, sim.torque_limit))(qpos0[:, 7:], qd0[:, 6:], action, pd))
+    limit = np.broadcast_to(go2.TORQUE_LIMITS, want.shape)
+    assert (np.abs(want) >= limit - 1e-6).mean() > 0.1  # the clip is exercised (16 %)
+    np.testing.assert_allclose(tau, want, rtol=1e-5, atol=1e-4)
+
+
+def test_geom_bounds_follow_the_written_sizes() -> None:
+    """The rbound / aabb written per env equal what MuJoCo's compiler derives for the same sizes
+    (box, foot sphere, trunk capsule, lidar sphere)."""
+    from parkour.sim_mujoco import _geom_bounds
+
+    spec = build_spec(C, TerrainConfig())
+    spec.geom("box").size = [0.8, 0.5, 0.11]
+    spec.geom("FL").size = [0.025, 0, 0]
+    spec.geom("trunk").size = [0.08, 0.12, 0]
+    spec.geom("lidar").size = [0.033, 0, 0]
+    m = spec.compile()
+    idx = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g)
+                    for g in ("box", "FL", "trunk", "lidar")])
+    rbound, half = _geom_bounds(m.geom_type[idx], m.geom_size[idx])
+    np.testing.assert_allclose(rbound, m.geom_rbound[idx], rtol=1e-12)
+    np.testing.assert_allclose(half, m.geom_aabb[idx, 3:], rtol=1e-12)
+    np.testing.assert_array_equal(m.geom_aabb[idx, :3], 0.0)
+
+
+@pytest.fixture(scope="module")
+def c_env() -> BoxClimbEnv:
+    return BoxClimbEnv(EnvConfig(sim=C, dr_scale=1.0))
+
+
+def test_dr_parameters_are_read_back_from_each_envs_model(c_env: BoxClimbEnv) -> None:
+    """Full Table V DR, 6 envs: every model field each env's MjModel holds after a step equals
+    that env's sampled PhysicsParams, the PD gains equal the PD hooks' product, and the box's
+    bounding data follows its size."""
+    n = 6
+    s = jax.jit(jax.vmap(c_env.reset))(jax.random.split(jax.random.PRNGKey(1), n))
+    jax.block_until_ready(jax.jit(c_env.step_batch)(s, jnp.zeros((n, 12))))
+    pool = c_env.sim._pools[n]
+    p = jax.tree.map(np.asarray, s.params)
+    pd = jax.tree.map(np.asarray, s.pd)
+    cfg = c_env.cfg.sim
+    box = c_env.ids.box_geom
+    assert np.ptp(p.body_mass[:, c_env.ids.base_body]) > 0  # the envs differ
+    for i, m in enumerate(pool.models):
+        for name in ("geom_size", "geom_pos", "geom_friction", "geom_solref", "body_mass",
+                     "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss"):
+            np.testing.assert_array_equal(getattr(m, name), getattr(p, name)[i].astype(np.float64))
+        np.testing.assert_array_equal(m.opt.gravity, p.gravity[i].astype(np.float64))
+        assert m.opt.impratio == np.float64(p.impratio[i])
+        a = pd.asymmetry[i]
+        gain = cfg.kp * pd.kp_factor[i] * pd.motor_strength[i]
+        damp = cfg.kd * pd.kd_factor[i] * pd.motor_strength[i]
+        np.testing.assert_allclose(m.actuator_gainprm[0::2, 0], gain * a, rtol=1e-6)
+        np.testing.assert_allclose(m.actuator_gainprm[1::2, 0], gain * (2 - a), rtol=1e-6)
+        np.testing.assert_allclose(m.actuator_biasprm[0::2, 1], -gain * a, rtol=1e-6)
+        np.testing.assert_allclose(m.actuator_biasprm[1::2, 2], -damp * (2 - a), rtol=1e-6)
+        np.testing.assert_allclose(m.geom_aabb[box, 3:], m.geom_size[box], rtol=1e-12)
+        assert m.geom_rbound[box] == pytest.approx(np.linalg.norm(m.geom_size[box]))
+
+
+def test_same_seed_is_bitwise_the_same_for_any_thread_count(c_env: BoxClimbEnv) -> None:
+    """20 steps of 8 envs under random actions: threads 1 and 2 give bitwise the same states
+    (each env's rollout only reads its own model, state and warm start)."""
+    outs = []
+    for threads in (1, 2):
+        env = BoxClimbEnv(dataclasses.replace(
+            c_env.cfg, sim=dataclasses.replace(c_env.cfg.sim, threads=threads)))
+        s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(2), 8))
+
+        def body(s, k, env=env):
+            return env.step_batch(s, jax.random.uniform(k, (8, 12), minval=-1, maxval=1)), None
+
+        keys = jax.random.split(jax.random.PRNGKey(4), 20)
+        s = jax.jit(lambda s, keys=keys: jax.lax.scan(body, s, keys)[0])(s)
+        outs.append(jax.tree.map(np.asarray, (s.data, s.obs, s.reward)))
+    for a, b in zip(jax.tree.leaves(outs[0]), jax.tree.leaves(outs[1]), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_non_finite_physics_ends_the_episode_as_on_mjx(c_env: BoxClimbEnv) -> None:
+    """A NaN joint velocity: MuJoCo resets that env's data; the backend reports NaN, the env
+    keeps the state finite, ends and resets the episode and counts it in env/nan_resets."""
+    s = jax.jit(jax.vmap(c_env.reset))(jax.random.split(jax.random.PRNGKey(5), 3))
+    s = s.replace(data=s.data.replace(qvel=s.data.qvel.at[1, 7].set(jnp.nan)))
+    out = jax.jit(c_env.step_batch)(s, jnp.zeros((3, 12)))
+    nan = np.asarray(out.metrics["env/nan_resets"])
+    np.testing.assert_array_equal(nan, [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(out.done), [0.0, 1.0, 0.0])
+    assert np.isfinite(np.asarray(out.data.qpos)).all()
+    assert np.isfinite(np.asarray(out.obs["actor"])).all()
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ValueError, match="terrain 'box' only"):
+        SimConfig(backend="mujoco", terrain="hfield")
+    with pytest.raises(ValueError, match="backend must be"):
+        SimConfig(backend="physx")  # type: ignore[arg-type]
+    assert isinstance(make_sim(C), MujocoSim) and isinstance(make_sim(SimConfig()), Sim)
+
+
+def _first_episodes(env: BoxClimbEnv, policy: str, n: int = 256) -> dict[str, np.ndarray]:
+    """Outcome of each env's first episode (fall, box contact, waypoints) under the zero
+    policy (hold q_nom) or uniform random actions, every env run until its episode ends."""
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(11), n))
+    zero = {k: jnp.zeros(n) for k in ("episode/fall", "episode/box_contact", "episode/waypoints")}
+
+    def body(carry, k):
+        s, seen, rec = carry
+        a = (jax.random.uniform(k, (n, 12), minval=-1.0, maxval=1.0) if policy == "random"
+             else jnp.zeros((n, 12)))
+        s = env.step_batch(s, a)
+        first = (s.done > 0) & ~seen
+        rec = {name: jnp.where(first, s.metrics[name], v) for name, v in rec.items()}
+        return (s, seen | first, rec), None
+
+    steps = env.cfg.episode_steps
+    run = jax.jit(lambda s: jax.lax.scan(body, (s, jnp.zeros(n, bool), zero),
+                                         jax.random.split(jax.random.PRNGKey(12), steps))[0])
+    _, seen, rec = run(s)
+    assert bool(jnp.all(seen))
+    return {k: np.asarray(v) for k, v in rec.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["zero", "random"])
+def test_episode_statistics_agree_with_mjx(policy: str) -> None:
+    """256 first episodes at full Table V DR (level 0): the fall and box-contact fractions and
+    the mean waypoint count of the two backends agree within 3 standard errors of their
+    difference (the draws are the same, the trajectories diverge where contacts differ)."""
+    cfg = EnvConfig(dr_scale=1.0)
+    out = {b: _first_episodes(BoxClimbEnv(dataclasses.replace(
+        cfg, sim=dataclasses.replace(cfg.sim, backend=b))), policy) for b in ("jax", "mujoco")}
+    for name in ("episode/fall", "episode/box_contact", "episode/waypoints"):
+        a, b = out["jax"][name], out["mujoco"][name]
+        se = np.sqrt((a.var() + b.var()) / a.size) + 1e-9
+        print(policy, name, a.mean(), b.mean(), se)
+        assert abs(a.mean() - b.mean()) <= 3 * se + 1e-6, (name, a.mean(), b.mean(), se)
+
+
+@pytest.mark.slow
+def test_training_resumes_bitwise_on_the_mujoco_backend(tmp_path) -> None:
+    """4 PPO iterations of the box task in one go == 2, then a resume for 2 more: the model
+    copies are a cache of the carried params, so a fresh process rebuilds the same models."""
+    from parkour.ppo import ppo_cpu, train
+
+    ppo = dataclasses.replace(ppo_cpu(), num_envs=8, unroll_length=4, num_minibatches=2,
+                              num_updates_per_batch=1, checkpoint_every=2, keep_checkpoints=0)
+    env = lambda: BoxClimbEnv(EnvConfig(sim=C))
+    steps = 8 * 4
+    full = dataclasses.replace(ppo, total_env_steps=4 * steps)
+    straight = train(env(), full, tmp_path / "a", progress=False)
+    first = train(env(), dataclasses.replace(ppo, total_env_steps=2 * steps), tmp_path / "b",
+                  progress=False)
+    second = train(env(), full, tmp_path / "b", resume=True, progress=False)
+    assert first.iterations == 2 and second.iterations == 4
+    strip = lambda rows: [{k: v for k, v in r.items() if k not in ("perf/sps", "time_s")}
+                          for r in rows]
+    assert strip(first.history + second.history) == strip(straight.history)
+    for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(second.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
