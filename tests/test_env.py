@@ -313,7 +313,9 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     import mujoco
     from mujoco import mjx
 
-    m = env.sim.mj_model
+    from parkour.sim import build_model, mjx_readout
+
+    m = build_model(env.cfg.sim, env.cfg.terrain)  # the MJX model (the env may run on C)
     ids = env.ids
     d = mujoco.MjData(m)
     d.qpos[:3] = [-2.0, 0.0, 0.16]  # 0.11 m lower than the stance: knees and shins in the floor
@@ -327,7 +329,9 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     @jax.jit  # one compiled program for the three poses (MJX run eagerly takes minutes)
     def probe(dx):  # -> (depth [14], leg-box contact)
         dx = mjx.forward(mx, dx)
-        return env._geom_depth(dx, jnp.asarray(m.geom_size), box), env._contacts(dx, box)[3]
+        r = mjx_readout(dx, ids)
+        depth = env._geom_depth(r, jnp.asarray(m.geom_size), box)
+        return depth, env._contacts(r, dx.qpos, box)[3]
 
     depth, _ = (np.asarray(x) for x in probe(mjx.put_data(m, d)))
     # Robot 2 m from the box centre: flat floor, depth = max(r - z_low, 0), z_low the lower end.

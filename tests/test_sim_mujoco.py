@@ -197,7 +197,13 @@ def test_config_errors() -> None:
         SimConfig(backend="mujoco", terrain="hfield")
     with pytest.raises(ValueError, match="backend must be"):
         SimConfig(backend="physx")  # type: ignore[arg-type]
-    assert isinstance(make_sim(C), MujocoSim) and isinstance(make_sim(SimConfig()), Sim)
+    assert isinstance(make_sim(C), MujocoSim)
+    assert isinstance(make_sim(SimConfig(backend="jax")), Sim)
+    # 'auto' on this CPU-only JAX: MuJoCo C for the box terrain, MJX for the heightfield.
+    assert isinstance(make_sim(SimConfig()), MujocoSim)
+    assert isinstance(make_sim(SimConfig(terrain="hfield")), Sim)
+    with pytest.raises(ValueError, match="make_sim picks"):
+        Sim(C)
 
 
 def _first_episodes(env: BoxClimbEnv, policy: str, n: int = 256) -> dict[str, np.ndarray]:
@@ -226,10 +232,11 @@ def _first_episodes(env: BoxClimbEnv, policy: str, n: int = 256) -> dict[str, np
 @pytest.mark.slow
 @pytest.mark.parametrize("policy", ["zero", "random"])
 def test_episode_statistics_agree_with_mjx(policy: str) -> None:
-    """256 first episodes at full Table V DR (level 0): the fall and box-contact fractions and
-    the mean waypoint count of the two backends agree within 3 standard errors of their
-    difference (the draws are the same, the trajectories diverge where contacts differ)."""
-    cfg = EnvConfig(dr_scale=1.0)
+    """256 first episodes of at most 4 s at full Table V DR (level 0): the fall and box-contact
+    fractions and the mean waypoint count of the two backends agree within 3 standard errors
+    of their difference (the draws are the same, the trajectories diverge where contacts
+    differ)."""
+    cfg = EnvConfig(dr_scale=1.0, episode_length_s=4.0)
     out = {b: _first_episodes(BoxClimbEnv(dataclasses.replace(
         cfg, sim=dataclasses.replace(cfg.sim, backend=b))), policy) for b in ("jax", "mujoco")}
     for name in ("episode/fall", "episode/box_contact", "episode/waypoints"):
