@@ -138,6 +138,10 @@ def test_bad_input_returns_2(tmp_path, capsys) -> None:
     assert "error:" in capsys.readouterr().err
     assert eval_main(["--policy", "zero", "--trials", "0"]) == 2
     assert eval_main(["--policy", "zero", "--heights", "0"]) == 2
+    with pytest.raises(SystemExit) as exit_info:  # tyro rejects the choice in one line
+        eval_main(["--policy", "zero", "--backend", "physx"])
+    assert exit_info.value.code == 2
+    assert "backend" in capsys.readouterr().err
 
 
 # --- MJX: zero / random policy (one compiled program: 8 envs, 1 s time-out) ----------------------
@@ -163,6 +167,7 @@ def test_eval_files_have_the_documented_columns(sweeps) -> None:
             doc = json.loads((d / f"{stem}.json").read_text())
             assert list(doc["columns"]) == list(cols)
             assert doc["protocol"]["max_steps"] == 50 and doc["protocol"]["trials"] == 4
+            assert doc["protocol"]["physics"] == "mujoco"  # 'auto' on a CPU-only JAX
             with open(d / f"{stem}.csv") as f:
                 rows = list(csv.DictReader(f))
             assert list(rows[0]) == list(cols)

@@ -41,6 +41,7 @@ from flax import struct
 from parkour import runs
 from parkour.config import load_env_config
 from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.sim import Backend
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
     HEIGHT_COLUMNS,
@@ -393,6 +394,9 @@ class EvalConfig:
     out: str | None = None
     """Output folder (default RUN/eval, RUN/eval/<checkpoint> for a checkpoint, or
     runs/eval-<policy> without a run)."""
+    backend: Backend | None = None
+    """Physics backend (``SimConfig.backend``); default: the one the run trained with ('auto'
+    picks for this machine: MuJoCo C on a CPU, MJX on a GPU)."""
 
     def validate(self) -> None:
         if self.trials < 1 or self.batch_size < 1:
@@ -426,6 +430,9 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
     """Run the configured sweeps and write their files; returns {stem: json path}."""
     cfg.validate()
     env_cfg = load_env_config(runs.run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
+    if cfg.backend is not None:
+        env_cfg = dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim,
+                                                                       backend=cfg.backend))
     env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s, cfg.dr_scale))
     if cfg.policy == "trained":
         policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
@@ -446,6 +453,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         "dr_scale": 1.0 if cfg.dr_scale is None else cfg.dr_scale,
         "orientations": "trial i uses orientation i % 2 (0 width, 1 length)",
         "env_steps_trained": runs.trained_env_steps(cfg.run),
+        "physics": env.cfg.sim.backend,
     }
     conditions = f"DR scale {base['dr_scale']:g}"
     written: dict[str, Path] = {}
