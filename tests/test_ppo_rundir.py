@@ -214,9 +214,11 @@ def test_zero_size_arrays_round_trip(tmp_path):
     np.testing.assert_array_equal(np.asarray(back["q"]), [0.0, 1.0, 2.0])
 
 
-def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
-    """SIGTERM (or Ctrl-C) after iteration 3 (checkpoints every 2) saves checkpoint 3 and
-    policy.npz; --resume then ends at the same state as the uninterrupted run."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path, sig):
+    """SIGTERM (or Ctrl-C) during iteration 3 (checkpoints every 2): the iteration finishes,
+    then checkpoint 3 and policy.npz are saved; --resume then ends at the same state as the
+    uninterrupted run."""
     run = tmp_path / "run"
     cfg = toy_ppo_config(
         total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0, eval_every=1
@@ -224,7 +226,7 @@ def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
 
     def stop_at_3(state, it):
         if it == 3:  # as a scheduler preempting the job would
-            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), sig)
         return {}
 
     with pytest.raises(KeyboardInterrupt):
@@ -234,7 +236,7 @@ def test_sigterm_keeps_the_newest_state_and_resumes_bitwise(straight, tmp_path):
     f, p, n = load_policy(run)  # policy.npz of iteration 3, usable at once
     assert f(p, n, jnp.zeros((1, 13))).shape == (1, 2)
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-    assert [r["iteration"] for r in rows] == [1, 2]  # iteration 3's row was being written
+    assert [r["iteration"] for r in rows] == [1, 2, 3]  # iteration 3 finished and kept
     resumed = train(PointMassEnv(), cfg, run, resume=True, progress=False)
     assert resumed.iterations == 4
     for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(resumed.state), strict=True):

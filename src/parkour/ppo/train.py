@@ -210,7 +210,7 @@ def _train_claimed(
             ckpt_root, it, state, {**meta_base, "env_steps": it * batch}, cfg.keep_checkpoints
         )
 
-    restore_sigterm = _sigterm_as_interrupt()
+    interrupts = _DeferredInterrupts(bar.log)
     per = cfg.iterations_per_dispatch
     programs: dict[int, Callable] = {}
 
@@ -223,6 +223,7 @@ def _train_claimed(
     try:
         if start < total_iters:
             program(min(per, total_iters - start))  # compile before the clock starts
+        interrupts.check()
         t_start = time.perf_counter()
         with open(metrics_path, "a") as mfile:
             it = start
@@ -273,12 +274,13 @@ def _train_claimed(
                 if is_last or (cfg.checkpoint_every and it % cfg.checkpoint_every == 0):
                     save(it)
                     writer.flush()
+                interrupts.check()
     except KeyboardInterrupt:
         bar.close()
         _save_interrupted(state, start, ckpt_root, run_dir, save, trainer.policy_spec())
         raise
     finally:
-        restore_sigterm()
+        interrupts.restore()
         bar.close()
         writer.close()
 
@@ -324,18 +326,35 @@ def _save_last_good(
             f"{ckpt.POLICY_FILE}; continue with --resume")
 
 
-def _sigterm_as_interrupt() -> Callable[[], None]:
-    """While training, SIGTERM (a scheduler's preemption, ``kill``) raises KeyboardInterrupt
-    like Ctrl-C, so the newest state is saved. Returns the function restoring the old handler
-    (a no-op outside the main thread, where signal handlers cannot be set)."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
+class _DeferredInterrupts:
+    """While training, Ctrl-C (SIGINT) and SIGTERM (a scheduler's preemption, ``kill``) stop the
+    run at the next iteration boundary, where the newest state is whole and gets saved; a second
+    signal stops at once. Deferring matters where Python runs inside the train step (the
+    MuJoCo C physics callback): an interrupt there would abort the step with its input buffers
+    donated. A no-op outside the main thread, where signal handlers cannot be set."""
 
-    def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
+    def __init__(self, log: Callable[[str], None]):
+        self.signum: int | None = None
+        self._log = log
+        self._old: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
 
-    old = signal.signal(signal.SIGTERM, interrupt)
-    return lambda: signal.signal(signal.SIGTERM, old)
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt(f"signal {signum}")
+        self.signum = signum
+        self._log(f"signal {signum}: stopping after this iteration (send it again to stop now)")
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt when a signal came since training started."""
+        if self.signum is not None:
+            raise KeyboardInterrupt(f"signal {self.signum}")
+
+    def restore(self) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 def _save_interrupted(
