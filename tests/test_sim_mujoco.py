@@ -179,9 +179,12 @@ def test_same_seed_is_bitwise_the_same_for_any_thread_count(c_env: BoxClimbEnv) 
         np.testing.assert_array_equal(a, b)
 
 
-def test_non_finite_physics_ends_the_episode_as_on_mjx(c_env: BoxClimbEnv) -> None:
+def test_non_finite_physics_ends_the_episode_as_on_mjx(c_env: BoxClimbEnv, tmp_path,
+                                                       monkeypatch, capsys) -> None:
     """A NaN joint velocity: MuJoCo resets that env's data; the backend reports NaN, the env
-    keeps the state finite, ends and resets the episode and counts it in env/nan_resets."""
+    keeps the state finite, ends and resets the episode and counts it in env/nan_resets.
+    MuJoCo's warning writes no MUJOCO_LOG.TXT into the working directory and prints nothing."""
+    monkeypatch.chdir(tmp_path)
     s = jax.jit(jax.vmap(c_env.reset))(jax.random.split(jax.random.PRNGKey(5), 3))
     s = s.replace(data=s.data.replace(qvel=s.data.qvel.at[1, 7].set(jnp.nan)))
     out = jax.jit(c_env.step_batch)(s, jnp.zeros((3, 12)))
@@ -190,6 +193,8 @@ def test_non_finite_physics_ends_the_episode_as_on_mjx(c_env: BoxClimbEnv) -> No
     np.testing.assert_array_equal(np.asarray(out.done), [0.0, 1.0, 0.0])
     assert np.isfinite(np.asarray(out.data.qpos)).all()
     assert np.isfinite(np.asarray(out.obs["actor"])).all()
+    assert list(tmp_path.iterdir()) == []
+    assert "unstable" not in capsys.readouterr().out
 
 
 def test_config_errors() -> None:
@@ -267,3 +272,19 @@ def test_training_resumes_bitwise_on_the_mujoco_backend(tmp_path) -> None:
     assert strip(first.history + second.history) == strip(straight.history)
     for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(second.state), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_mujoco_warnings_print_once_per_kind_and_are_restored(capsys) -> None:
+    """Inside a step, an instability warning is silent (it comes back as NaN physics), any
+    other kind prints one stderr line however often it repeats; the previous handler (none:
+    MuJoCo's default) is back afterwards."""
+    from parkour.sim_mujoco import _Warnings
+
+    w = _Warnings()
+    with w:
+        w._handle("Nan, Inf or huge value in QACC at DOF 0. The simulation is unstable. Time = 1.")
+        for t in (0.5, 0.7):
+            w._handle(f"Pre-allocated constraint buffer is full. Time = {t}.")
+    assert mujoco.get_mju_user_warning() is None
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["MuJoCo warning: Pre-allocated constraint buffer is full. Time = 0.5."]

@@ -231,9 +231,13 @@ class PhysicsParams:
     hfield_data: jax.Array | None = None  # [nhfielddata] only for the heightfield backend
 
 
+COLLIDE_GEOM_NAMES: tuple[str, ...] = (*go2.FOOT_GEOMS, "trunk", "lidar", *go2.LEG_GEOMS)
+"""The geoms [14] whose pose the task reads (below-ground depth), in :class:`Readout` order:
+feet [4], trunk, lidar, the thigh / shin capsules [8]."""
+
+
 def collide_geoms(ids: go2.Go2Ids) -> np.ndarray:
-    """The geoms [14] whose pose the task reads (below-ground depth): feet [4], trunk, lidar and
-    the thigh / shin capsules [8], in this order."""
+    """The ids [14] of :data:`COLLIDE_GEOM_NAMES`, in its order."""
     return np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, *ids.leg_geoms])
 
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import os
+import sys
 import threading
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ from mujoco import rollout as mj_rollout
 
 from parkour.robot import go2
 from parkour.sim import (
+    COLLIDE_GEOM_NAMES,
     PDParams,
     PhysicsParams,
     Readout,
@@ -106,9 +108,8 @@ def build_c_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
     for name in go2.FOOT_SITES:
         spec.add_sensor(name=f"foot_pos/{name}", type=s.mjSENS_FRAMEPOS,
                         objtype=obj.mjOBJ_SITE, objname=name)
-    geoms = _collide_names()
     for kind, stype in (("geom_pos", s.mjSENS_FRAMEPOS), ("geom_zaxis", s.mjSENS_FRAMEZAXIS)):
-        for name in geoms:
+        for name in COLLIDE_GEOM_NAMES:
             spec.add_sensor(name=f"{kind}/{name}", type=stype, objtype=obj.mjOBJ_GEOM,
                             objname=name)
     # Contact sensors: intprm = (data bits found | dist, reduce = min distance, num = 1).
@@ -122,11 +123,6 @@ def build_c_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
         spec.add_sensor(name=f"contact/{name}", type=s.mjSENS_CONTACT, objtype=obj.mjOBJ_GEOM,
                         objname=geom, reftype=reftype, refname=ref, intprm=[found_dist, 1, 1])
     return spec.compile()
-
-
-def _collide_names() -> list[str]:
-    """Names of :func:`parkour.sim.collide_geoms`, in its order."""
-    return [*go2.FOOT_GEOMS, "trunk", "lidar", *go2.LEG_GEOMS]
 
 
 @dataclass(frozen=True)
@@ -156,8 +152,8 @@ class _Layout:
         return _Layout(
             tau=block("tau", list(go2.JOINT_NAMES), 1),
             foot_pos=block("foot_pos", list(go2.FOOT_SITES), 3),
-            geom_pos=block("geom_pos", _collide_names(), 3),
-            geom_zaxis=block("geom_zaxis", _collide_names(), 3),
+            geom_pos=block("geom_pos", list(COLLIDE_GEOM_NAMES), 3),
+            geom_zaxis=block("geom_zaxis", list(COLLIDE_GEOM_NAMES), 3),
             contact=contact, nq=m.nq, nv=m.nv,
         )
 
@@ -215,7 +211,35 @@ class _Pool:
             m.actuator_gainprm[:, 0] = gains[0]
             m.actuator_biasprm[:, 1] = -gains[0]
             m.actuator_biasprm[:, 2] = -gains[1]
-        self.rows = rows.copy()
+        if self.rows is None:
+            self.rows = rows.copy()
+        else:
+            self.rows[changed] = rows[changed]
+
+
+class _Warnings:
+    """While stepping, MuJoCo's warnings go to this handler instead of MuJoCo's default (stdout
+    and a MUJOCO_LOG.TXT in the working directory, outside any run directory). An instability
+    ("... The simulation is unstable") is already reported, as NaN physics and then
+    ``env/nan_resets``; any other warning is printed to stderr once per kind."""
+
+    def __init__(self) -> None:
+        self._said: set[str] = set()
+        self._previous: object = None
+
+    def _handle(self, message: str) -> None:
+        kind = message.split(" Time =")[0]
+        if "simulation is unstable" in kind or kind in self._said:
+            return
+        self._said.add(kind)
+        print(f"MuJoCo warning: {message}", file=sys.stderr)
+
+    def __enter__(self) -> None:
+        self._previous = mujoco.get_mju_user_warning()
+        mujoco.set_mju_user_warning(self._handle)
+
+    def __exit__(self, *exc: object) -> None:
+        mujoco.set_mju_user_warning(self._previous)
 
 
 class MujocoSim:
@@ -234,12 +258,13 @@ class MujocoSim:
         self._sizes = [(name, getattr(m, name).shape) for name in _PARAM_FIELDS]
         ids = self.ids
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in collide_geoms(ids)]
-        assert names == _collide_names(), names  # the sensors' order is the Readout's
+        assert names == list(COLLIDE_GEOM_NAMES), names  # ids and sensors in one order
         self._resizable = np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, ids.box_geom])
         self._pools: dict[int, _Pool] = {}
         # One host step at a time: the shards of a multi-device run call back from several
         # threads and share the pool of their batch size (correct, if slower: rows rewritten).
         self._lock = threading.Lock()
+        self._warnings = _Warnings()
 
     # -- per-env parameters (as Sim) -----------------------------------------------------------
     def default_params(self) -> PhysicsParams:
@@ -287,13 +312,14 @@ class MujocoSim:
         target = self.q_nom + self.cfg.action_scale * action + pd.joint_offset  # [12]
         row = self.model_row(params, pd)
         f32, m = jnp.float32, self.mj_model
+        n_con, n_geom = len(self._layout.contact), len(COLLIDE_GEOM_NAMES)
         shapes = (
             jax.ShapeDtypeStruct((), f32), jax.ShapeDtypeStruct((m.nq,), f32),
             jax.ShapeDtypeStruct((m.nv,), f32), jax.ShapeDtypeStruct((m.nv,), f32),
             jax.ShapeDtypeStruct((go2.NUM_JOINTS,), f32),  # tau
-            jax.ShapeDtypeStruct((18, 2), f32),  # contacts: terrain [4 + 8 + 2], box [2], floor [2]
-            jax.ShapeDtypeStruct((4, 3), f32), jax.ShapeDtypeStruct((14, 3), f32),
-            jax.ShapeDtypeStruct((14, 3), f32),
+            jax.ShapeDtypeStruct((n_con, 2), f32),  # terrain [4 + 8 + 2], box [2], floor [2]
+            jax.ShapeDtypeStruct((len(go2.FOOT_SITES), 3), f32),
+            jax.ShapeDtypeStruct((n_geom, 3), f32), jax.ShapeDtypeStruct((n_geom, 3), f32),
         )
         args = (row, data.time, data.qpos, data.qvel, data.qacc_warmstart, target)
         t, qpos, qvel, warm, tau, con, foot, gpos, gz = jax.pure_callback(
@@ -334,13 +360,14 @@ class MujocoSim:
         state0[:, 1 + lay.nq:1 + lay.nq + lay.nv] = v0
         ctrl = np.repeat(np.asarray(target, np.float64).reshape(b, 1, -1), 2, axis=-1)
         ctrl = np.ascontiguousarray(np.broadcast_to(ctrl, (b, n, ctrl.shape[-1])))
-        pool.pool.rollout(
-            pool.models, pool.datas, state0, ctrl, skip_checks=True, nstep=n,
-            control_spec=mujoco.mjtState.mjSTATE_CTRL.value,
-            initial_warmstart=np.asarray(warm, np.float64).reshape(b, -1),
-            state=pool.state, sensordata=pool.sensordata,
-            chunk_size=max(1, b // (4 * max(self.threads, 1))),
-        )
+        with self._warnings:
+            pool.pool.rollout(
+                pool.models, pool.datas, state0, ctrl, skip_checks=True, nstep=n,
+                control_spec=mujoco.mjtState.mjSTATE_CTRL.value,
+                initial_warmstart=np.asarray(warm, np.float64).reshape(b, -1),
+                state=pool.state, sensordata=pool.sensordata,
+                chunk_size=max(1, b // (4 * max(self.threads, 1))),
+            )
         last = pool.state[:, -1]
         t = last[:, 0]
         q = last[:, 1:1 + lay.nq].copy()
@@ -352,7 +379,7 @@ class MujocoSim:
         q[bad], v[bad], acc[bad] = np.nan, np.nan, 0.0
         sd = pool.sensordata[:, -1]
         con = np.stack([sd[:, [a, a + 1]] for a in lay.contact.values()], axis=1)  # [B, 18, 2]
-        out = (t, q, v, acc, sd[:, lay.tau], con, sd[:, lay.foot_pos].reshape(b, 4, 3),
-               sd[:, lay.geom_pos].reshape(b, 14, 3), sd[:, lay.geom_zaxis].reshape(b, 14, 3))
+        out = (t, q, v, acc, sd[:, lay.tau], con, sd[:, lay.foot_pos].reshape(b, -1, 3),
+               sd[:, lay.geom_pos].reshape(b, -1, 3), sd[:, lay.geom_zaxis].reshape(b, -1, 3))
         return tuple(np.asarray(x, np.float32).reshape(*lead, *x.shape[1:]) for x in out)
 
