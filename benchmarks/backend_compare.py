@@ -23,11 +23,10 @@ import dataclasses
 import json
 import os
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
-from bench_timing import time_calls
+from bench_timing import physics_only, scan_rate
 
 BACKENDS = ("jax", "mujoco")
 
@@ -41,29 +40,13 @@ def _env(backend: str, threads: int):
         cfg, sim=dataclasses.replace(cfg.sim, backend=backend, threads=threads)))
 
 
-def _rate(fn, state, steps: int, n: int, repeats: int) -> tuple[float, float]:
-    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (fn(c), None), s, None, length=steps)[0])
-    t0 = time.perf_counter()
-    compiled = run.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    _, times = time_calls(compiled, state, repeats)
-    return steps * n / min(times), compile_s
-
-
 def env_cases(backend: str, n: int, steps: int, repeats: int, threads: int) -> dict:
     env = _env(backend, threads)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
     zeros = jnp.zeros((n, env.action_size))
 
-    def physics(s):
-        def one(st):
-            data, _, _ = env.sim.step(st.params, st.data, jnp.zeros(12), st.pd)
-            return st.replace(data=data)
-
-        return jax.vmap(one)(s)
-
-    phys, c_phys = _rate(physics, state, steps, n, repeats)
-    full, c_full = _rate(lambda s: env.step_batch(s, zeros), state, steps, n, repeats)
+    phys, c_phys = scan_rate(physics_only(env), state, steps, n, repeats)
+    full, c_full = scan_rate(lambda s: env.step_batch(s, zeros), state, steps, n, repeats)
     return {"physics": phys, "env": full, "compile_s": {"physics": c_phys, "env": c_full}}
 
 

@@ -21,3 +21,26 @@ def time_calls(compiled: Callable, carry: Any, repeats: int) -> tuple[Any, list[
         carry = jax.block_until_ready(compiled(carry))
         times.append(time.perf_counter() - t0)
     return carry, times
+
+
+def scan_rate(fn: Callable, state: Any, steps: int, n: int, repeats: int) -> tuple[float, float]:
+    """(env-steps/s, compile s) of ``steps`` calls of ``state = fn(state)`` for ``n`` envs in
+    one jitted ``lax.scan``: best of ``repeats`` timed calls after a warm-up."""
+    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (fn(c), None), s, None, length=steps)[0])
+    t0 = time.perf_counter()
+    compiled = run.lower(state).compile()
+    compile_s = time.perf_counter() - t0
+    _, times = time_calls(compiled, state, repeats)
+    return steps * n / min(times), compile_s
+
+
+def physics_only(env: Any) -> Callable:
+    """The batched env state -> the same state with only its physics stepped (``sim.step`` on
+    each env's own model fields and PD hooks, zero actions)."""
+    import jax.numpy as jnp
+
+    def one(st: Any) -> Any:
+        data, _, _ = env.sim.step(st.params, st.data, jnp.zeros(env.action_size), st.pd)
+        return st.replace(data=data)
+
+    return jax.vmap(one)

@@ -14,20 +14,10 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import jax
 import jax.numpy as jnp
-from bench_timing import time_calls
-
-
-def _rate(fn, state, steps: int, n: int, repeats: int) -> tuple[float, float]:
-    run = jax.jit(lambda s: jax.lax.scan(lambda c, _: (fn(c), None), s, None, length=steps)[0])
-    t0 = time.perf_counter()
-    compiled = run.lower(state).compile()
-    compile_s = time.perf_counter() - t0
-    _, times = time_calls(compiled, state, repeats)
-    return steps * n / min(times), compile_s
+from bench_timing import physics_only, scan_rate
 
 
 def main() -> None:
@@ -43,19 +33,12 @@ def main() -> None:
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
     zeros = jnp.zeros((n, env.action_size))
 
-    def physics(s):
-        def one(st):
-            data, _, _ = env.sim.step(st.params, st.data, jnp.zeros(12), st.pd)
-            return st.replace(data=data)
-
-        return jax.vmap(one)(s)
-
     print(f"physics-only at {n} envs ...", file=sys.stderr)
-    phys, c_phys = _rate(physics, state, a.steps, n, a.repeats)
+    phys, c_phys = scan_rate(physics_only(env), state, a.steps, n, a.repeats)
     print(f"full env at {n} envs ...", file=sys.stderr)
-    full, c_full = _rate(lambda s: jax.vmap(env.step)(s, zeros), state, a.steps, n, a.repeats)
+    full, c_full = scan_rate(lambda s: jax.vmap(env.step)(s, zeros), state, a.steps, n, a.repeats)
     print(f"batched env step at {n} envs ...", file=sys.stderr)
-    batch, c_batch = _rate(lambda s: env.step_batch(s, zeros), state, a.steps, n, a.repeats)
+    batch, c_batch = scan_rate(lambda s: env.step_batch(s, zeros), state, a.steps, n, a.repeats)
     print(json.dumps({
         "bench": "env_throughput", "num_envs": n, "physics_steps_per_s": round(phys, 1),
         "env_steps_per_s": round(full, 1), "env_cost_ratio": round(phys / full, 3),
