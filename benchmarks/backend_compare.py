@@ -33,7 +33,7 @@ BACKENDS = ("jax", "mujoco")
 
 def _env(backend: str, threads: int):
     from parkour.config import preset
-    from parkour.env import BoxClimbEnv
+    from parkour.task.env import BoxClimbEnv
 
     cfg = preset("cpu").env
     return BoxClimbEnv(dataclasses.replace(

@@ -26,7 +26,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--repeats", type=int, default=3)
     a = ap.parse_args()
-    from parkour.env import BoxClimbEnv
+    from parkour.task.env import BoxClimbEnv
 
     env = BoxClimbEnv()
     n = a.envs

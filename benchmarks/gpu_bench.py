@@ -190,7 +190,7 @@ def bad_dtypes(tree: Any) -> list[str]:
 def make_env(backend: str, leg_collision: str | None = None) -> Any:
     """The paper preset's env on ``backend`` (leg capsules as the preset, or ``leg_collision``)."""
     from parkour.config import preset
-    from parkour.env import BoxClimbEnv
+    from parkour.task.env import BoxClimbEnv
 
     env_cfg = preset("paper").env
     sim = dataclasses.replace(env_cfg.sim, backend=backend)

@@ -40,8 +40,10 @@ import mujoco
 import numpy as np
 from bench_timing import time_calls
 
+from parkour import physics_config as pc
 from parkour import terrain as tr
-from parkour.sim import PDParams, PhysicsParams, Sim, SimConfig  # imports mjx quietly
+from parkour.physics_config import SimConfig
+from parkour.sim import PDParams, PhysicsParams, Sim  # imports mjx quietly
 
 ACTION_SCALE = 0.3  # random actions U(-1, 1) * 0.3, on top of the PD law's own action scale
 START_X = -2.0  # m, in front of the box at the arena centre
@@ -230,7 +232,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             sim_cfg = SimConfig(
                 backend="jax", terrain=terrain_name, leg_collision=legs, foot_condim=condim
             )
-            sim = Sim(sim_cfg, tr.TerrainConfig())
+            sim = Sim(sim_cfg, pc.TerrainConfig())
             for num_envs in env_counts:
                 for case in args.case:
                     result = run_case(

@@ -10,11 +10,14 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
 
+CONFIGS = {"physics_config", "task.config", "task.dr_config"}
+"""Every config dataclass of the task and its physics (JAX- and MuJoCo-free)."""
 FOUNDATION = {"parkour", "checks", "cliargs", "runs", "spec", "stats", "versions", "robot",
-              "robot.go2"}
+              "robot.go2", *CONFIGS}
 """JAX-free: importable by every layer and by the real-robot deployment."""
-CORE = {"terrain", "sim", "sim_mujoco", "backends", "commands", "observations", "rewards",
-        "curriculum", "randomization", "env", "toy_envs"}
+CORE = {"terrain", "sim", "sim_mujoco", "backends", "toy_envs", "task", "task.commands",
+        "task.observations", "task.rewards", "task.curriculum", "task.randomization",
+        "task.dr_apply", "task.env"}
 """The task on MJX or MuJoCo C (pure functions over pytrees)."""
 LEARNER = "ppo"
 """PPO: knows the Env protocol only, never the task."""
@@ -65,7 +68,7 @@ def layer(m: str) -> int:
 
 
 def test_the_graph_is_read():
-    assert "env" in GRAPH["evaluate"] and "runs" in GRAPH["ppo.train"]
+    assert "task.env" in GRAPH["evaluate"] and "runs" in GRAPH["ppo.loop"]
     assert all(m in MODULES for m in FOUNDATION | CORE)
 
 
@@ -85,6 +88,22 @@ def test_the_learner_never_imports_the_task():
 def test_the_foundation_imports_only_itself():
     for m in FOUNDATION:
         assert GRAPH[m] <= FOUNDATION, f"{m} imports {sorted(GRAPH[m] - FOUNDATION)}"
+
+
+def test_configs_import_without_jax_or_mujoco():
+    """A run's whole config tree (TrainConfig and every config below it) loads in a fresh
+    interpreter without JAX, MuJoCo, flax or numpy (what the AST rule above cannot see:
+    third-party imports and package __init__ files)."""
+    import subprocess
+    import sys
+
+    mods = ["parkour.config", "parkour.ppo.config", *(f"parkour.{m}" for m in sorted(CONFIGS))]
+    code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
+            + "heavy = sorted(m for m in sys.modules if m.split('.')[0] in "
+              "('jax', 'jaxlib', 'mujoco', 'flax', 'numpy'))\nprint(heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
 def test_no_import_circle():

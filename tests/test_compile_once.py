@@ -140,7 +140,7 @@ def _tiny_box_trainer(backend: str = "jax") -> Trainer:
     """The paper preset (task + Table I networks) at 8 envs x 4 steps, 2 minibatches, 2 epochs:
     the same sizes as ``benchmarks/gpu_bench.py --smoke``; MJX physics unless told."""
     from parkour.config import preset
-    from parkour.env import BoxClimbEnv
+    from parkour.task.env import BoxClimbEnv
 
     cfg = preset("paper")
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(

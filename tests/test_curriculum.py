@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 from flax import struct
 
-from parkour import curriculum as cur
-from parkour.curriculum import CurriculumConfig
+from parkour import physics_config as pc
+from parkour import terrain as tr
+from parkour.task import config as tc
+from parkour.task import curriculum as cur
+from parkour.task.config import CurriculumConfig
 
 
 # --- a batch of envs' curriculum state (test helper around cur.update_on_done) ----------------
@@ -253,9 +256,10 @@ def test_invalid_config_rejected() -> None:
 
 
 def test_max_box_height() -> None:
-    h = np.asarray(cur.max_box_height(jnp.array([0.0, 0.5, 1.0]), CFG))
+    terrain = pc.TerrainConfig()
+    h = np.asarray(tr.max_box_height(jnp.array([0.0, 0.5, 1.0]), terrain))
     np.testing.assert_allclose(h, [0.02, 0.235, 0.45], atol=1e-7)
-    assert float(cur.max_box_height(cur.beta_of(TOP, CFG), CFG)) == pytest.approx(0.45)
+    assert float(tr.max_box_height(cur.beta_of(TOP, CFG), terrain)) == pytest.approx(0.45)
 
 
 EXPECTED_SCALES = {
@@ -269,12 +273,12 @@ EXPECTED_SCALES = {
 
 @pytest.mark.parametrize("variant", sorted(EXPECTED_SCALES))
 def test_variant_scales(variant: str) -> None:
-    assert variant in cur.VARIANTS
+    assert variant in tc.VARIANTS
     betas = jnp.array([0.0, 0.5, 1.0])
     want_dr, want_rp = EXPECTED_SCALES[variant]
     np.testing.assert_array_equal(np.asarray(cur.dr_scale(betas, variant)), want_dr)
     np.testing.assert_array_equal(np.asarray(cur.penalty_scale(betas, variant)), want_rp)
-    spec = cur.get_variant(variant)
+    spec = tc.get_variant(variant)
     assert spec.name == variant
     assert (spec.scales_dr, spec.scales_rp) == (want_dr[0] == 0.0, want_rp[0] == 0.0)
     # Scalars and specs work too, and inside jit.
@@ -285,12 +289,12 @@ def test_variant_scales(variant: str) -> None:
 
 
 def test_variants_tuple() -> None:
-    assert cur.VARIANTS == ("none", "dr", "rp", "dr_rp")
+    assert tc.VARIANTS == ("none", "dr", "rp", "dr_rp")
 
 
 def test_unknown_variant_lists_valid_names() -> None:
     with pytest.raises(ValueError) as err:
-        cur.get_variant("dr+rp")
+        tc.get_variant("dr+rp")
     msg = str(err.value)
     assert "dr+rp" in msg
     for name in ("none", "dr", "rp", "dr_rp"):
@@ -408,9 +412,7 @@ def test_metrics_small_batch() -> None:
     np.testing.assert_array_equal(
         np.asarray(metrics["curriculum/level_hist"]), [1, 1, 0, 0, 0, 1, 0, 0, 0, 2]
     )
-    assert float(metrics["curriculum/max_box_height_mean"]) == pytest.approx(
-        0.02 + 0.43 * mean, abs=1e-6
-    )
+    assert "curriculum/max_box_height_mean" not in metrics  # the terrain owns box heights
 
 
 def test_metrics_histogram_bin_edges() -> None:

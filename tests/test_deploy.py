@@ -16,8 +16,7 @@ import numpy as np
 import pytest
 from test_export import make_go2_run
 
-from parkour import commands as cmd
-from parkour import observations as ob
+from parkour import physics_config as pc
 from parkour import terrain as tr
 from parkour.deploy import (
     BoxPose,
@@ -46,6 +45,9 @@ from parkour.deploy.mujoco_robot import MujocoRobot
 from parkour.deploy.sim2sim import sim2sim_main
 from parkour.export import export_policy, load_onnx_policy
 from parkour.robot import go2
+from parkour.task import commands as cmd
+from parkour.task import config as tc
+from parkour.task import observations as ob
 
 WAYPOINTS = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], np.float32)
 ZERO_POLICY = lambda obs: np.zeros(12, np.float32)
@@ -75,7 +77,7 @@ def _random_quat(rng, max_tilt=0.3):
 def test_mocap_map_equals_simulator_map():
     """Several robot poses around / on boxes of both orientations: bit-for-bit equal maps."""
     rng = np.random.default_rng(0)
-    cfg = tr.TerrainConfig()
+    cfg = pc.TerrainConfig()
     site = jnp.asarray(go2_lidar_offset(), jnp.float32)
     n_box_points = 0
     for k in range(12):
@@ -119,9 +121,10 @@ def test_mocap_map_rotated_box_is_rotation_invariant():
 
 def test_observation_matches_env(params):
     """The deployment observation equals BoxClimbEnv._observe (noise off) for the same state."""
-    from parkour.env import BoxClimbEnv, EnvConfig
+    from parkour.task.config import EnvConfig
+    from parkour.task.env import BoxClimbEnv
 
-    env = BoxClimbEnv(EnvConfig(noise=ob.NoiseConfig(enabled=False)))
+    env = BoxClimbEnv(EnvConfig(noise=tc.NoiseConfig(enabled=False)))
     rng = np.random.default_rng(2)
     box = tr.make_box(jnp.float32(0.25), jnp.float32(1.4), jnp.float32(0.8), jnp.int32(0))
     wps = np.array([[0.0, 0.05], [1.0, -0.03], [2.0, 0.02]], np.float32)
@@ -581,8 +584,8 @@ def test_wilson_interval_is_shared():
 def test_episode_setup_reads_the_configs():
     from parkour.deploy.sim2sim import episode_setup
 
-    t = tr.TerrainConfig(long_side=(2.0, 2.0), short_side=(0.5, 0.5))
-    c = cmd.CommandConfig(start_gap=2.0, start_lateral=0.0, beyond_box=0.3, final_gap=0.7,
+    t = pc.TerrainConfig(long_side=(2.0, 2.0), short_side=(0.5, 0.5))
+    c = tc.CommandConfig(start_gap=2.0, start_lateral=0.0, beyond_box=0.3, final_gap=0.7,
                           waypoint_lateral=0.0, v_min=0.5, v_max=0.5)
     for orient, sx in (("width", 0.5), ("length", 2.0)):
         s = episode_setup(np.random.default_rng(0), 0.2, orient, None, terrain=t, commands=c)
@@ -598,11 +601,6 @@ def test_episode_setup_reads_the_configs():
     assert d.start_xy == (-short / 2 - 1.2, rng.uniform(-0.2, 0.2))
     np.testing.assert_array_equal(d.waypoints[:, 1], rng.uniform(-0.1, 0.1, 3))
     assert d.v_target == rng.uniform(0.4, 1.0)
-
-
-def test_deploy_commander_default_agrees_with_the_training_commands():
-    """The commander's default reach radius is the training CommandConfig's."""
-    assert WaypointCommander(WAYPOINTS, 0.5).reach_radius == cmd.CommandConfig().reach_radius
 
 
 def test_real_robot_path_does_not_import_jax():
@@ -637,7 +635,8 @@ def test_dr_sample_is_written_into_the_model_and_read_back(params):
     radii follow the sizes, the box stays where set_box put it, and None restores the
     nominal model exactly."""
     from parkour.deploy.randomize import EpisodeDR
-    from parkour.randomization import DRConfig, nominal_from_model
+    from parkour.task.dr_config import DRConfig
+    from parkour.task.randomization import nominal_from_model
 
     robot = MujocoRobot(torque_limits=params.torque_limits)
     box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.3))
@@ -674,7 +673,8 @@ def test_dr_pd_law_equals_the_training_pd_law():
 
     from parkour.deploy import JointCommand
     from parkour.deploy.safety import pd_torque as np_pd
-    from parkour.sim import PDParams, SimConfig
+    from parkour.physics_config import SimConfig
+    from parkour.sim import PDParams
     from parkour.sim import pd_torque as jax_pd
 
     rng = np.random.default_rng(0)

@@ -5,11 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from parkour import commands as cmd
-from parkour import observations as ob
-from parkour import rewards as rw
 from parkour import terrain as tr
-from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.task import commands as cmd
+from parkour.task import config as tc
+from parkour.task import observations as ob
+from parkour.task import rewards as rw
+from parkour.task.config import EnvConfig
+from parkour.task.env import BoxClimbEnv
 from parkour.terrain import ORIENT_WIDTH, make_box
 
 # --- pure pieces ----------------------------------------------------------------------------
@@ -32,7 +34,7 @@ def _inputs(**kw) -> rw.RewardInputs:
 
 
 def test_tracking_reward_eq3_below_and_above_target() -> None:
-    c = rw.RewardConfig()
+    c = tc.RewardConfig()
     # v = (0.3, 0.4) m/s, h_t = (0.6, 0.8): <v, h> = 0.18 + 0.32 = 0.5 < v_t = 0.6 -> 0.5.
     x = _inputs(lin_vel_world=jnp.array([0.3, 0.4, 0.0]), heading_target=jnp.array([0.6, 0.8]))
     assert float(rw.tracking(x, c)) == pytest.approx(0.5)
@@ -44,7 +46,7 @@ def test_tracking_reward_eq3_below_and_above_target() -> None:
 
 
 def test_penalties_hand_computed_and_scaled() -> None:
-    c = rw.RewardConfig()
+    c = tc.RewardConfig()
     x = _inputs(
         lin_vel_world=jnp.array([0.0, 0.0, 0.5]),  # v_z^2 = 0.25
         ang_vel_body=jnp.array([0.1, 0.2, 0.3]),  # xy: 0.05, yaw: 0.09
@@ -72,13 +74,13 @@ def test_penalties_hand_computed_and_scaled() -> None:
     # The reached-goal reward is never scaled by the penalty scale: 60 * dt.
     assert float(terms["goal_reached"]) == pytest.approx(60 * 0.02)
     _, zero_scale = rw.compute_rewards(x, c, jnp.asarray(0.0))
-    assert all(float(zero_scale[n]) == 0.0 for n in rw.PENALTIES)
-    assert set(terms) == set(rw.TERMS) and len(rw.TERMS) == 18  # eq. 3 + 17 Table III rows
+    assert all(float(zero_scale[n]) == 0.0 for n in tc.PENALTIES)
+    assert set(terms) == set(tc.TERMS) and len(tc.TERMS) == 18  # eq. 3 + 17 Table III rows
 
 
 def test_waypoints_advance_and_progress() -> None:
     box = make_box(jnp.asarray(0.2), jnp.asarray(1.4), jnp.asarray(0.8), jnp.asarray(ORIENT_WIDTH))
-    cfg = cmd.CommandConfig(start_lateral=0.0, waypoint_lateral=0.0)
+    cfg = tc.CommandConfig(start_lateral=0.0, waypoint_lateral=0.0)
     c = cmd.sample_commands(jax.random.PRNGKey(0), box, cfg)
     # start (-0.4 - 1.2, 0) = (-1.6, 0); w1 (0, 0); w2 (1.0, 0); w3 (2.0, 0): D = 3.6.
     np.testing.assert_allclose(c.start, [-1.6, 0.0], atol=1e-6)
@@ -101,7 +103,7 @@ def test_proprio_noise_magnitudes_match_table_iv() -> None:
         lin_vel=jnp.zeros(3), height=jnp.zeros(()), contacts=jnp.zeros(4),
     )
     keys = jax.random.split(jax.random.PRNGKey(3), 20000)
-    n = jax.vmap(lambda k: ob.noisy_proprio(k, zero, ob.NoiseConfig()))(keys)
+    n = jax.vmap(lambda k: ob.noisy_proprio(k, zero, tc.NoiseConfig()))(keys)
     for field, half in (("joint_pos", 0.01), ("joint_vel", 0.5), ("ang_vel", 0.2),
                         ("gravity", 0.05)):
         x = np.asarray(getattr(n, field))
@@ -110,7 +112,7 @@ def test_proprio_noise_magnitudes_match_table_iv() -> None:
     off = jnp.zeros((784, 2))
     m = jax.vmap(lambda k: ob.noisy_height_map(
         k, jnp.zeros(784), off, ob.EpisodeNoise(jnp.zeros(2), jnp.zeros(())),
-        ob.NoiseConfig(outlier_prob=0.0)))(keys[:500])
+        tc.NoiseConfig(outlier_prob=0.0)))(keys[:500])
     assert np.asarray(m).std() == pytest.approx(0.005, rel=0.02)  # Gaussian z std
 
 
@@ -402,7 +404,7 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
     raws, rewards = [], []
     for _ in range(40):
         s = step4(s, jnp.zeros((4, 12)))
-        raws.append(sum(np.asarray(s.metrics[f"reward/{k}"]) for k in rw.TERMS))
+        raws.append(sum(np.asarray(s.metrics[f"reward/{k}"]) for k in tc.TERMS))
         rewards.append(np.asarray(s.reward))
     raw, reward = np.stack(raws), np.stack(rewards)
     assert (reward >= 0.0).all()

@@ -12,7 +12,6 @@ import pytest
 
 from parkour.cli.eval import eval_main
 from parkour.config import to_dict
-from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.evaluate import (
     HEIGHT_COLUMNS,
     VELOCITY_COLUMNS,
@@ -28,6 +27,8 @@ from parkour.evaluate import (
     wilson_interval,
 )
 from parkour.runs import config_from_dict
+from parkour.task.config import EnvConfig
+from parkour.task.env import BoxClimbEnv
 
 # --- statistics ------------------------------------------------------------------------------
 
@@ -114,6 +115,18 @@ def test_sweep_rows_hand_computed() -> None:
     assert a["fall_rate"] == 0.25 and a["timeout_rate"] == 0.25
     assert a["mean_duration_s"] == pytest.approx(1900 / 4 * 0.02)
     assert set(HEIGHT_COLUMNS) <= set(a)
+
+
+def test_a_run_config_with_the_retired_curriculum_fields_reads_back() -> None:
+    """Runs written before the box bounds and the waypoint count left CurriculumConfig (their
+    config.json holds num_waypoints 3, min_height 0.02, max_height_range 0.43) read as before;
+    another value of a retired field is refused, naming it."""
+    old = to_dict(EnvConfig())
+    old["curriculum"] |= {"num_waypoints": 3, "min_height": 0.02, "max_height_range": 0.43}
+    assert config_from_dict(EnvConfig(), json.loads(json.dumps(old))) == EnvConfig()
+    old["curriculum"]["num_waypoints"] = 4
+    with pytest.raises(ValueError, match=r"CurriculumConfig.num_waypoints = 4 .* retired"):
+        config_from_dict(EnvConfig(), old)
 
 
 def test_env_config_round_trip_and_eval_config() -> None:

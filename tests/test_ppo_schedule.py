@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from parkour.ppo import distribution as dist
+from parkour.ppo.loop import train
 from parkour.ppo.losses import adapt_learning_rate, gae
 from parkour.ppo.progress import WARN_EVERY, UpdateHealth
-from parkour.ppo.train import train
 from parkour.ppo.trainer import AXIS, make_trainer
 from parkour.toy_envs import PointMassEnv, toy_ppo_config
 

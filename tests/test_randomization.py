@@ -1,4 +1,4 @@
-"""Statistical and exactness tests of parkour.randomization (Table V domain randomization).
+"""Statistical and exactness tests of parkour.task.randomization (Table V domain randomization).
 
 Expected values are written out from Table V / the nominal model (not read back from the module),
 and sample statistics are compared with those of a uniform distribution on the expected interval.
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from parkour.randomization import (
+from parkour.task.randomization import (
     NUM_JOINTS,
     DRConfig,
     DRSample,

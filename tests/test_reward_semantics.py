@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 from test_env import _inputs
 
-from parkour import rewards as rw
 from parkour import terrain as tr
-from parkour.env import BoxClimbEnv, EnvConfig
 from parkour.reward_breakdown import summarize
+from parkour.task import config as tc
+from parkour.task import rewards as rw
+from parkour.task.config import EnvConfig
+from parkour.task.env import BoxClimbEnv
 
 
 def test_clip_zeroes_a_negative_total_and_keeps_a_positive_one() -> None:
@@ -22,8 +24,8 @@ def test_clip_zeroes_a_negative_total_and_keeps_a_positive_one() -> None:
     x = _inputs(lin_vel_world=jnp.array([0.5, 0.0, 0.0]), torque=jnp.full(12, 10.0),
                 base_height=jnp.asarray(0.17))
     # (the tracking term x dt here, so that penalties and tracking are of one size)
-    off = rw.RewardConfig(clip_negative=False, tracking_times_dt=True)
-    on = rw.RewardConfig(tracking_times_dt=True)
+    off = tc.RewardConfig(clip_negative=False, tracking_times_dt=True)
+    on = tc.RewardConfig(tracking_times_dt=True)
     assert on.clip_negative  # the default
     raw, terms = rw.compute_rewards(x, off, jnp.asarray(1.0))
     assert float(raw) == pytest.approx(-0.0008, abs=1e-7)
@@ -101,7 +103,7 @@ def test_forced_scales_override_the_variant() -> None:
 def test_breakdown_summary_scales_penalties_and_counts_the_clip() -> None:
     """Two env-steps: terms at penalty scale 1 sum to tracking 0.02, torque -0.01 and
     action rate -0.03 (totals 0.02 and -0.04 over the two steps)."""
-    zeros = {f"term/{k}": 0.0 for k in rw.TERMS}
+    zeros = {f"term/{k}": 0.0 for k in tc.TERMS}
     sums = dict(zeros, **{"term/tracking": 0.02, "term/torque": -0.01, "term/action_rate": -0.03})
     sums.update({"episode/done": 1.0, "episode/fall": 1.0, "episode/box_contact": 0.0,
                  "episode/timeout": 0.0, "episode/success": 0.0, "episode/waypoints": 0.0})
@@ -125,10 +127,10 @@ def test_tracking_term_without_dt_and_every_penalty_still_with_it() -> None:
     stay x dt; on, the tracking term is x dt too."""
     x = _inputs(lin_vel_world=jnp.array([1.0, 0.0, 0.0]), torque=jnp.full(12, 10.0),
                 goal_reached=jnp.asarray(1.0))
-    assert not rw.RewardConfig().tracking_times_dt
-    with_dt, terms_dt = rw.compute_rewards(x, rw.RewardConfig(tracking_times_dt=True),
+    assert not tc.RewardConfig().tracking_times_dt
+    with_dt, terms_dt = rw.compute_rewards(x, tc.RewardConfig(tracking_times_dt=True),
                                            jnp.asarray(1.0))
-    no_dt, terms = rw.compute_rewards(x, rw.RewardConfig(), jnp.asarray(1.0))
+    no_dt, terms = rw.compute_rewards(x, tc.RewardConfig(), jnp.asarray(1.0))
     assert float(terms_dt["tracking"]) == pytest.approx(0.6 * 0.02)  # min(1.0, v_t 0.6) x dt
     assert float(terms["tracking"]) == pytest.approx(0.6)
     assert float(terms["torque"]) == pytest.approx(-2e-4 * 0.02 * 1200.0, rel=1e-5)

@@ -272,8 +272,8 @@ def box_run(tmp_path_factory) -> Path:
     """A real, untrained BoxClimbEnv run dir: the trainer's config.json of the cpu preset and
     a Table I policy written by ckpt.save_policy (no training needed for the readers)."""
     from parkour.config import preset, to_dict
-    from parkour.env import BoxClimbEnv
     from parkour.ppo.trainer import make_trainer
+    from parkour.task.env import BoxClimbEnv
 
     cfg = preset("cpu")
     trainer = make_trainer(BoxClimbEnv(cfg.env), dataclasses.replace(cfg.ppo, num_envs=2,

@@ -6,9 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from parkour.physics_config import SimConfig, TerrainConfig
 from parkour.robot import go2
-from parkour.sim import PDParams, Sim, SimConfig, build_model, pd_torque
-from parkour.terrain import ORIENT_LENGTH, ORIENT_WIDTH, TerrainConfig, box_geom_fields, make_box
+from parkour.sim import PDParams, Sim, build_model, pd_torque
+from parkour.terrain import ORIENT_LENGTH, ORIENT_WIDTH, box_geom_fields, make_box
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,13 @@ import numpy as np
 import pytest
 
 from parkour.backends import make_sim
-from parkour.env import BoxClimbEnv, EnvConfig
+from parkour.physics_config import SimConfig, TerrainConfig
 from parkour.robot import go2
-from parkour.sim import PDParams, Sim, SimConfig, build_spec, pd_torque
+from parkour.sim import PDParams, Sim, build_spec, pd_torque
 from parkour.sim_mujoco import MujocoSim
-from parkour.terrain import ORIENT_WIDTH, TerrainConfig, box_geom_fields, make_box
+from parkour.task.config import EnvConfig
+from parkour.task.env import BoxClimbEnv
+from parkour.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 
 C = SimConfig(backend="mujoco")
 

@@ -11,8 +11,8 @@ import pytest
 from parkour import spec
 from parkour.deploy.interfaces import RobotState
 from parkour.deploy.observation import actor_observation
-from parkour.observations import Proprio, actor_vector, critic_vector
 from parkour.robot import go2
+from parkour.task.observations import Proprio, actor_vector, critic_vector
 
 
 def test_go2_layout_by_hand():

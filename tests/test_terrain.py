@@ -6,7 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from parkour.sim import Sim, SimConfig
+from parkour.physics_config import SimConfig
+from parkour.sim import Sim
 from parkour.terrain import (
     ORIENT_LENGTH,
     ORIENT_WIDTH,

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from parkour import runs as run_files
-from parkour.curriculum import VARIANTS
+from parkour.task.config import VARIANTS
 
 PAPER_FINAL_BETA = {"none": 0.71, "dr": 0.86, "rp": 0.69, "dr_rp": 0.93}
 """Final mean curriculum coefficients of Fig. 5 left (section V)."""

@@ -4,9 +4,9 @@ or MuJoCo C (:class:`parkour.sim_mujoco.MujocoSim`, backend 'mujoco'); 'auto' re
 
 from __future__ import annotations
 
-from parkour.sim import Sim, SimConfig, resolve_backend
+from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.sim import Sim, resolve_backend
 from parkour.sim_mujoco import MujocoSim
-from parkour.terrain import TerrainConfig
 
 
 def make_sim(cfg: SimConfig | None = None, terrain: TerrainConfig | None = None) -> Sim | MujocoSim:

@@ -1,7 +1,8 @@
 """One config tree for a training run, and the presets.
 
-``TrainConfig`` = the task (:class:`parkour.env.EnvConfig`) + PPO (:class:`parkour.ppo.config.
-PPOConfig`) + run bookkeeping. Presets are small factory functions:
+``TrainConfig`` = the task (:class:`parkour.task.config.EnvConfig`) + PPO
+(:class:`parkour.ppo.config.PPOConfig`) + run bookkeeping; all JAX-free. Presets are small
+factory functions:
 
 - ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task.
 - ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning.
@@ -18,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from parkour.env import EnvConfig
 from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
 from parkour.runs import (
     CONFIG_FILE,
@@ -27,6 +27,7 @@ from parkour.runs import (
     config_from_dict,
     env_config_dict,
 )
+from parkour.task.config import EnvConfig
 
 Preset = Literal["cpu", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "paper")

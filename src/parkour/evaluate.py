@@ -40,8 +40,7 @@ from flax import struct
 
 from parkour import runs
 from parkour.config import load_env_config
-from parkour.env import BoxClimbEnv, EnvConfig
-from parkour.sim import Backend
+from parkour.physics_config import Backend
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
     HEIGHT_COLUMNS,
@@ -55,6 +54,8 @@ from parkour.stats import (  # noqa: F401  (re-exported: the tables' single defi
     write_sweep,
 )
 from parkour.stats import summarize as summarize_arrays
+from parkour.task.config import EnvConfig
+from parkour.task.env import BoxClimbEnv
 
 PolicyKind = Literal["trained", "random", "zero"]
 

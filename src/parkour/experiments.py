@@ -27,7 +27,7 @@ from typing import Any
 
 from parkour import runs as run_files
 from parkour.ablation_results import collect_results, run_name, write_results
-from parkour.curriculum import VARIANTS, get_variant
+from parkour.task.config import VARIANTS, get_variant
 
 
 # ------------------------------------------------------------------------------------------------

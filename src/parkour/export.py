@@ -131,9 +131,8 @@ def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
     holds unknown fields raises :class:`ExportError`.
     """
     from parkour.config import load_env_config
+    from parkour.physics_config import SimConfig, TerrainConfig
     from parkour.runs import run_dir_of
-    from parkour.sim import SimConfig
-    from parkour.terrain import TerrainConfig
 
     try:
         run = run_dir_of(run_dir_or_ckpt)
@@ -248,9 +247,9 @@ def sha256_file(path: str | Path) -> str:
 
 def robot_section(sim_cfg: Any) -> dict[str, Any]:
     """Go2 low-level control constants (paper eq. 1) for the deployment side."""
+    from parkour.physics_config import TerrainConfig
     from parkour.robot import go2
     from parkour.sim import build_model
-    from parkour.terrain import TerrainConfig
 
     ids = go2.lookup_ids(build_model(sim_cfg, TerrainConfig()))
     return {

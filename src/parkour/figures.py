@@ -30,8 +30,8 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from parkour import runs as run_files  # noqa: E402
 from parkour.ablation_results import beta_series, parse_run_name  # noqa: E402
-from parkour.curriculum import VARIANTS  # noqa: E402
 from parkour.runs import read_metrics  # noqa: E402
+from parkour.task.config import VARIANTS  # noqa: E402
 
 LABELS = {"none": "None", "dr": "DR", "rp": "RP", "dr_rp": "DR+RP"}
 COLORS = {"none": "tab:gray", "dr": "tab:blue", "rp": "tab:orange", "dr_rp": "tab:green"}
@@ -200,9 +200,9 @@ def scene(beta: float, orientation: int = 0) -> Scene:
     import jax
     import jax.numpy as jnp
 
-    from parkour import commands as cmd
     from parkour import terrain as tr
-    from parkour.env import EnvConfig
+    from parkour.task import commands as cmd
+    from parkour.task.config import EnvConfig
 
     env = EnvConfig()
     t = env.terrain

@@ -599,10 +599,10 @@ def _mujoco_import_problem() -> str | None:
 
 
 def _render_to_file(run: Path, out: Path, cfg: PlayConfig, overwrite: bool = False) -> int:
-    from parkour.commands import NUM_WAYPOINTS
     from parkour.deploy.controller import ControlParams
     from parkour.deploy.sim2sim import _resolve_policy
     from parkour.export import ExportError
+    from parkour.spec import NUM_WAYPOINTS
 
     try:
         writer = open_video(out, cfg.fps, cfg.width, cfg.height, overwrite)

@@ -264,11 +264,36 @@ def env_config_dict(run_dir: str | Path) -> dict[str, Any]:
     return get_key(doc, path, *ENV_CONFIG_KEYS, kind=dict)
 
 
+RETIRED_FIELDS: dict[tuple[str, str], Any] = {
+    ("CurriculumConfig", "num_waypoints"): 3,
+    ("CurriculumConfig", "min_height"): 0.02,
+    ("CurriculumConfig", "max_height_range"): 0.43,
+}
+"""Config fields that older runs' ``config.json`` hold and this version no longer has, with the
+value they always had (the curriculum's copies of the terrain's box bounds, now only
+``TerrainConfig``, and of the waypoint count, now ``spec.NUM_WAYPOINTS``). Read at that value they
+are dropped; any other value is a ValueError (this version cannot reproduce that run)."""
+
+
+def _drop_retired(cls: str, value: dict) -> dict:
+    """``value`` without the :data:`RETIRED_FIELDS` of config class ``cls``."""
+    out = dict(value)
+    for (owner, name), old in RETIRED_FIELDS.items():
+        if owner == cls and name in out:
+            if out[name] != old:
+                raise ValueError(f"{cls}.{name} = {out[name]!r} in the run config: the field is "
+                                 f"retired and only its old value {old!r} can be read")
+            del out[name]
+    return out
+
+
 def config_from_dict(default: Any, value: Any) -> Any:
     """Rebuild a (nested, frozen) dataclass config from its JSON dict (the inverse of
     ``parkour.config.to_dict``): fields not in ``value`` keep ``default``'s, lists become
-    tuples; a field the dataclass does not have is a ValueError naming it."""
+    tuples, :data:`RETIRED_FIELDS` at their old value are dropped; a field the dataclass does
+    not have is a ValueError naming it."""
     if dataclasses.is_dataclass(default) and isinstance(value, dict):
+        value = _drop_retired(type(default).__name__, value)
         names = {f.name for f in dataclasses.fields(default) if f.init}
         unknown = sorted(set(value) - names)
         if unknown:

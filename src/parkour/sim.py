@@ -13,8 +13,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
-from dataclasses import dataclass
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -22,7 +20,6 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from parkour import checks
 from parkour.versions import check_installed
 
 # A mismatched MuJoCo / MJX pair fails inside MJX with an AttributeError; say so in one line
@@ -37,88 +34,9 @@ with contextlib.redirect_stdout(io.StringIO()) as _mjx_import_output:
 WARP_IMPORT_MESSAGE = _mjx_import_output.getvalue().strip()
 """What importing MJX printed about warp ('' when warp imported cleanly)."""
 
+from parkour.physics_config import Backend, SimConfig, TerrainBackend, TerrainConfig  # noqa: E402
 from parkour.robot import go2  # noqa: E402
-from parkour.terrain import TerrainConfig, hfield_shape  # noqa: E402
-
-Backend = Literal["auto", "jax", "warp", "mujoco"]
-TerrainBackend = Literal["box", "hfield"]
-
-
-@dataclass(frozen=True)
-class SimConfig:
-    """Physics and low-level control settings."""
-
-    backend: Backend = "auto"
-    """Physics: 'auto' (default: 'mujoco' where JAX runs on the CPU, 'jax' where it has a GPU;
-    resolved when the env is built, and a run's config.json records the result), MJX's 'jax'
-    implementation (runs anywhere, the whole step one XLA program), MJX's 'warp' (needs
-    mujoco-warp, GPU), or 'mujoco': MuJoCo C stepping every env on a thread pool
-    (``parkour.sim_mujoco``; box terrain), called from inside the jitted step."""
-    threads: int = 0
-    """Threads of the 'mujoco' backend's pool (0 = the cores this process may use)."""
-    terrain: TerrainBackend = "box"
-    """Terrain representation: a resizable box geom (fast) or a per-env heightfield."""
-    ctrl_dt: float = 0.02
-    """Control period (s): the policy acts at 50 Hz."""
-    sim_dt: float = 0.005
-    """Physics time step (s); ctrl_dt / sim_dt substeps per control step."""
-    kp: float = 20.0
-    """Proportional gain p of eq. 1 (N m / rad)."""
-    kd: float = 0.5
-    """Derivative gain d of eq. 1 (N m s / rad)."""
-    action_scale: float = 0.3
-    """Action scale s of eq. 1: target = q_nom + s * a."""
-    solver_iterations: int = 2
-    """Newton solver iterations per physics step."""
-    ls_iterations: int = 6
-    """Line-search iterations per solver iteration."""
-    cone: Literal["pyramidal", "elliptic"] = "pyramidal"
-    """Friction cone. Elliptic (with impratio 10) stops the slow foot creep of soft contacts but
-    measured 1.8x slower in MJX on CPU (2.2k vs 3.9k env-steps/s at 1,024 envs)."""
-
-    leg_collision: Literal["off", "box", "all"] = "box"
-    """Thigh and shin capsules (4 + 4): 'box' collides them with the box only (a shin or knee
-    hitting the box edge is real contact, the legs never meet the floor in a stance), 'all' with
-    the floor too, 'off' leaves feet, trunk and lidar as the only collision geoms."""
-
-    foot_condim: Literal[3, 4, 6] = 3
-    """Contact dimensionality of the foot spheres: 3 (sliding friction; the torsional / rolling
-    friction of Table V then has no effect), 4 (+ torsional) or 6 (+ rolling). Each extra
-    dimension adds two pyramidal constraint rows per foot contact."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.positive(self, "ctrl_dt", "sim_dt", "action_scale")
-        checks.non_negative(self, "kp", "kd")
-        checks.int_between(self, "solver_iterations", 1, 1000)
-        checks.int_between(self, "ls_iterations", 1, 1000)
-        if self.foot_condim not in (3, 4, 6):
-            raise ValueError(f"foot_condim must be 3, 4 or 6, got {self.foot_condim!r}")
-        if self.leg_collision not in ("off", "box", "all"):
-            raise ValueError(
-                f"leg_collision must be 'off', 'box' or 'all', got {self.leg_collision!r}"
-            )
-        if self.backend not in ("auto", "jax", "warp", "mujoco"):
-            raise ValueError(
-                f"backend must be 'auto', 'jax', 'warp' or 'mujoco', got {self.backend!r}")
-        if self.backend == "mujoco" and self.terrain != "box":
-            raise ValueError("backend 'mujoco' supports terrain 'box' only (per-env heightfields "
-                             "are not written into its per-env models); use backend 'jax'")
-        checks.int_between(self, "threads", 0, 4096)
-        if self.terrain not in ("box", "hfield"):
-            raise ValueError(f"terrain must be 'box' or 'hfield', got {self.terrain!r}")
-        ratio = self.ctrl_dt / self.sim_dt
-        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(
-                f"ctrl_dt ({self.ctrl_dt}) must be a positive integer multiple of sim_dt "
-                f"({self.sim_dt})"
-            )
-        if self.cone not in ("pyramidal", "elliptic"):
-            raise ValueError(f"cone must be 'pyramidal' or 'elliptic', got {self.cone!r}")
-
-    @property
-    def n_substeps(self) -> int:
-        return int(round(self.ctrl_dt / self.sim_dt))
+from parkour.terrain import hfield_shape  # noqa: E402
 
 
 def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:

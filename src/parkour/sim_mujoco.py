@@ -42,6 +42,7 @@ import numpy as np
 from flax import struct
 from mujoco import rollout as mj_rollout
 
+from parkour.physics_config import TerrainConfig
 from parkour.robot import go2
 from parkour.sim import (
     COLLIDE_GEOM_NAMES,
@@ -53,7 +54,6 @@ from parkour.sim import (
     collide_geoms,
     default_params,
 )
-from parkour.terrain import TerrainConfig
 
 _POS, _NEG = "_pos", "_neg"  # suffixes of the two actuators of a joint
 

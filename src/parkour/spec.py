@@ -2,7 +2,7 @@
 height-map grid and the waypoint count. JAX-free (numpy only), so the env, the export sidecar
 and the real-robot deployment all derive from it:
 
-- ``parkour.observations`` concatenates the env's vectors in :data:`ACTOR_PROPRIO_BLOCKS` /
+- ``parkour.task.observations`` concatenates the env's vectors in :data:`ACTOR_PROPRIO_BLOCKS` /
   :data:`CRITIC_PROPRIO_BLOCKS` order (:func:`concat_blocks`);
 - ``parkour.export`` writes :func:`observation_layout` into the ONNX sidecar;
 - ``parkour.deploy.observation`` builds the robot's actor vector with :func:`concat_blocks`;

@@ -13,77 +13,16 @@ env's current maximum height, 30 % a height uniform in [min_height, h_max].
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from parkour import checks, spec
+from parkour import spec
+from parkour.physics_config import TerrainConfig
 
 ORIENT_WIDTH = 0  # long side along y (across the walking direction)
 ORIENT_LENGTH = 1  # long side along x (along the walking direction)
-
-
-@dataclass(frozen=True)
-class TerrainConfig:
-    """Box terrain and height-map settings."""
-
-    min_height: float = 0.02
-    """Box height at beta = 0 (m)."""
-    height_range: float = 0.43
-    """Box height added at beta = 1 (m): h_max = min_height + beta * height_range."""
-    max_height_prob: float = 0.7
-    """Probability that a reset uses the env's current maximum height (else uniform below it)."""
-    long_side: tuple[float, float] = (1.2, 1.6)
-    """Range of the box's long side (m)."""
-    short_side: tuple[float, float] = (0.6, 1.0)
-    """Range of the box's short side (m)."""
-    length_prob: float = 0.5
-    """Probability of the 'length' orientation (long side along the walking direction)."""
-    arena_half: float = 3.0
-    """Half extent of the square arena (m): 6 m x 6 m."""
-    map_size: int = 28
-    """Height-map points per side: 28 x 28 = 784."""
-    map_spacing: float = 0.06
-    """Distance between neighbouring height-map points (m)."""
-    map_relative_to_trunk: bool = True
-    """Height-map values are terrain height minus trunk height (else absolute terrain height)."""
-    hfield_resolution: float = 0.025
-    """Cell size of the optional heightfield rendering (m)."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.positive(self, "arena_half", "hfield_resolution")
-        checks.int_between(self, "map_size", 1, 4096)
-        if not 0.0 <= self.max_height_prob <= 1.0:
-            raise ValueError(f"max_height_prob must lie in [0, 1], got {self.max_height_prob}")
-        if not 0.0 <= self.length_prob <= 1.0:
-            raise ValueError(f"length_prob must lie in [0, 1], got {self.length_prob}")
-        if self.min_height <= 0 or self.height_range < 0:
-            raise ValueError("min_height must be > 0 and height_range >= 0")
-        for name in ("long_side", "short_side"):
-            lo, hi = getattr(self, name)
-            if not 0 < lo <= hi:
-                raise ValueError(f"{name} must satisfy 0 < lo <= hi, got {(lo, hi)}")
-        if max(self.long_side[1], self.short_side[1]) / 2 >= self.arena_half:
-            raise ValueError("the box must fit inside the arena")
-        if self.map_size < 1 or self.map_spacing <= 0:
-            raise ValueError("map_size must be >= 1 and map_spacing > 0")
-
-    @property
-    def max_height(self) -> float:
-        return self.min_height + self.height_range
-
-    @property
-    def max_half_extent(self) -> float:
-        """Largest half side of any box: the compiled geom size."""
-        return max(self.long_side[1], self.short_side[1]) / 2
-
-    @property
-    def num_map_points(self) -> int:
-        return self.map_size * self.map_size
 
 
 @struct.dataclass

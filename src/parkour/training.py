@@ -7,10 +7,10 @@ import dataclasses
 from pathlib import Path
 
 from parkour.config import TrainConfig, to_dict
-from parkour.env import BoxClimbEnv
 from parkour.plots import plot_curves
-from parkour.ppo.train import TrainResult, train
+from parkour.ppo.loop import TrainResult, train
 from parkour.runs import run_dir_in
+from parkour.task.env import BoxClimbEnv
 
 
 def run_dir_for(cfg: TrainConfig) -> Path:
@@ -23,7 +23,7 @@ def train_from_config(
     cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, progress: bool = True
 ) -> TrainResult:
     """Build the env, train (the run directory records the whole config under ``extra.train``),
-    and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.train.train`
+    and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.loop.train`
     raises (existing run, missing / corrupt checkpoint, changed config on resume)."""
     run_dir = run_dir_for(cfg)
     env = BoxClimbEnv(cfg.env)

@@ -5,7 +5,7 @@ The real-robot path (``controller``, ``dds``, ``observation``, ``geometry``, ``p
 ``safety``, ``interfaces`` and this package's imports) is numpy + onnxruntime (+ MuJoCo C for
 ``ControlParams.default`` and the packaged model's lidar offset) and does not import JAX.
 The sim-to-sim side does: ``mujoco_robot`` and ``sim2sim`` build the training model through
-``parkour.sim`` / ``parkour.terrain`` and read ``parkour.commands``, which import JAX.
+``parkour.sim`` / ``parkour.terrain`` and read ``parkour.task.commands``, which import JAX.
 The observation layout, the height-map grid and the waypoint count come from the JAX-free
 ``parkour.spec``, which the env, the export sidecar and this package share.
 """

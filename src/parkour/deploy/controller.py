@@ -90,8 +90,8 @@ class ControlParams:
         """The training defaults (``SimConfig()``, ``go2`` constants)."""
         import mujoco
 
+        from parkour.physics_config import SimConfig
         from parkour.robot import go2
-        from parkour.sim import SimConfig
 
         s = SimConfig()
         m = mujoco.MjModel.from_xml_path(go2.model_path())

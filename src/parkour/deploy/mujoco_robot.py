@@ -18,9 +18,9 @@ from parkour.deploy.geometry import projected_gravity, quat_from_yaw
 from parkour.deploy.interfaces import BoxPose, JointCommand, Pose, RobotState
 from parkour.deploy.observation import box_height_at
 from parkour.deploy.safety import pd_torque
+from parkour.physics_config import SimConfig, TerrainConfig
 from parkour.robot import go2
-from parkour.sim import SimConfig, build_model
-from parkour.terrain import TerrainConfig
+from parkour.sim import build_model
 
 _HIDDEN_BOX = BoxPose(center=(50.0, 50.0), size=(0.02, 0.02, 0.002))
 

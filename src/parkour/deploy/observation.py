@@ -28,6 +28,7 @@ from parkour.deploy.geometry import (
     yaw_of,
 )
 from parkour.deploy.interfaces import BoxPose, Pose, PoseSource, RobotState
+from parkour.task.config import CommandConfig
 
 NUM_WAYPOINTS = spec.NUM_WAYPOINTS
 
@@ -138,15 +139,15 @@ class MocapHeightMap:
 
 @dataclass
 class WaypointCommander:
-    """The waypoint command of ``parkour.commands``: the index moves on when the trunk is within
-    ``reach_radius`` of the current waypoint (at most one per tick); h_t points at the current
-    waypoint (the last one once all are reached). ``reach_radius`` defaults to
-    ``CommandConfig.reach_radius`` (0.25 m; repeated here to keep this module JAX-free, a test
-    checks they agree); sim2sim passes the run's value."""
+    """The waypoint command of ``parkour.task.commands``: the index moves on when the trunk is
+    within ``reach_radius`` of the current waypoint (at most one per tick); h_t points at the
+    current waypoint (the last one once all are reached). ``reach_radius`` defaults to the
+    task's ``CommandConfig.reach_radius`` (its config is JAX-free); sim2sim passes the run's
+    value."""
 
     waypoints: np.ndarray  # [3, 2]
     v_target: float
-    reach_radius: float = 0.25
+    reach_radius: float = CommandConfig().reach_radius
     index: int = 0
     _wp: np.ndarray = field(init=False, repr=False)
 

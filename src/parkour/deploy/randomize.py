@@ -1,6 +1,6 @@
 """Table V domain randomization for the plain-MuJoCo robot (``parkour sim2sim --dr-scale``).
 
-The samples are training's own (:func:`parkour.randomization.sample_dr` and
+The samples are training's own (:func:`parkour.task.randomization.sample_dr` and
 ``sample_initial_state``, drawn with JAX from a numpy-seeded key) at one DR scale s; this module
 only turns them into numpy and writes them where plain MuJoCo keeps them:
 
@@ -22,8 +22,10 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from parkour.task.dr_config import DRConfig
+
 if TYPE_CHECKING:  # JAX is imported only when a sample is drawn (the real-robot path has none)
-    from parkour import randomization as dr
+    from parkour.task import randomization as dr
 
 MODEL_ROWS = ("geom_size", "geom_rbound", "geom_friction", "geom_solref", "body_mass",
               "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
@@ -57,16 +59,16 @@ class EpisodeDR:
     scale: float
     sample: dict[str, np.ndarray]  # the DRSample fields
     init: dict[str, np.ndarray]  # the InitSample fields
-    cfg: dr.DRConfig
+    cfg: DRConfig
     push_key: int  # seed of this episode's push stream
 
     @staticmethod
-    def draw(rng: np.random.Generator, cfg: dr.DRConfig, nominal: dr.NominalParams,
+    def draw(rng: np.random.Generator, cfg: DRConfig, nominal: dr.NominalParams,
              scale: float) -> EpisodeDR:
         """Sample the model / control rows and the initial state of one episode."""
         import jax
 
-        from parkour import randomization as dr
+        from parkour.task import randomization as dr
 
         key = jax.random.PRNGKey(int(rng.integers(2**31)))
         k_dr, k_init = jax.random.split(key)
@@ -85,8 +87,9 @@ class EpisodeDR:
         return float(self.sample["delay_prob"])
 
     def write(self, model: mujoco.MjModel, ids: Any, nominal: dict[str, np.ndarray]) -> None:
-        """The model rows of this sample (from the nominal ones), as ``BoxClimbEnv._apply_dr``
-        writes them into the MJX model; bounding radii follow the new sizes."""
+        """The model rows of this sample (from the nominal ones), as
+        :func:`parkour.task.dr_apply.apply_dr` writes them into the env's physics; bounding
+        radii follow the new sizes."""
         restore(model, nominal)
         s = self.sample
         feet = np.asarray(ids.foot_geoms)
@@ -111,7 +114,7 @@ class EpisodeDR:
     def initial_state(self, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(trunk quaternion [4] facing ``yaw`` plus the sampled yaw / roll / pitch, joint
         positions [12], qvel [18] = linear world velocity, body angular velocity, joints)."""
-        from parkour.observations import euler_to_quat
+        from parkour.task.observations import euler_to_quat
 
         i = self.init
         quat = np.asarray(euler_to_quat(i["roll"], i["pitch"], yaw + i["yaw"]), np.float64)
@@ -120,10 +123,10 @@ class EpisodeDR:
 
     def maybe_push(self, step: int, base_linvel: np.ndarray, dt: float) -> np.ndarray:
         """The trunk's linear velocity after this control step's possible push
-        (``parkour.randomization.maybe_push`` with this episode's push stream)."""
+        (``parkour.task.randomization.maybe_push`` with this episode's push stream)."""
         import jax
 
-        from parkour import randomization as dr
+        from parkour.task import randomization as dr
 
         key = jax.random.fold_in(jax.random.PRNGKey(self.push_key), step)
         v, _ = dr.maybe_push(key, base_linvel, self.cfg, float(self.sample["push_scale"]), dt)

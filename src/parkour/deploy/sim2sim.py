@@ -36,7 +36,6 @@ import tyro
 
 from parkour import runs as run_files
 from parkour.cliargs import parse as parse_cli
-from parkour.commands import NUM_WAYPOINTS, CommandConfig
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose
@@ -44,8 +43,8 @@ from parkour.deploy.mujoco_robot import MujocoRobot
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.deploy.pose import SimPoseSource
 from parkour.deploy.randomize import EpisodeDR
-from parkour.randomization import DRConfig, nominal_from_model
-from parkour.sim import SimConfig
+from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.spec import NUM_WAYPOINTS
 from parkour.stats import (
     HEIGHT_COLUMNS,
     ORIENTATIONS,
@@ -56,7 +55,9 @@ from parkour.stats import (
     write_sweep,
 )
 from parkour.stats import wilson_interval as wilson_interval
-from parkour.terrain import TerrainConfig
+from parkour.task.config import CommandConfig
+from parkour.task.dr_config import DRConfig
+from parkour.task.randomization import nominal_from_model
 
 
 @dataclass(frozen=True)

@@ -8,15 +8,32 @@ Main entry points::
     action = apply_fn(params, normalizer, actor_obs)
 """
 
-from parkour.ppo.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints
-from parkour.ppo.config import NetworkConfig, PPOConfig, ppo_cpu, ppo_paper
-from parkour.ppo.losses import gae, ppo_loss_terms
-from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks, param_count
-from parkour.ppo.normalizer import RunningStats
-from parkour.ppo.policy import load_policy
-from parkour.ppo.protocol import Env, EnvState
-from parkour.ppo.train import TrainResult, train
-from parkour.ppo.trainer import Trainer, TrainState, make_trainer
+import importlib
+from typing import Any
+
+_HOME: dict[str, str] = {
+    "CheckpointError": "checkpoint", "latest_checkpoint": "checkpoint",
+    "list_checkpoints": "checkpoint",
+    "NetworkConfig": "config", "PPOConfig": "config", "ppo_cpu": "config", "ppo_paper": "config",
+    "gae": "losses", "ppo_loss_terms": "losses",
+    "PPONetworks": "networks", "make_inference_fn": "networks", "make_networks": "networks",
+    "param_count": "networks",
+    "RunningStats": "normalizer",
+    "load_policy": "policy",
+    "Env": "protocol", "EnvState": "protocol",
+    "TrainResult": "loop", "train": "loop",
+    "Trainer": "trainer", "TrainState": "trainer", "make_trainer": "trainer",
+}
+"""Module of each public name. They load on first use (PEP 562), so ``parkour.ppo.config``
+and ``parkour.config`` import without JAX."""
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOME.get(name)
+    if home is None:
+        raise AttributeError(f"module 'parkour.ppo' has no attribute {name!r}")
+    return getattr(importlib.import_module(f"parkour.ppo.{home}"), name)
+
 
 __all__ = [
     "CheckpointError",

@@ -287,7 +287,7 @@ def ppo_cpu() -> PPOConfig:
     iteration depending on load, 88-94% of it in the update (one Adam step of the Table I nets
     on 1,536 samples: 0.10-0.21 s). 600 iterations are ~10 min of update time on an idle
     machine; the toy env reaches its learning threshold after ~10 iterations with this config.
-    A real MJX env on CPU adds its own stepping cost: with ``parkour.env.BoxClimbEnv`` the same
+    A real MJX env on CPU adds its own stepping cost: with ``parkour.task.env.BoxClimbEnv`` the same
     benchmark gave 1.8k env-only steps/s and 3.1 s per iteration (37% in the update), so this
     budget is ~30 min there; ~190 iterations (~580k steps) fit in 10 min.
     """

@@ -43,7 +43,7 @@ Optional hooks
     the rollout and summarized over the whole batch (min / max / histograms).
     ``env.step_batch(batched_state, actions [B, A]) -> batched_state``: used instead of
     ``jax.vmap(env.step)`` when present; it must compute the same function (e.g. a cheaper
-    auto-reset, :meth:`parkour.env.BoxClimbEnv.step_batch`).
+    auto-reset, :meth:`parkour.task.env.BoxClimbEnv.step_batch`).
     ``env.stagger(state, key) -> state``: applied once to every freshly reset env when
     ``PPOConfig.stagger_start`` (spread the episodes' clocks so time-outs do not arrive together).
     Each hook is a typed protocol below (:class:`BatchStepEnv`, :class:`StaggerEnv`,

@@ -1,5 +1,5 @@
 """The pure PPO trainer: state types, sharding and one jitted ``train_step`` per iteration
-(:mod:`parkour.ppo.train` is the host loop around it).
+(:mod:`parkour.ppo.loop` is the host loop around it).
 
 Iteration (all inside one ``jax.jit``, the state donated):
     1. rollout: ``lax.scan`` over ``unroll_length`` steps of the vmapped ``env.step`` with actions

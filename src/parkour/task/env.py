@@ -10,8 +10,6 @@ new terrain, DR sample, commands and initial state drawn at the new level.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
-from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -19,12 +17,6 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from parkour import checks
-from parkour import commands as cmd
-from parkour import curriculum as cur
-from parkour import observations as ob
-from parkour import randomization as dr
-from parkour import rewards as rw
 from parkour import terrain as tr
 from parkour.backends import make_sim
 from parkour.robot import go2
@@ -32,79 +24,17 @@ from parkour.sim import (
     PDParams,
     PhysicsParams,
     Readout,
-    SimConfig,
     collide_geoms,
     resolve_backend,
 )
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """The whole task: physics, terrain, commands, noise, DR, rewards, curriculum, episodes."""
-
-    sim: SimConfig = field(default_factory=SimConfig)
-    terrain: tr.TerrainConfig = field(default_factory=tr.TerrainConfig)
-    commands: cmd.CommandConfig = field(default_factory=cmd.CommandConfig)
-    noise: ob.NoiseConfig = field(default_factory=ob.NoiseConfig)
-    dr: dr.DRConfig = field(default_factory=dr.DRConfig)
-    rewards: rw.RewardConfig = field(default_factory=rw.RewardConfig)
-    curriculum: cur.CurriculumConfig = field(default_factory=cur.CurriculumConfig)
-    episode_length_s: float = 14.0
-    """Time-out (s); reaching it is a truncation."""
-    terminate_on_box_contact: bool = False
-    """End the episode when the trunk or lidar touches the box; off (default), the contact is
-    only penalized by the Table III lidar-contact term, as a penalty in the paper's table implies
-    (a terminal contact would be penalized once). Evaluation always counts a contact as failure
-    (``parkour.evaluate.eval_env_config`` switches this on)."""
-    fall_tilt: float = 1.0
-    """Fall when the tilt exceeds this angle (rad)."""
-    fall_height: float = 0.12
-    """Fall when the trunk is lower than this above the fall rule's reference height (m)."""
-    fall_reference: Literal["terrain", "footprint", "floor"] = "footprint"
-    """Reference of the fall height: 'terrain' = the terrain under the trunk centre (jumps by
-    the box height when the centre passes the box edge), 'footprint' = the lowest terrain under
-    the trunk capsule (centre and both ends: the floor while the trunk straddles the edge),
-    'floor' = the floor (z = 0; a fall onto the box top is then caught by the tilt rule only).
-    The base-height reward and the observations always use the terrain under the centre."""
-    start_height: float = 0.32
-    """Initial trunk height above the floor (m)."""
-    fixed_level: int | None = None
-    """Pin every env to this curriculum level (evaluation); None = the curriculum decides."""
-    dr_scale: float | None = None
-    """Force the DR scale of every episode (``parkour eval --dr-scale``); None = the variant's
-    scale at the env's level (curriculum.dr_scale)."""
-    penalty_scale: float | None = None
-    """Force the RP (penalty) scale of every episode (``parkour rewards``); None = the
-    variant's scale at the env's level (curriculum.penalty_scale)."""
-    reset_fraction: float = 1 / 16
-    """Batched step (``step_batch``): the new episodes are drawn only for up to this share of
-    the envs, those that are done; when more are done in one step all are drawn. The result is
-    the same either way (1.0 draws a new episode for every env every step, like ``vmap(step)``)."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.positive(self, "episode_length_s", "fall_tilt", "start_height")
-        if not 0.0 < self.reset_fraction <= 1.0:
-            raise ValueError(f"reset_fraction must lie in (0, 1], got {self.reset_fraction}")
-        if not 1 <= self.episode_steps <= checks.INT32_MAX:
-            raise ValueError(f"episode_length_s / sim.ctrl_dt must give 1 .. 2^31 - 1 steps, got "
-                             f"{self.episode_length_s} / {self.sim.ctrl_dt}")
-        if self.fall_reference not in ("terrain", "footprint", "floor"):
-            raise ValueError(f"fall_reference must be 'terrain', 'footprint' or 'floor', got "
-                             f"{self.fall_reference!r}")
-        cur.get_variant(self.curriculum.variant)  # unknown names fail here, listing valid ones
-        for name in ("dr_scale", "penalty_scale"):
-            value = getattr(self, name)
-            if value is not None and not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} must lie in [0, 1] (or be None), got {value}")
-        if self.fixed_level is not None and not 0 <= self.fixed_level <= self.curriculum.top_level:
-            raise ValueError(
-                f"fixed_level must lie in [0, {self.curriculum.top_level}], got {self.fixed_level}"
-            )
-
-    @property
-    def episode_steps(self) -> int:
-        return int(round(self.episode_length_s / self.sim.ctrl_dt))
+from parkour.task import commands as cmd
+from parkour.task import config as tc
+from parkour.task import curriculum as cur
+from parkour.task import observations as ob
+from parkour.task import randomization as dr
+from parkour.task import rewards as rw
+from parkour.task.config import EnvConfig
+from parkour.task.dr_apply import apply_dr
 
 
 @struct.dataclass
@@ -188,7 +118,7 @@ class BoxClimbEnv:
         self.cfg = dataclasses.replace(cfg, sim=resolve_backend(cfg.sim))
         self.sim = make_sim(self.cfg.sim, self.cfg.terrain)
         self.ids = self.sim.ids
-        self.variant = cur.get_variant(self.cfg.curriculum.variant)
+        self.variant = tc.get_variant(self.cfg.curriculum.variant)
         m = self.sim.mj_model
         self._base_params = self.sim.default_params()
         self._nominal = dr.nominal_from_model(m, self.ids, self.cfg.sim.ctrl_dt)
@@ -335,7 +265,8 @@ class BoxClimbEnv:
             commands = commands.replace(
                 v_target=jnp.where(force.v_target >= 0, force.v_target, commands.v_target)
             )
-        params = self._apply_dr(self._write_box(self._base_params, box), sample)
+        params = apply_dr(self._write_box(self._base_params, box), sample, self.ids,
+                          self._nominal.trunk_mass)
         pd = PDParams(
             motor_strength=sample.motor_strength,
             kp_factor=sample.kp_factor,
@@ -409,29 +340,6 @@ class BoxClimbEnv:
             return p.replace(hfield_data=tr.render_hfield(box, self._hgrid, self.cfg.terrain))
         size, pos = tr.box_geom_fields(box, p.geom_size, p.geom_pos, self.ids.box_geom)
         return p.replace(geom_size=size, geom_pos=pos)
-
-    def _apply_dr(self, p: PhysicsParams, s: dr.DRSample) -> PhysicsParams:
-        """Write one DR sample into the per-env model fields (Table V, model randomization)."""
-        ids = self.ids
-        feet = np.asarray(ids.foot_geoms)
-        b = ids.base_body
-        size = p.geom_size.at[feet, 0].set(s.foot_radius)
-        size = size.at[ids.trunk_geom, 0].set(s.trunk_radius)
-        size = size.at[ids.trunk_geom, 1].set(s.trunk_half_length)
-        size = size.at[ids.lidar_geom, 0].set(s.lidar_radius)
-        dofs = np.asarray(ids.qvel_joints)
-        return p.replace(
-            geom_size=size,
-            geom_friction=p.geom_friction.at[feet].set(s.foot_friction),
-            geom_solref=jnp.broadcast_to(s.solref, p.geom_solref.shape),
-            body_mass=p.body_mass.at[b].set(self._nominal.trunk_mass + s.trunk_mass_delta),
-            body_ipos=p.body_ipos.at[b].add(s.com_offset),
-            dof_damping=p.dof_damping.at[dofs].set(s.joint_damping),
-            dof_armature=p.dof_armature.at[dofs].set(s.joint_armature),
-            dof_frictionloss=p.dof_frictionloss.at[dofs].set(s.joint_frictionloss),
-            gravity=s.gravity,
-            impratio=s.impratio,
-        )
 
     # --- observations --------------------------------------------------------------------
     def _proprio(self, qpos, qvel, box, commands, info, contacts) -> ob.Proprio:
@@ -649,7 +557,7 @@ class BoxClimbEnv:
         return out
 
     def _zero_metrics(self) -> dict[str, jax.Array]:
-        names = [f"reward/{k}" for k in rw.TERMS] + [
+        names = [f"reward/{k}" for k in tc.TERMS] + [
             "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
             "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
             "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/box_contact",

@@ -11,54 +11,15 @@ truth for the critic.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import checks, spec
+from parkour import spec
+from parkour.task.config import NoiseConfig
 
 ACTOR_PROPRIO = spec.ACTOR_PROPRIO  # 45
 CRITIC_PROPRIO = spec.CRITIC_PROPRIO  # 53
-
-
-@dataclass(frozen=True)
-class NoiseConfig:
-    """Table IV observation noise (uniform half ranges unless stated), plus the two noises the
-    paper names without numbers (XY offset, outliers)."""
-
-    enabled: bool = True
-    """Master switch for all observation noise."""
-    joint_pos: float = 0.01
-    """Uniform joint position noise (rad), every step."""
-    joint_vel: float = 0.5
-    """Uniform joint velocity noise (rad/s) added before the qd / qd_max normalization."""
-    ang_vel: float = 0.2
-    """Uniform trunk angular velocity noise (rad/s), every step."""
-    gravity: float = 0.05
-    """Uniform projected-gravity noise, per component, every step."""
-    map_z_offset: float = 0.005
-    """Uniform height-map z offset (m), drawn once per episode, added to every point."""
-    map_tilt_roll: float = 0.005
-    """Uniform height-map roll tilt (rad), every step."""
-    map_tilt_pitch: float = 0.005
-    """Uniform height-map pitch tilt (rad), every step."""
-    map_z_std: float = 0.005
-    """Gaussian height-map z noise std (m), every point, every step."""
-    map_xy_offset: float = 0.02
-    """Uniform height-map XY offset (m) of the whole grid, drawn once per episode."""
-    outlier_prob: float = 0.01
-    """Probability, per point and step, that a height-map value is an outlier."""
-    outlier_range: float = 0.2
-    """An outlier adds a uniform value in [-outlier_range, outlier_range] (m)."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.non_negative(self, "joint_pos", "joint_vel", "ang_vel", "gravity", "map_z_offset",
-                            "map_tilt_roll", "map_tilt_pitch", "map_z_std", "map_xy_offset",
-                            "outlier_range")
-        checks.unit_interval(self, "outlier_prob")
 
 
 @struct.dataclass

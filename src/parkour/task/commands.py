@@ -3,51 +3,15 @@ the current one, the target speed v_t, and the progress d along the waypoint pat
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import checks, spec
+from parkour import spec
+from parkour.task.config import CommandConfig
 from parkour.terrain import Box
 
 NUM_WAYPOINTS = spec.NUM_WAYPOINTS
-
-
-@dataclass(frozen=True)
-class CommandConfig:
-    """Waypoint placement and target-speed sampling."""
-
-    start_gap: float = 1.2
-    """Distance (m) from the box's near face to the robot's start along -x."""
-    start_lateral: float = 0.2
-    """Half range (m) of the start's lateral (y) jitter."""
-    beyond_box: float = 0.6
-    """Waypoint 2 lies this far (m) past the box's far face."""
-    final_gap: float = 1.0
-    """Waypoint 3 lies this far (m) past waypoint 2."""
-    waypoint_lateral: float = 0.1
-    """Half range (m) of the waypoints' lateral (y) jitter."""
-    reach_radius: float = 0.25
-    """A waypoint counts as reached within this xy distance (m)."""
-    v_min: float = 0.4
-    """Lower bound of the target speed v_t (m/s)."""
-    v_max: float = 1.0
-    """Upper bound of the target speed v_t (m/s)."""
-    stand_prob: float = 0.05
-    """Probability of v_t = 0 (stand still) for an episode."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.non_negative(self, "start_gap", "start_lateral", "beyond_box", "final_gap",
-                            "waypoint_lateral")
-        if not 0 <= self.v_min <= self.v_max:
-            raise ValueError(f"need 0 <= v_min <= v_max, got {self.v_min}, {self.v_max}")
-        if not 0 <= self.stand_prob <= 1:
-            raise ValueError(f"stand_prob must lie in [0, 1], got {self.stand_prob}")
-        if self.reach_radius <= 0:
-            raise ValueError("reach_radius must be > 0")
 
 
 @struct.dataclass

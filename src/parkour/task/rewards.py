@@ -14,82 +14,11 @@ variants, 1 otherwise); it never touches the tracking term or the reached-goal r
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import checks
-
-
-@dataclass(frozen=True)
-class RewardConfig:
-    """Coefficients (Table III), the targets some terms need, which terms are x dt, and the
-    step-total clip."""
-
-    tracking_times_dt: bool = False
-    """Multiply the eq. 3 tracking term by dt too, like every Table III row (legged_gym /
-    Extreme Parkour and Playground multiply every term by dt). Off (the default): only the Table
-    III rows (the penalties and the reached-goal reward) are x dt, as the paper's Table III
-    caption says ("All penalties are multiplied by the simulation time step dt"), and the
-    tracking term counts min(<v, h_t>, v_t) per step. Measured (docs/results.md, dr_rp, same
-    seed and budget): per step, the policy reaches 1.95 waypoints per episode at 0.3M env steps
-    against 0.77 with the term x dt, whose 0.01 per step a walking gait's penalties cancel."""
-
-    clip_negative: bool = True
-    """Clip the step total at 0: r = max(sum of the x dt terms, 0). The convention of both code
-    lineages Table III's coefficients come from (legged_gym / Extreme Parkour
-    ``only_positive_rewards``, on by default there; MuJoCo Playground's locomotion tasks
-    ``clip(sum * dt, 0, 1e4)``). Without it, at penalty scale 1 a walking gait earns a negative
-    step reward and ending the episode early can be the best policy; measured, it is what lets
-    both variants learn to walk (docs/results.md)."""
-    tracking: float = 1.0
-    """Coefficient of the eq. 3 tracking term min(<v, h_t>, v_t)."""
-    vertical_velocity: float = 2.0
-    ang_vel_xy: float = 0.05
-    orientation: float = 10.0
-    joint_limits: float = 100.0
-    joint_velocity: float = 5.0
-    joint_acceleration: float = 2.5e-7
-    torque: float = 2e-4
-    action_rate: float = 0.1
-    air_time: float = 1.0
-    base_height: float = 30.0
-    symmetry_air: float = 1.0
-    feet_clearance: float = 3.0
-    below_ground: float = 100.0
-    yaw_rate: float = 0.4
-    heading: float = 0.8
-    goal_reached: float = 60.0
-    lidar_contact: float = 10.0
-    # --- targets -------------------------------------------------------------------------
-    soft_joint_limit: float = 0.95
-    """Fraction of the joint range inside which the joint-limit penalty is zero."""
-    max_air_time: float = 0.5
-    """Air time (s) above which a foot is penalized."""
-    base_height_target: float = 0.27
-    """Trunk height above the terrain under it (m) that the base-height term asks for."""
-    clearance_target: float = 0.08
-    """Swing-foot clearance (m) above the terrain under it."""
-    below_ground_margin: float = 0.005
-    """Penetration (m) tolerated by the below-ground term (soft contacts sink a few mm)."""
-
-    def __post_init__(self) -> None:
-        checks.require_finite(self)
-        checks.non_negative(self, *TERMS, "max_air_time", "clearance_target",
-                            "below_ground_margin")
-        checks.positive(self, "base_height_target")
-        checks.require(self, "soft_joint_limit", 0.0 < self.soft_joint_limit <= 1.0,
-                       "lie in (0, 1]")
-
-
-PENALTIES: tuple[str, ...] = (
-    "vertical_velocity", "ang_vel_xy", "orientation", "joint_limits", "joint_velocity",
-    "joint_acceleration", "torque", "action_rate", "air_time", "base_height", "symmetry_air",
-    "feet_clearance", "below_ground", "yaw_rate", "heading", "lidar_contact",
-)
-TERMS: tuple[str, ...] = ("tracking", *PENALTIES, "goal_reached")
+from parkour.task.config import PENALTIES, TERMS, RewardConfig
 
 
 @struct.dataclass
