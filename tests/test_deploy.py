@@ -18,6 +18,7 @@ from test_export import make_go2_run
 
 from parkour import physics_config as pc
 from parkour import terrain as tr
+from parkour.cli.sim2sim import sim2sim_main
 from parkour.deploy import (
     BoxPose,
     Controller,
@@ -42,7 +43,6 @@ from parkour.deploy.dds import (
 )
 from parkour.deploy.geometry import go2_lidar_offset
 from parkour.deploy.mujoco_robot import MujocoRobot
-from parkour.deploy.sim2sim import sim2sim_main
 from parkour.export import export_policy, load_onnx_policy
 from parkour.robot import go2
 from parkour.task import commands as cmd

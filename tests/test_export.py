@@ -13,9 +13,9 @@ import jax
 import numpy as np
 import pytest
 
+from parkour.cli.export import export_main
 from parkour.export import (
     ExportError,
-    export_main,
     export_policy,
     load_onnx_policy,
     sidecar_path,

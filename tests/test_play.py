@@ -9,6 +9,7 @@ from PIL import Image, ImageSequence
 from test_export import make_go2_run
 
 from parkour import play
+from parkour.cli.play import play_main
 from parkour.deploy import BoxPose, ControlParams, Pose, mocap_height_map
 from parkour.deploy.geometry import go2_lidar_offset, quat_from_yaw
 from parkour.deploy.observation import lidar_xy
@@ -138,16 +139,16 @@ def test_mp4_writer(tmp_path):
 
 
 def test_argument_errors(go2_run, tmp_path, capsys, monkeypatch):
-    assert play.play_main([str(tmp_path / "missing")]) == 2
+    assert play_main([str(tmp_path / "missing")]) == 2
     assert "does not exist" in capsys.readouterr().err
-    assert play.play_main([str(go2_run), "--orientation", "diagonal"]) == 2
+    assert play_main([str(go2_run), "--orientation", "diagonal"]) == 2
     assert "--orientation" in capsys.readouterr().err
-    assert play.play_main([str(go2_run), "--seconds", "0"]) == 2
+    assert play_main([str(go2_run), "--seconds", "0"]) == 2
     capsys.readouterr()
-    assert play.play_main([str(go2_run), "--out", str(tmp_path / "x.avi")]) == 2
+    assert play_main([str(go2_run), "--out", str(tmp_path / "x.avi")]) == 2
     assert ".gif or .mp4" in capsys.readouterr().err
     monkeypatch.setattr(play, "find_ffmpeg", lambda: None)
-    assert play.play_main([str(go2_run), "--out", str(tmp_path / "x.mp4")]) == 2
+    assert play_main([str(go2_run), "--out", str(tmp_path / "x.mp4")]) == 2
     err = capsys.readouterr().err
     assert "ffmpeg" in err and ".gif" in err
     assert not (tmp_path / "x.mp4").exists()
@@ -163,7 +164,7 @@ def test_no_gl_backend_is_a_clear_error(go2_run, tmp_path, capsys, monkeypatch):
     msg = str(info.value)
     for part in ("MUJOCO_GL=egl: cannot load lib for egl", "MUJOCO_GL=osmesa", "libosmesa6"):
         assert part in msg
-    assert play.play_main([str(go2_run), "--out", str(tmp_path / "p.gif")]) == 2
+    assert play_main([str(go2_run), "--out", str(tmp_path / "p.gif")]) == 2
     assert "libosmesa6" in capsys.readouterr().err
     assert not (tmp_path / "p.gif").exists()
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
@@ -175,7 +176,7 @@ def test_no_gl_backend_is_a_clear_error(go2_run, tmp_path, capsys, monkeypatch):
 # ------------------------------------------------------------------------------------------------
 def test_play_writes_a_gif(go2_run, gl_backend, tmp_path, capsys):
     out = tmp_path / "play.gif"
-    rc = play.play_main([str(go2_run), "--out", str(out), "--seconds", "0.5", "--width", "160",
+    rc = play_main([str(go2_run), "--out", str(out), "--seconds", "0.5", "--width", "160",
                          "--height", "120", "--box-height", "0.2", "--seed", "1"])
     assert rc == 0, capsys.readouterr().err
     assert f"13 frames, 160x120 at 25 fps ({gl_backend}" in capsys.readouterr().out

@@ -26,19 +26,15 @@ files are written to temp files and replaced, so a failed export leaves the prev
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tyro
 
-from parkour.cliargs import parse as parse_cli
 from parkour.spec import ACTOR_PROPRIO, observation_layout
 
 FORMAT = "parkour-onnx-policy"
@@ -576,35 +572,3 @@ def load_onnx_policy(path: str | Path) -> OnnxPolicy:
     if blocks and blocks[-1]["stop"] != meta["input"]["shape"][-1]:
         raise ExportError(f"{p}: the sidecar's observation blocks do not cover the input")
     return OnnxPolicy(p, meta, onnx_session(data))
-
-
-# ------------------------------------------------------------------------------------------------
-# CLI
-# ------------------------------------------------------------------------------------------------
-def export_main(argv: list[str]) -> int:
-    """Export a run's actor to ONNX (+ JSON sidecar) for deployment."""
-    @dataclasses.dataclass(frozen=True)
-    class Args:
-        run: tyro.conf.Positional[str]
-        """A run directory (policy.npz or checkpoints/) or one checkpoint directory."""
-        out: str | None = None
-        """Output directory for policy.onnx and policy.onnx.json (default: RUN)."""
-        builder: str = "onnx"
-        """Graph builder: 'onnx' (onnx.helper, fast) or 'jax2onnx' (traces the JAX function)."""
-        check_batch: int = 256
-        """Random observations used to compare onnxruntime with JAX."""
-
-    a = parse_cli(Args, args=argv, prog="parkour export",
-                 description="Export the deterministic actor of a run to ONNX.")
-    if a.check_batch < 1:
-        print("error: --check-batch must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        res = export_policy(a.run, a.out, builder=a.builder, check_batch=a.check_batch)
-    except ExportError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    diff = res.max_abs_diff
-    print(f"onnx: {res.onnx_path}\nsidecar: {res.sidecar_path}\n"
-          f"max |onnx - jax| = {diff:.3g} over {a.check_batch} observations ({res.builder})")
-    return 0

@@ -23,23 +23,18 @@ the 28 x 28 height-map points (small spheres at the terrain height under each gr
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import math
 import os
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tyro
-
-from parkour.cliargs import parse as parse_cli
 
 GL_BACKENDS = ("egl", "osmesa")
 GL_INSTALL_HINT = (
@@ -216,8 +211,11 @@ class CameraSpec:
     """A free camera looking at the trunk."""
 
     distance: float = 3.5
+    """Camera distance to the trunk (m)."""
     azimuth: float = 60.0
+    """Camera azimuth (deg)."""
     elevation: float = -20.0
+    """Camera elevation (deg)."""
 
 
 class SceneRenderer:
@@ -414,20 +412,27 @@ def open_video(path: Path, fps: float, width: int, height: int,
 # ------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PlayConfig:
+    """One rendered rollout (the flags of ``parkour play`` are these fields)."""
+
     seconds: float = 10.0
+    """Length of the rollout (s)."""
     box_height: float = 0.25
+    """Box height (m)."""
     orientation: str = "width"
+    """'width' (long side across the walking direction) or 'length' (along it)."""
     v_target: float | None = None
+    """Target speed (m/s); default U(0.4, 1.0) from the seed."""
     width: int = 640
+    """Frame width (pixels)."""
     height: int = 480
+    """Frame height (pixels)."""
     fps: float = 25.0
+    """Frames per second of the video."""
     seed: int = 0
+    """Seed of the episode layout (box sides, start, waypoints, speed)."""
     overlay: bool = True
+    """Draw the waypoints and height-map points (--no-overlay hides them)."""
     camera: CameraSpec = CameraSpec()
-
-
-# The command-line defaults of `parkour play` are the PlayConfig defaults.
-_PLAY = PlayConfig()
 
 
 def frame_steps(seconds: float, fps: float, control_dt: float) -> np.ndarray:
@@ -516,121 +521,3 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
     return PlayResult(frames=len(schedule), steps=step, waypoints=int(ctl.commander.index),
                       fell_at_s=fell_at, box_contact_at_s=box_at, stop_reason=ctl.stop_reason,
                       backend=used)
-
-
-# ------------------------------------------------------------------------------------------------
-# CLI
-# ------------------------------------------------------------------------------------------------
-def play_main(argv: list[str]) -> int:
-    """Render a rollout of a trained policy (plain MuJoCo) to a GIF or MP4."""
-    problem = _mujoco_import_problem()
-    if problem:
-        print(f"error: {problem}", file=sys.stderr)
-        return 2
-    from parkour.deploy.sim2sim import ORIENTATIONS
-
-    @dataclasses.dataclass(frozen=True)
-    class Args:
-        run: tyro.conf.Positional[str]
-        """policy.onnx, a directory holding it, or a run directory (exported first)."""
-        out: str | None = None
-        """Output .gif (always available) or .mp4 (needs ffmpeg); default RUN/play.gif."""
-        seconds: float = _PLAY.seconds
-        """Length of the rollout (s)."""
-        box_height: float = _PLAY.box_height
-        """Box height (m)."""
-        orientation: str = _PLAY.orientation
-        """'width' (long side across the walking direction) or 'length' (along it)."""
-        v_target: float | None = _PLAY.v_target
-        """Target speed (m/s); default U(0.4, 1.0) from the seed."""
-        width: int = _PLAY.width
-        height: int = _PLAY.height
-        fps: float = _PLAY.fps
-        seed: int = _PLAY.seed
-        """Seed of the episode layout (box sides, start, waypoints, speed)."""
-        overlay: bool = _PLAY.overlay
-        """Draw the waypoints and height-map points (--no-overlay hides them)."""
-        distance: float = _PLAY.camera.distance
-        """Camera distance to the trunk (m)."""
-        azimuth: float = _PLAY.camera.azimuth
-        """Camera azimuth (deg)."""
-        elevation: float = _PLAY.camera.elevation
-        """Camera elevation (deg)."""
-        overwrite: bool = False
-        """Replace an existing output file (default: refuse)."""
-
-    a = parse_cli(Args, args=argv, prog="parkour play",
-                 description="Render a rollout of an exported policy to a GIF or MP4 (headless: "
-                 "MUJOCO_GL=egl or osmesa).")
-    problems = []
-    if a.orientation not in ORIENTATIONS:
-        problems.append(f"--orientation must be one of {ORIENTATIONS}, got {a.orientation!r}")
-    if not (a.seconds > 0 and a.fps > 0 and a.box_height > 0):
-        problems.append("--seconds, --fps and --box-height must be > 0")
-    if a.width < 16 or a.height < 16:
-        problems.append("--width and --height must be >= 16")
-    if a.v_target is not None and not (math.isfinite(a.v_target) and a.v_target >= 0):
-        problems.append("--v-target must be >= 0")
-    run = Path(a.run)
-    if not run.exists():
-        problems.append(f"{run} does not exist")
-    if problems:
-        for p in problems:
-            print(f"error: {p}", file=sys.stderr)
-        return 2
-    out = Path(a.out) if a.out else (run.parent if run.is_file() else run) / "play.gif"
-    cfg = PlayConfig(seconds=a.seconds, box_height=a.box_height, orientation=a.orientation,
-                     v_target=a.v_target, width=a.width, height=a.height, fps=a.fps,
-                     seed=a.seed, overlay=a.overlay,
-                     camera=CameraSpec(a.distance, a.azimuth, a.elevation))
-    return _render_to_file(run, out, cfg, a.overwrite)
-
-
-def _mujoco_import_problem() -> str | None:
-    """``import mujoco`` itself fails when MUJOCO_GL names a backend whose library is missing
-    (e.g. MUJOCO_GL=osmesa without libosmesa6): the reason, with the install hint."""
-    try:
-        import mujoco  # noqa: F401
-    except Exception as err:  # PyOpenGL raises AttributeError for a missing library
-        gl = os.environ.get("MUJOCO_GL", "")
-        return gl_error_message({gl or "(unset)": f"import mujoco failed: "
-                                 f"{type(err).__name__}: {err}"})
-    return None
-
-
-def _render_to_file(run: Path, out: Path, cfg: PlayConfig, overwrite: bool = False) -> int:
-    from parkour.deploy.controller import ControlParams
-    from parkour.deploy.sim2sim import _resolve_policy
-    from parkour.export import ExportError
-    from parkour.spec import NUM_WAYPOINTS
-
-    try:
-        writer = open_video(out, cfg.fps, cfg.width, cfg.height, overwrite)
-    except VideoError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    try:
-        backend = choose_gl_backend()
-        policy = _resolve_policy(run)
-        params = ControlParams.from_sidecar(policy.meta)
-        t0 = time.perf_counter()
-        res = play(policy, params, cfg, writer.add, (policy.robot or {}).get("mujoco"),
-                   backend)
-        writer.close()
-    except (GLUnavailableError, ExportError, VideoError, ValueError) as err:
-        writer.abort()
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except BaseException:  # e.g. Ctrl-C: no partial file left behind
-        writer.abort()
-        raise
-    events = [f"waypoints reached {res.waypoints}/{NUM_WAYPOINTS}"]
-    if res.fell_at_s is not None:
-        events.append(f"fell at {res.fell_at_s:.2f} s")
-    if res.box_contact_at_s is not None:
-        events.append(f"trunk touched the box at {res.box_contact_at_s:.2f} s")
-    if res.stop_reason:
-        events.append(f"safety stop: {res.stop_reason}")
-    print(f"{out}: {res.frames} frames, {cfg.width}x{cfg.height} at {cfg.fps:g} fps "
-          f"({res.backend}, {time.perf_counter() - t0:.1f} s); " + ", ".join(events))
-    return 0

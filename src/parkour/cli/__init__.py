@@ -1,7 +1,6 @@
 """The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play,
 rewards. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
 library functions; this one dispatches and turns user errors into one ``error:`` line.
-(export, sim2sim and play still keep their argv parsing in their library modules.)
 
 ``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
 """
@@ -35,12 +34,12 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
              "Plot a run's training curves (PNG in the run directory), or several runs overlaid."),
     "plot-figures": ("parkour.cli.figures", "plot_figures_main",
                      "The paper's figures 4, 5 and 6 from runs / an ablation directory (PNG)."),
-    "export": ("parkour.export", "export_main",
+    "export": ("parkour.cli.export", "export_main",
                "Export a trained actor as ONNX + JSON sidecar (runs without JAX)."),
-    "sim2sim": ("parkour.deploy", "sim2sim_main",
+    "sim2sim": ("parkour.cli.sim2sim", "sim2sim_main",
                 "Box-height and target-speed sweeps in plain MuJoCo through the deployment "
                 "loop."),
-    "play": ("parkour.play", "play_main",
+    "play": ("parkour.cli.play", "play_main",
              "Render a rollout of a trained policy (GIF / MP4, headless EGL or OSMesa)."),
     "rewards": ("parkour.cli.rewards", "rewards_main",
                 "Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / "

@@ -33,17 +33,9 @@ from parkour.deploy.observation import (
 )
 from parkour.deploy.pose import PushPoseSource, RecordedPoseSource, SimPoseSource, load_poses
 
-
-def sim2sim_main(argv: list[str]) -> int:
-    """Evaluate an exported policy in plain MuJoCo through the deployment loop."""
-    from parkour.deploy.sim2sim import sim2sim_main as main
-
-    return main(argv)
-
-
 __all__ = [
     "BoxPose", "ControlParams", "Controller", "ControllerConfig", "HeightMapSource",
     "JointCommand", "MocapHeightMap", "Pose", "PoseSource", "PushPoseSource",
     "RecordedPoseSource", "RobotInterface", "RobotState", "SimPoseSource", "StepRecord",
-    "WaypointCommander", "actor_observation", "load_poses", "mocap_height_map", "sim2sim_main",
+    "WaypointCommander", "actor_observation", "load_poses", "mocap_height_map",
 ]

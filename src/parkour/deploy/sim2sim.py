@@ -35,7 +35,6 @@ import numpy as np
 import tyro
 
 from parkour import runs as run_files
-from parkour.cliargs import parse as parse_cli
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose
@@ -254,92 +253,90 @@ def _resolve_policy(run: Path):
     return load_onnx_policy(res.onnx_path)
 
 
-def sim2sim_main(argv: list[str]) -> int:
-    """Evaluate an exported policy in plain MuJoCo through the deployment loop."""
-    from parkour.export import ExportError
+@dataclass(frozen=True)
+class Sim2SimConfig:
+    """What ``parkour sim2sim`` runs (its flags are these fields)."""
 
-    @dataclasses.dataclass(frozen=True)
-    class Args:
-        run: tyro.conf.Positional[str]
-        """policy.onnx, a directory holding it, or a run directory (exported first)."""
-        out: str | None = None
-        """Output directory (default: RUN's directory / sim2sim)."""
-        heights: tuple[float, ...] = (0.05, 0.15, 0.25, 0.35, 0.45)
-        """Box heights (m) of the height sweep."""
-        velocities: tuple[float, ...] = VELOCITIES_MPS
-        """Target speeds (m/s) of the velocity sweep."""
-        velocity_height: float = VELOCITY_SWEEP_HEIGHT_M
-        """Box height (m) of the velocity sweep."""
-        orientations: tuple[str, ...] = ORIENTATIONS
-        """Box orientations ('width', 'length')."""
-        v_target: float | None = None
-        """Fixed target speed of the height sweep (default: U(0.4, 1.0) per episode)."""
-        trials: int = 3
-        """Episodes per cell."""
-        seed: int = 0
-        episode_s: float = 14.0
-        """Time limit of an episode (s)."""
-        no_height_sweep: bool = False
-        no_velocity_sweep: bool = False
-        dr_scale: float = 0.0
-        """Table V randomization at this scale in [0, 1] (model, PD hooks, action delay,
-        pushes, initial state; the run's ranges), as ``parkour eval --dr-scale``; default 0,
-        the nominal robot."""
+    run: tyro.conf.Positional[str]
+    """policy.onnx, a directory holding it, or a run directory (exported first)."""
+    out: str | None = None
+    """Output directory (default: RUN's directory / sim2sim)."""
+    heights: tuple[float, ...] = (0.05, 0.15, 0.25, 0.35, 0.45)
+    """Box heights (m) of the height sweep."""
+    velocities: tuple[float, ...] = VELOCITIES_MPS
+    """Target speeds (m/s) of the velocity sweep."""
+    velocity_height: float = VELOCITY_SWEEP_HEIGHT_M
+    """Box height (m) of the velocity sweep."""
+    orientations: tuple[str, ...] = ORIENTATIONS
+    """Box orientations ('width', 'length')."""
+    v_target: float | None = None
+    """Fixed target speed of the height sweep (default: U(0.4, 1.0) per episode)."""
+    trials: int = 3
+    """Episodes per cell."""
+    seed: int = 0
+    episode_s: float = 14.0
+    """Time limit of an episode (s)."""
+    no_height_sweep: bool = False
+    no_velocity_sweep: bool = False
+    dr_scale: float = 0.0
+    """Table V randomization at this scale in [0, 1] (model, PD hooks, action delay,
+    pushes, initial state; the run's ranges), as ``parkour eval --dr-scale``; default 0,
+    the nominal robot."""
 
-    a = parse_cli(Args, args=argv, prog="parkour sim2sim",
-                 description="Box-height and target-speed sweeps in plain MuJoCo.")
-    problem = _argument_problem(a.orientations, a.trials, a.episode_s, a.heights, a.velocities,
-                                a.velocity_height)
-    if problem is None and not 0.0 <= a.dr_scale <= 1.0:
-        problem = f"--dr-scale must lie in [0, 1], got {a.dr_scale}"
+
+
+def run_sim2sim(cfg: Sim2SimConfig) -> Path:
+    """Run the sweeps of ``cfg`` and write ``sim2sim.json`` + the sweep files into its output
+    directory (returned). A bad setting is a ValueError, a missing run a FileNotFoundError, an
+    unreadable policy an ``ExportError`` (a ValueError), each naming the culprit."""
+    problem = _argument_problem(cfg.orientations, cfg.trials, cfg.episode_s, cfg.heights,
+                                cfg.velocities, cfg.velocity_height)
+    if problem is None and not 0.0 <= cfg.dr_scale <= 1.0:
+        problem = f"--dr-scale must lie in [0, 1], got {cfg.dr_scale}"
     if problem:
-        print(f"error: {problem}", file=sys.stderr)
-        return 2
-    run = Path(a.run)
+        raise ValueError(problem)
+    run = Path(cfg.run)
     if not run.exists():
-        print(f"error: {run} does not exist", file=sys.stderr)
-        return 2
-    try:
-        policy = _resolve_policy(run)
-        params = ControlParams.from_sidecar(policy.meta)
-    except (ExportError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    out = Path(a.out) if a.out else (run.parent if run.is_file() else run) / "sim2sim"
+        raise FileNotFoundError(f"{run} does not exist")
+    policy = _resolve_policy(run)
+    params = ControlParams.from_sidecar(policy.meta)
+    out = Path(cfg.out) if cfg.out else (run.parent if run.is_file() else run) / "sim2sim"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    doc: dict[str, Any] = {"policy": str(policy.path), "config": dataclasses.asdict(a)}
+    doc: dict[str, Any] = {"policy": str(policy.path), "config": dataclasses.asdict(cfg)}
     opts = (policy.robot or {}).get("mujoco")
     layout = layout_of(run)
     proto = {"policy": str(policy.path), "simulator": "plain MuJoCo (parkour sim2sim)",
-             "trials": a.trials, "seed": a.seed, "episode_length_s": a.episode_s,
-             "dr_scale": a.dr_scale, "domain_randomization": (
-                 "none (the nominal robot)" if a.dr_scale == 0 else
-                 f"scale {a.dr_scale:g} of the run's Table V ranges")}
-    if not a.no_height_sweep:
-        cells = [{"height_m": h, "orientation": o, "v_target": a.v_target}
-                 for h in a.heights for o in a.orientations]
-        rows, eps = sweep(policy, params, cells, a.trials, a.seed, a.episode_s, opts, layout,
-                          a.dr_scale)
+             "trials": cfg.trials, "seed": cfg.seed, "episode_length_s": cfg.episode_s,
+             "dr_scale": cfg.dr_scale, "domain_randomization": (
+                 "none (the nominal robot)" if cfg.dr_scale == 0 else
+                 f"scale {cfg.dr_scale:g} of the run's Table V ranges")}
+    if not cfg.no_height_sweep:
+        cells = [{"height_m": h, "orientation": o, "v_target": cfg.v_target}
+                 for h in cfg.heights for o in cfg.orientations]
+        rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed, cfg.episode_s, opts,
+                          layout, cfg.dr_scale)
         write_sweep(out, run_files.HEIGHT_SWEEP, rows, HEIGHT_COLUMNS,
-                    {**proto, "sweep": "box height", "heights_m": list(a.heights)})
+                    {**proto, "sweep": "box height", "heights_m": list(cfg.heights)})
         doc[run_files.HEIGHT_SWEEP], doc["height_episodes"] = rows, eps
-        _print_table(f"box height sweep (DR scale {a.dr_scale:g})", rows, HEIGHT_COLUMNS)
-    if not a.no_velocity_sweep:
-        cells = [{"height_m": a.velocity_height, "orientation": o, "v_target": v}
-                 for v in a.velocities for o in a.orientations]
-        rows, eps = sweep(policy, params, cells, a.trials, a.seed + 1, a.episode_s, opts,
-                          layout, a.dr_scale)
+        _print_table(f"box height sweep (DR scale {cfg.dr_scale:g})", rows, HEIGHT_COLUMNS)
+    if not cfg.no_velocity_sweep:
+        cells = [{"height_m": cfg.velocity_height, "orientation": o, "v_target": v}
+                 for v in cfg.velocities for o in cfg.orientations]
+        rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed + 1, cfg.episode_s, opts,
+                          layout, cfg.dr_scale)
         rows = [_velocity_row(r) for r in rows]
         write_sweep(out, run_files.VELOCITY_SWEEP, rows, VELOCITY_COLUMNS,
-                    {**proto, "sweep": "target velocity", "velocities_mps": list(a.velocities),
-                     "height_m": a.velocity_height})
+                    {**proto, "sweep": "target velocity",
+                     "velocities_mps": list(cfg.velocities), "height_m": cfg.velocity_height})
         doc[run_files.VELOCITY_SWEEP], doc["velocity_episodes"] = rows, eps
-        _print_table(f"target speed sweep (DR scale {a.dr_scale:g})", rows, VELOCITY_COLUMNS)
+        _print_table(f"target speed sweep (DR scale {cfg.dr_scale:g})", rows, VELOCITY_COLUMNS)
     doc["wall_s"] = time.perf_counter() - t0
     (out / "sim2sim.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
     print(f"results: {out} ({doc['wall_s']:.1f} s)")
-    return 0
+    return out
+
+
 
 
 def _velocity_row(row: dict[str, Any]) -> dict[str, Any]:
