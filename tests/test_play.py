@@ -147,7 +147,7 @@ def test_argument_errors(go2_run, tmp_path, capsys, monkeypatch):
     capsys.readouterr()
     assert play_main([str(go2_run), "--out", str(tmp_path / "x.avi")]) == 2
     assert ".gif or .mp4" in capsys.readouterr().err
-    monkeypatch.setattr(play, "find_ffmpeg", lambda: None)
+    monkeypatch.setattr(play.video, "find_ffmpeg", lambda: None)
     assert play_main([str(go2_run), "--out", str(tmp_path / "x.mp4")]) == 2
     err = capsys.readouterr().err
     assert "ffmpeg" in err and ".gif" in err
@@ -157,8 +157,8 @@ def test_argument_errors(go2_run, tmp_path, capsys, monkeypatch):
 def test_no_gl_backend_is_a_clear_error(go2_run, tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     monkeypatch.delenv("PYOPENGL_PLATFORM", raising=False)
-    monkeypatch.setattr(play, "_probed", {})
-    monkeypatch.setattr(play, "probe_gl_backend", lambda b: f"cannot load lib for {b}")
+    monkeypatch.setattr(play.gl, "_probed", {})
+    monkeypatch.setattr(play.gl, "probe_gl_backend", lambda b: f"cannot load lib for {b}")
     with pytest.raises(play.GLUnavailableError) as info:
         play.choose_gl_backend()
     msg = str(info.value)
