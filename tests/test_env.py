@@ -184,7 +184,7 @@ def test_terminations_fall_nan_and_auto_reset(env, step4) -> None:
     # Done envs were reset: upright again, at their start, every number finite, step counter 0.
     assert np.isfinite(np.asarray(out.data.qpos)).all()
     assert np.isfinite(np.asarray(out.data.qvel)).all()
-    np.testing.assert_array_equal(np.asarray(out.info.step), [1, 0, 0, 0])
+    np.testing.assert_array_equal(np.asarray(out.episode.step), [1, 0, 0, 0])
     np.testing.assert_allclose(
         np.asarray(out.data.qpos)[1:, :2], np.asarray(out.commands.start)[1:], atol=1e-6
     )
@@ -270,7 +270,7 @@ def test_scripted_success_climbs_levels_and_failure_falls(env, step4) -> None:
         s = s.replace(data=s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel)))
         s = step4(s, jnp.zeros((4, 12)))
         promoted += float(s.metrics["curriculum/promoted"][:2].sum())
-    lv = np.asarray(s.info.level)
+    lv = np.asarray(s.carry.level)
     assert lv[0] >= 8 and lv[1] >= 8, lv  # ~30 successes, ~66 % of them count (max height, v_t)
     assert promoted >= 16
     np.testing.assert_array_equal(lv[2:], [0, 0])
@@ -299,8 +299,8 @@ def test_variant_scales_and_dr_spread_follow_beta(variant) -> None:
         s = reset(jax.random.split(jax.random.PRNGKey(level), n), jnp.full(n, level))
         s_dr = beta if variant in ("dr", "dr_rp") else 1.0
         s_rp = beta if variant in ("rp", "dr_rp") else 1.0
-        np.testing.assert_allclose(np.asarray(s.info.dr_scale), s_dr)
-        np.testing.assert_allclose(np.asarray(s.info.penalty_scale), s_rp)
+        np.testing.assert_allclose(np.asarray(s.episode.dr_scale), s_dr)
+        np.testing.assert_allclose(np.asarray(s.episode.penalty_scale), s_rp)
         ms = np.asarray(s.pd.motor_strength)
         assert ms.min() >= 1 - 0.5 * s_dr - 1e-6 and ms.max() <= 1 + 0.5 * s_dr + 1e-6
         if s_dr > 0:  # 7,200 draws: the extremes come within 2 % of the bounds
@@ -381,7 +381,7 @@ def test_step_batch_equals_vmapped_step_on_both_branches(env, step4) -> None:
             else:
                 np.testing.assert_array_equal(y, x, err_msg=jax.tree_util.keystr(path))
         # The done envs started new episodes: step counter 0, upright.
-        assert (np.asarray(got.info.step)[down] == 0).all()
+        assert (np.asarray(got.episode.step)[down] == 0).all()
         quat = np.asarray(got.data.qpos)[down, 3:7]
         up_z = 1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2)  # body z . world z
         assert (up_z > 0.9).all()
@@ -400,7 +400,7 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
     assert env.cfg.rewards.clip_negative
     keys = jax.random.split(jax.random.PRNGKey(11), 4)
     s = jax.jit(jax.vmap(env.reset))(keys, jnp.full(4, 200))
-    np.testing.assert_array_equal(np.asarray(s.info.penalty_scale), 1.0)
+    np.testing.assert_array_equal(np.asarray(s.episode.penalty_scale), 1.0)
     raws, rewards = [], []
     for _ in range(40):
         s = step4(s, jnp.zeros((4, 12)))

@@ -13,6 +13,7 @@ from parkour import terrain as tr
 from parkour.reward_breakdown import summarize
 from parkour.task import config as tc
 from parkour.task import rewards as rw
+from parkour.task import terminations as term
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
 
@@ -50,6 +51,13 @@ def _straddling(env: BoxClimbEnv, height: float, z: float):
     return qpos, rot, size, box
 
 
+def _fall_ref(env: BoxClimbEnv, qpos, rot, size, box) -> float:
+    """The env's fall-rule reference for this trunk pose (``terminations.fall_reference``)."""
+    r, half = size[env.ids.trunk_geom, 0], size[env.ids.trunk_geom, 1]
+    return float(term.fall_reference(qpos[:2], rot[:2, 0], r, half, box,
+                                     env.cfg.fall_reference))
+
+
 @pytest.mark.parametrize("reference, expect", [("terrain", 0.45), ("footprint", 0.0),
                                                ("floor", 0.0)])
 def test_fall_reference_at_the_box_edge(reference, expect) -> None:
@@ -57,7 +65,7 @@ def test_fall_reference_at_the_box_edge(reference, expect) -> None:
     qpos, rot, size, box = _straddling(env, 0.45, 0.55)
     # trunk capsule: radius 0.075, half-length 0.1 -> ends at x = -0.65 +- 0.175: the rear end
     # (-0.825) lies before the near face (-0.7), the front end (-0.475) over the box.
-    ref = float(env._fall_reference(qpos, rot, size, box))
+    ref = _fall_ref(env, qpos, rot, size, box)
     assert ref == pytest.approx(expect)
     # trunk 0.55 m high: 0.10 m over the box top (< 0.12 m: 'terrain' calls it a fall), 0.55 m
     # over the floor under its rear end ('footprint': no fall)
@@ -68,10 +76,36 @@ def test_footprint_reference_is_the_box_top_when_the_trunk_is_on_it() -> None:
     env = BoxClimbEnv(EnvConfig(fall_reference="footprint"))
     qpos, rot, size, box = _straddling(env, 0.3, 0.4)
     qpos = qpos.at[0].set(0.0)  # centred on the box: both ends over its top
-    assert float(env._fall_reference(qpos, rot, size, box)) == pytest.approx(0.3)
+    assert _fall_ref(env, qpos, rot, size, box) == pytest.approx(0.3)
     # yawed by 90 degrees the capsule lies across the 0.8 m side: still on top
     rot90 = jnp.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
-    assert float(env._fall_reference(qpos, rot90, size, box)) == pytest.approx(0.3)
+    assert _fall_ref(env, qpos, rot90, size, box) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("case, expect", [
+    # tilt, z, floor, box, finite, success, step: fell, box_fail, terminated, timeout, done
+    ((0.5, 0.30, False, False, True, False, 10), (0, 0, 0, 0, 0)),  # walking
+    ((1.2, 0.30, False, False, True, False, 10), (1, 0, 1, 0, 1)),  # tilted past 1 rad
+    ((0.1, 0.11, False, False, True, False, 10), (1, 0, 1, 0, 1)),  # trunk 0.11 m < 0.12 m
+    ((0.1, 0.30, True, False, True, False, 10), (1, 0, 1, 0, 1)),  # trunk on the floor
+    ((0.1, 0.30, False, True, True, False, 10), (0, 0, 0, 0, 0)),  # box contact: penalty only
+    ((0.1, 0.30, False, False, False, False, 10), (0, 0, 1, 0, 1)),  # non-finite physics
+    ((0.1, 0.30, False, False, True, False, 20), (0, 0, 0, 1, 1)),  # time-out: truncation
+    ((0.1, 0.30, False, False, True, True, 20), (0, 0, 0, 0, 1)),  # success at the limit
+    ((1.2, 0.30, False, False, True, False, 20), (1, 0, 1, 0, 1)),  # a fall is not a time-out
+])
+def test_episode_ends_by_hand(case, expect) -> None:
+    tilt, z, floor, box, finite, success, step = case
+    g = jnp.array([jnp.sin(tilt), 0.0, -jnp.cos(tilt)])  # projected gravity tilted by `tilt`
+    b = lambda v: jnp.asarray(v)
+    e = term.episode_ends(g, b(z), b(0.0), b(floor), b(box), b(finite), b(success), b(step),
+                          b(20), EnvConfig())
+    got = tuple(int(bool(x)) for x in (e.fell, e.box_fail, e.terminated, e.timeout, e.done))
+    assert got == expect
+    if box:  # with terminate_on_box_contact the same contact ends the episode
+        e = term.episode_ends(g, b(z), b(0.0), b(floor), b(box), b(finite), b(success),
+                              b(step), b(20), EnvConfig(terminate_on_box_contact=True))
+        assert bool(e.box_fail) and bool(e.terminated) and bool(e.done)
 
 
 def test_config_rejects_bad_semantics_values() -> None:
@@ -89,14 +123,14 @@ def test_forced_scales_override_the_variant() -> None:
     keys = jax.random.split(jax.random.PRNGKey(3), 8)
     env = BoxClimbEnv(EnvConfig(dr_scale=1.0, penalty_scale=0.5))  # default variant dr_rp
     s = jax.vmap(env.reset)(keys)
-    np.testing.assert_array_equal(np.asarray(s.info.dr_scale), 1.0)
-    np.testing.assert_array_equal(np.asarray(s.info.penalty_scale), 0.5)
+    np.testing.assert_array_equal(np.asarray(s.episode.dr_scale), 1.0)
+    np.testing.assert_array_equal(np.asarray(s.episode.penalty_scale), 0.5)
     assert np.ptp(np.asarray(s.pd.motor_strength)) > 0.2  # Table V: 0.5-1.5 at scale 1
     cur = dataclasses.replace(EnvConfig().curriculum, variant="none")
     nominal = BoxClimbEnv(EnvConfig(curriculum=cur, dr_scale=0.0))
     s0 = jax.vmap(nominal.reset)(keys)
-    np.testing.assert_array_equal(np.asarray(s0.info.dr_scale), 0.0)
-    np.testing.assert_array_equal(np.asarray(s0.info.penalty_scale), 1.0)  # 'none': full RP
+    np.testing.assert_array_equal(np.asarray(s0.episode.dr_scale), 0.0)
+    np.testing.assert_array_equal(np.asarray(s0.episode.penalty_scale), 1.0)  # 'none': full RP
     np.testing.assert_allclose(np.asarray(s0.pd.motor_strength), 1.0)
 
 

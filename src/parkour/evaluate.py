@@ -5,7 +5,7 @@ Box-height sweep
     orientation ``i % 2`` (0 = width / hurdle, 1 = length / balance on top), so both
     orientations are reported separately and together. A trial succeeds when its FIRST episode
     reaches all 3 waypoints within the time-out (14 s) without falling and without trunk/lidar
-    contact with the box: the env's ``info.last_success`` of that episode.
+    contact with the box: the env's ``carry.last_success`` of that episode.
 Target-velocity sweep
     v_t in {0.4, 0.5, 0.6, 0.7, 0.8} m/s at a 0.275 m box (the lab box of Fig. 1 / Fig. 6).
 
@@ -172,9 +172,9 @@ def record_from_state(rec: FirstEpisode, state: Any, t: jax.Array) -> FirstEpiso
     """:func:`record_first` from a batched env state after step ``t`` (1-based)."""
     m = state.metrics
     return record_first(
-        rec, state.done, state.info.last_success, state.info.last_waypoints,
+        rec, state.done, state.carry.last_success, state.carry.last_waypoints,
         m["episode/fall"], m["episode/box_contact"], m["episode/timeout"], t,
-        state.info.last_height, state.info.last_orientation,
+        state.carry.last_height, state.carry.last_orientation,
     )
 
 

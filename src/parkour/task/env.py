@@ -33,34 +33,41 @@ from parkour.task import curriculum as cur
 from parkour.task import observations as ob
 from parkour.task import randomization as dr
 from parkour.task import rewards as rw
+from parkour.task import terminations as term
 from parkour.task.config import EnvConfig
 from parkour.task.dr_apply import apply_dr
 
 
 @struct.dataclass
-class Info:
-    """Per-env bookkeeping that is not physics."""
+class Carry:
+    """What an env carries across its auto-resets (a new episode keeps it)."""
 
-    key: jax.Array  # [2] uint32
-    step: jax.Array  # [] int32 control steps in this episode
-    time_limit: jax.Array  # [] int32 the episode times out at this step (episode_steps, or
-    #                        less for a staggered first episode, see BoxClimbEnv.stagger)
-    level: jax.Array  # [] int32 curriculum level (kept across resets)
-    last_action: jax.Array  # [12] policy output of the previous step
-    qd_prev: jax.Array  # [12]
-    air_time: jax.Array  # [4] s
-    foot_pos_prev: jax.Array  # [4, 3]
-    dr_scale: jax.Array  # []
-    penalty_scale: jax.Array  # []
-    delay_prob: jax.Array  # []
-    push_scale: jax.Array  # []
-    episode_noise: ob.EpisodeNoise
-    # last finished episode (for evaluation): waypoints, success, fell, timed out
+    key: jax.Array  # [2] uint32 the env's random stream
+    level: jax.Array  # [] int32 curriculum level (eq. 4 / 5 move it at an episode's end)
+    episodes: jax.Array  # [] int32 finished episodes
+    # the last finished episode (read by evaluation)
     last_waypoints: jax.Array  # [] int32
     last_success: jax.Array  # [] float
     last_height: jax.Array  # [] box height (m)
     last_orientation: jax.Array  # [] int32
-    episodes: jax.Array  # [] int32 finished episodes
+
+
+@struct.dataclass
+class Episode:
+    """What each episode starts afresh (a new episode replaces it)."""
+
+    step: jax.Array  # [] int32 control steps in this episode
+    time_limit: jax.Array  # [] int32 the episode times out at this step (episode_steps, or
+    #                        less for a staggered first episode, see BoxClimbEnv.stagger)
+    last_action: jax.Array  # [12] policy output of the previous step
+    qd_prev: jax.Array  # [12]
+    air_time: jax.Array  # [4] s
+    foot_pos_prev: jax.Array  # [4, 3]
+    dr_scale: jax.Array  # [] this episode's DR scale
+    penalty_scale: jax.Array  # [] this episode's RP scale
+    delay_prob: jax.Array  # [] action-delay probability (Table V, drawn per episode)
+    push_scale: jax.Array  # [] push magnitude scale (Table V, drawn per episode)
+    episode_noise: ob.EpisodeNoise
 
 
 @struct.dataclass
@@ -70,7 +77,8 @@ class EnvState:
     pd: PDParams
     box: tr.Box
     commands: cmd.Commands
-    info: Info
+    carry: Carry
+    episode: Episode
     obs: dict[str, jax.Array]
     final_obs: dict[str, jax.Array]
     reward: jax.Array
@@ -183,7 +191,7 @@ class BoxClimbEnv:
         that survive do not all time out in the same iteration. The time left is not observed
         and a time-out stays a truncation, so the value bootstrap is unchanged."""
         limit = jax.random.randint(key, (), 1, self.cfg.episode_steps + 1, jnp.int32)
-        return state.replace(info=state.info.replace(time_limit=limit))
+        return state.replace(episode=state.episode.replace(time_limit=limit))
 
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
         return self._auto_reset(self._physics_step(state, action))
@@ -217,7 +225,7 @@ class BoxClimbEnv:
     def _auto_reset(self, after: EnvState) -> EnvState:
         """The state after a step: ``after`` itself, or a new episode where ``after.done``."""
         fresh = self._new_episode(
-            after.info.key, after.info.level, episodes=after.info.episodes, prev=after
+            after.carry.key, after.carry.level, episodes=after.carry.episodes, prev=after
         )
         done = after.done > 0
         pick = lambda a, b: jnp.where(done, a, b)
@@ -232,7 +240,8 @@ class BoxClimbEnv:
             pd=jax.tree.map(pick, fresh.pd, after.pd),
             box=jax.tree.map(pick, fresh.box, after.box),
             commands=jax.tree.map(pick, fresh.commands, after.commands),
-            info=jax.tree.map(pick, fresh.info, after.info),
+            carry=jax.tree.map(pick, fresh.carry, after.carry),
+            episode=jax.tree.map(pick, fresh.episode, after.episode),
             obs=jax.tree.map(pick, fresh.obs, after.obs),
             final_obs=after.obs,
         )
@@ -288,11 +297,9 @@ class BoxClimbEnv:
         data = self._fresh_data(prev, qpos, qvel)
         noise = ob.sample_episode_noise(k_noise, cfg.noise)
         zeros4 = jnp.zeros(4)
-        info = Info(
-            key=k_next,
+        episode = Episode(
             step=jnp.asarray(0, jnp.int32),
             time_limit=jnp.asarray(cfg.episode_steps, jnp.int32),
-            level=level,
             last_action=jnp.zeros(12),
             qd_prev=init.joint_vel,
             air_time=zeros4,
@@ -302,25 +309,23 @@ class BoxClimbEnv:
             delay_prob=sample.delay_prob,
             push_scale=sample.push_scale,
             episode_noise=noise,
-            last_waypoints=jnp.asarray(0, jnp.int32),
-            last_success=jnp.zeros((), jnp.float32),
-            last_height=box.height,
-            last_orientation=box.orientation,
-            episodes=jnp.asarray(episodes, jnp.int32),
         )
-        if prev is not None:  # keep the last finished episode's record
-            info = info.replace(
-                last_waypoints=prev.info.last_waypoints,
-                last_success=prev.info.last_success,
-                last_height=prev.info.last_height,
-                last_orientation=prev.info.last_orientation,
-            )
-        obs = self._observe(k_obs, qpos, qvel, box, commands, info, zeros4)
+        if prev is None:  # the first episode: no finished one yet, its own box on record
+            last = (jnp.asarray(0, jnp.int32), jnp.zeros((), jnp.float32), box.height,
+                    box.orientation)
+        else:  # keep the last finished episode's record
+            c = prev.carry
+            last = (c.last_waypoints, c.last_success, c.last_height, c.last_orientation)
+        carry = Carry(key=k_next, level=level, episodes=jnp.asarray(episodes, jnp.int32),
+                      last_waypoints=last[0], last_success=last[1], last_height=last[2],
+                      last_orientation=last[3])
+        obs = self._observe(k_obs, qpos, qvel, box, commands, episode, zeros4)
         zero = jnp.zeros((), jnp.float32)
         metrics = prev.metrics if prev is not None else self._zero_metrics()
         return EnvState(
-            data=data, params=params, pd=pd, box=box, commands=commands, info=info, obs=obs,
-            final_obs=obs, reward=zero, done=zero, truncation=zero, metrics=metrics,
+            data=data, params=params, pd=pd, box=box, commands=commands, carry=carry,
+            episode=episode, obs=obs, final_obs=obs, reward=zero, done=zero, truncation=zero,
+            metrics=metrics,
         )
 
     def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array):
@@ -342,7 +347,7 @@ class BoxClimbEnv:
         return p.replace(geom_size=size, geom_pos=pos)
 
     # --- observations --------------------------------------------------------------------
-    def _proprio(self, qpos, qvel, box, commands, info, contacts) -> ob.Proprio:
+    def _proprio(self, qpos, qvel, box, commands, episode, contacts) -> ob.Proprio:
         quat = qpos[3:7]
         rot = ob.quat_to_mat(quat)
         yaw = ob.yaw_of(quat)
@@ -351,7 +356,7 @@ class BoxClimbEnv:
         return ob.Proprio(
             joint_pos=qpos[7:] - self._q_nom,
             joint_vel=qvel[6:],
-            last_action=info.last_action,
+            last_action=episode.last_action,
             ang_vel=qvel[3:6],
             gravity=ob.projected_gravity(quat),
             heading=ob.to_yaw_frame(h_world, yaw),
@@ -361,9 +366,9 @@ class BoxClimbEnv:
             contacts=contacts,
         )
 
-    def _observe(self, key, qpos, qvel, box, commands, info, contacts) -> dict[str, jax.Array]:
+    def _observe(self, key, qpos, qvel, box, commands, episode, contacts) -> dict[str, jax.Array]:
         k_p, k_m = jax.random.split(key)
-        p = self._proprio(qpos, qvel, box, commands, info, contacts)
+        p = self._proprio(qpos, qvel, box, commands, episode, contacts)
         quat = qpos[3:7]
         yaw = ob.yaw_of(quat)
         lidar = qpos[:3] + ob.quat_to_mat(quat) @ jnp.asarray(
@@ -372,10 +377,10 @@ class BoxClimbEnv:
         tcfg = self.cfg.terrain
         clean_map = tr.height_map(box, lidar[:2], yaw, qpos[2], tcfg)
         # The actor's grid is shifted by the episode's XY offset (in the yaw frame).
-        off = self._offsets + info.episode_noise.map_xy_offset
+        off = self._offsets + episode.episode_noise.map_xy_offset
         pts = tr.map_points(lidar[:2], yaw, off)
         shifted = tr.height_at(pts, box) - (qpos[2] if tcfg.map_relative_to_trunk else 0.0)
-        actor_map = ob.noisy_height_map(k_m, shifted, self._offsets, info.episode_noise,
+        actor_map = ob.noisy_height_map(k_m, shifted, self._offsets, episode.episode_noise,
                                         self.cfg.noise)
         noisy = ob.noisy_proprio(k_p, p, self.cfg.noise)
         return {
@@ -412,30 +417,14 @@ class BoxClimbEnv:
         depth = tr.height_at(ends[..., :2], box) - (ends[..., 2] - size[:, 0])  # [2, G]
         return jnp.maximum(depth.max(axis=0), 0.0)
 
-    def _fall_reference(
-        self, qpos: jax.Array, rot: jax.Array, geom_size: jax.Array, box: tr.Box
-    ) -> jax.Array:
-        """Height [] the fall rule measures the trunk from (``EnvConfig.fall_reference``):
-        h(c) for 'terrain', min(h(c), h(c + e), h(c - e)) for 'footprint' with
-        e = (l + r) * x_body,xy (the trunk capsule's ends), 0 for 'floor'."""
-        ref = self.cfg.fall_reference
-        if ref == "floor":
-            return jnp.zeros((), jnp.float32)
-        centre = qpos[:2]
-        if ref == "terrain":
-            return tr.height_at(centre, box)
-        r, half = geom_size[self.ids.trunk_geom, 0], geom_size[self.ids.trunk_geom, 1]
-        e = (half + r) * rot[:2, 0]  # [2]
-        return jnp.min(tr.height_at(jnp.stack([centre, centre + e, centre - e]), box))
-
     def _physics_step(self, state: EnvState, action: jax.Array) -> EnvState:
         cfg = self.cfg
-        info = state.info
-        key, k_delay, k_push, k_obs = jax.random.split(info.key, 4)
+        carry, ep = state.carry, state.episode
+        key, k_delay, k_push, k_obs = jax.random.split(carry.key, 4)
         action = jnp.clip(action, -1.0, 1.0)
-        applied = dr.delay_action(k_delay, action, info.last_action, info.delay_prob)
+        applied = dr.delay_action(k_delay, action, ep.last_action, ep.delay_prob)
         data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
-        new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, info.push_scale, self.dt)
+        new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)
         data = data.replace(qvel=data.qvel.at[:3].set(new_v))
         qpos, qvel = data.qpos, data.qvel
         finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
@@ -451,13 +440,13 @@ class BoxClimbEnv:
         quat = qpos[3:7]
         rot = ob.quat_to_mat(quat)
         gravity = ob.projected_gravity(quat)
-        foot_pos = jnp.where(finite, readout.foot_pos, info.foot_pos_prev)  # [4, 3]
+        foot_pos = jnp.where(finite, readout.foot_pos, ep.foot_pos_prev)  # [4, 3]
         foot_r = state.params.geom_size[np.asarray(self.ids.foot_geoms), 0]
         foot_ground = tr.height_at(foot_pos[:, :2], box)
         clearance = foot_pos[:, 2] - foot_r - foot_ground
-        foot_speed = jnp.linalg.norm(foot_pos[:, :2] - info.foot_pos_prev[:, :2], axis=-1) / self.dt
-        foot_speed = jnp.where(info.step == 0, 0.0, foot_speed)
-        air = jnp.where(feet_contact > 0, 0.0, info.air_time + self.dt)
+        foot_speed = jnp.linalg.norm(foot_pos[:, :2] - ep.foot_pos_prev[:, :2], axis=-1) / self.dt
+        foot_speed = jnp.where(ep.step == 0, 0.0, foot_speed)
+        air = jnp.where(feet_contact > 0, 0.0, ep.air_time + self.dt)
         depth = jnp.where(finite, self._geom_depth(readout, state.params.geom_size, box), 0.0)
         ground = tr.height_at(qpos[:2], box)
         height = qpos[2] - ground
@@ -466,14 +455,14 @@ class BoxClimbEnv:
         inputs = rw.RewardInputs(
             lin_vel_world=qvel[:3], ang_vel_body=qvel[3:6], gravity_body=gravity,
             forward_xy=fwd, heading_target=h_t, v_target=commands.v_target, q=qpos[7:],
-            qd=qvel[6:], qd_prev=info.qd_prev, joint_range=self._jrange,
-            vel_limit=self._vel_limit, torque=tau, action=action, last_action=info.last_action,
+            qd=qvel[6:], qd_prev=ep.qd_prev, joint_range=self._jrange,
+            vel_limit=self._vel_limit, torque=tau, action=action, last_action=ep.last_action,
             air_time=air, contacts=feet_contact, foot_clearance=clearance,
             foot_speed_xy=foot_speed, base_height=height, penetration=depth,
             body_box_contact=box_hit.astype(jnp.float32),
             goal_reached=reached.astype(jnp.float32), dt=self.dt,
         )
-        reward, terms = rw.compute_rewards(inputs, cfg.rewards, info.penalty_scale)
+        reward, terms = rw.compute_rewards(inputs, cfg.rewards, ep.penalty_scale)
         # Finite physics can still give a non-finite term (e.g. a huge push squared): such a
         # step is handled like non-finite physics (terms and reward 0, the episode ended and
         # reset, counted in env/nan_resets).
@@ -481,39 +470,40 @@ class BoxClimbEnv:
         terms = {k: jnp.where(finite, v, 0.0) for k, v in terms.items()}
         clipped = cfg.rewards.clip_negative & (sum(terms.values()) < 0.0)
 
-        step = info.step + 1
+        step = ep.step + 1
         success = commands.index >= cmd.NUM_WAYPOINTS
-        tilt = jnp.arccos(jnp.clip(-gravity[2], -1.0, 1.0))
-        fall_ref = self._fall_reference(qpos, rot, state.params.geom_size, box)
-        fell = (tilt > cfg.fall_tilt) | (qpos[2] - fall_ref < cfg.fall_height) | floor_hit
-        box_fail = box_hit & cfg.terminate_on_box_contact
-        terminated = fell | box_fail | ~finite
-        timeout = (step >= info.time_limit) & ~terminated & ~success
-        done = terminated | timeout | success
+        trunk = state.params.geom_size[self.ids.trunk_geom]  # [3] radius, half-length, -
+        fall_ref = term.fall_reference(qpos[:2], rot[:2, 0], trunk[0], trunk[1], box,
+                                       cfg.fall_reference)
+        ends = term.episode_ends(gravity, qpos[2], fall_ref, floor_hit, box_hit, finite, success,
+                                 step, ep.time_limit, cfg)
+        fell, box_fail, terminated = ends.fell, ends.box_fail, ends.terminated
+        timeout, done = ends.timeout, ends.done
         reward = jnp.where(finite, reward, 0.0)
 
         # Curriculum (eq. 4 / 5) on the finished episode; pinned levels never move.
         level, promoted, demoted = cur.update_on_done(
-            info.level, done, commands.index, commands.progress, commands.path_length, timeout,
+            carry.level, done, commands.index, commands.progress, commands.path_length, timeout,
             commands.v_target, box.at_max_height, cfg.curriculum,
         )
         if cfg.fixed_level is not None:
-            level = info.level
+            level = carry.level
         ok_success = success & ~terminated
-        info = info.replace(
-            key=key, step=step, level=level, last_action=action, qd_prev=qvel[6:],
-            air_time=air, foot_pos_prev=foot_pos,
-            last_waypoints=jnp.where(done, commands.index, info.last_waypoints),
-            last_success=jnp.where(done, ok_success.astype(jnp.float32), info.last_success),
-            last_height=jnp.where(done, box.height, info.last_height),
-            last_orientation=jnp.where(done, box.orientation, info.last_orientation),
-            episodes=info.episodes + done.astype(jnp.int32),
+        carry = carry.replace(
+            key=key, level=level,
+            last_waypoints=jnp.where(done, commands.index, carry.last_waypoints),
+            last_success=jnp.where(done, ok_success.astype(jnp.float32), carry.last_success),
+            last_height=jnp.where(done, box.height, carry.last_height),
+            last_orientation=jnp.where(done, box.orientation, carry.last_orientation),
+            episodes=carry.episodes + done.astype(jnp.int32),
         )
-        obs = self._observe(k_obs, qpos, qvel, box, commands, info, feet_contact)
+        ep = ep.replace(step=step, last_action=action, qd_prev=qvel[6:], air_time=air,
+                        foot_pos_prev=foot_pos)
+        obs = self._observe(k_obs, qpos, qvel, box, commands, ep, feet_contact)
         f = lambda x: jnp.asarray(x, jnp.float32)
         metrics = {f"reward/{k}": v for k, v in terms.items()}
         metrics.update({
-            "curriculum/beta": cur.beta_of(info.level, cfg.curriculum),
+            "curriculum/beta": cur.beta_of(carry.level, cfg.curriculum),
             "curriculum/promoted": f(promoted),
             "curriculum/demoted": f(demoted),
             "episode/done": f(done),
@@ -526,11 +516,12 @@ class BoxClimbEnv:
             "env/leg_contact": f(leg_hit & finite),
             "env/box_contact": f(box_hit & finite),
             "env/reward_clipped": f(clipped & finite),
-            "env/dr_scale": info.dr_scale,
-            "env/penalty_scale": info.penalty_scale,
+            "env/dr_scale": ep.dr_scale,
+            "env/penalty_scale": ep.penalty_scale,
         })
         return state.replace(
-            data=data.replace(qpos=qpos, qvel=qvel), commands=commands, info=info, obs=obs,
+            data=data.replace(qpos=qpos, qvel=qvel), commands=commands, carry=carry,
+            episode=ep, obs=obs,
             reward=reward, done=f(done), truncation=f(timeout), metrics=metrics,
         )
 
@@ -542,7 +533,7 @@ class BoxClimbEnv:
 
     def summary_fields(self, state: EnvState) -> dict[str, jax.Array]:
         """Per-env fields [B] the trainer gathers after each rollout."""
-        return {"level": state.info.level}
+        return {"level": state.carry.level}
 
     def summarize(self, fields: dict[str, jax.Array]) -> dict[str, jax.Array]:
         """Curriculum summary over the whole batch: beta mean / min / max and a 10-bin
