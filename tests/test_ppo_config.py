@@ -46,3 +46,15 @@ def test_validation_errors(changes, devices, message):
     cfg = dataclasses.replace(PPOConfig(), **changes)
     with pytest.raises(ValueError, match=message):
         cfg.validate(num_devices=devices)
+
+
+def test_the_presets():
+    """``paper`` is Table II (entropy 7e-4); ``cpu`` is 64 envs x 24 steps (1,536 per batch,
+    2 minibatches, 4 epochs), 300k env steps, and the lineages' entropy bonus 0.01."""
+    from parkour.config import CPU_ENTROPY_COST, preset
+
+    paper, cpu = preset("paper").ppo, preset("cpu").ppo.validate(num_devices=1)
+    assert paper.entropy_cost == 7e-4 and paper == ppo_paper()
+    assert (cpu.num_envs, cpu.unroll_length, cpu.batch_size) == (64, 24, 1536)
+    assert (cpu.num_minibatches, cpu.num_updates_per_batch) == (2, 4)
+    assert cpu.total_env_steps == 300_000 and cpu.entropy_cost == CPU_ENTROPY_COST == 0.01

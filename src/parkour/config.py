@@ -5,7 +5,8 @@
 factory functions:
 
 - ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task.
-- ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning.
+- ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning
+  (64 envs x 24 steps, entropy bonus :data:`CPU_ENTROPY_COST`).
 
 Every field can be overridden on the command line (``parkour train --preset cpu
 --ppo.learning-rate 1e-4 --env.curriculum.variant rp``).
@@ -28,6 +29,13 @@ from parkour.runs import (
     env_config_dict,
 )
 from parkour.task.config import EnvConfig
+
+CPU_ENTROPY_COST = 0.01
+"""Entropy bonus of the ``cpu`` preset: the value of both code lineages (rsl_rl / legged_gym and
+MuJoCo Playground's locomotion PPO), not Table II's 7e-4 (the ``paper`` preset keeps that).
+With 1,536-sample batches 7e-4 lets the ``none`` variant's exploration collapse onto a
+lunge-and-fall policy (0 waypoints in 1.7M steps, entropy -12); with 0.01 ``none`` walks to the
+waypoints from ~1.5M steps, and ``dr_rp`` learns as fast as with 7e-4 (docs/results.md)."""
 
 Preset = Literal["cpu", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "paper")
@@ -62,7 +70,7 @@ def preset(name: str) -> TrainConfig:
         return TrainConfig(env=EnvConfig(), ppo=ppo_paper(), preset="paper")
     if name == "cpu":
         ppo = dataclasses.replace(ppo_cpu(), num_envs=64, unroll_length=24, total_env_steps=300_000,
-                                  checkpoint_every=25)
+                                  checkpoint_every=25, entropy_cost=CPU_ENTROPY_COST)
         return TrainConfig(env=EnvConfig(), ppo=ppo, preset="cpu")
     raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
 
