@@ -35,27 +35,4 @@ def __getattr__(name: str) -> Any:
     return getattr(importlib.import_module(f"parkour.ppo.{home}"), name)
 
 
-__all__ = [
-    "CheckpointError",
-    "Env",
-    "EnvState",
-    "NetworkConfig",
-    "PPOConfig",
-    "PPONetworks",
-    "RunningStats",
-    "TrainResult",
-    "TrainState",
-    "Trainer",
-    "gae",
-    "latest_checkpoint",
-    "list_checkpoints",
-    "load_policy",
-    "make_inference_fn",
-    "make_networks",
-    "make_trainer",
-    "param_count",
-    "ppo_cpu",
-    "ppo_loss_terms",
-    "ppo_paper",
-    "train",
-]
+__all__ = sorted(_HOME)
