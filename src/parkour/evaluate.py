@@ -120,8 +120,7 @@ def velocity_trials(velocities: Sequence[float], trials: int, height: float) -> 
     return TrialGrid(group, np.full(n_v * trials, height, np.float32), orient, v)
 
 
-@struct.dataclass
-class FirstEpisode:
+class FirstEpisode(struct.PyTreeNode):
     """What each env's first finished episode did ([n] each)."""
 
     finished: jax.Array  # bool
@@ -436,6 +435,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
                                                                        backend=cfg.backend))
     env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s, cfg.dr_scale))
     if cfg.policy == "trained":
+        assert cfg.run is not None  # EvalConfig.__post_init__
         policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
     else:
         policy = baseline_policy(cfg.policy, env.action_size)

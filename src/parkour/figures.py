@@ -211,11 +211,11 @@ def scene(beta: float, orientation: int = 0) -> Scene:
                       jnp.asarray(float(np.mean(t.short_side))), jnp.asarray(orientation))
     ccfg = dataclasses.replace(env.commands, start_lateral=0.0, waypoint_lateral=0.0)
     c = cmd.sample_commands(jax.random.PRNGKey(0), box, ccfg)
-    half = np.asarray(box.half)
+    half, start = np.asarray(box.half), np.asarray(c.start)
     return Scene(
         beta=float(beta), height=h, half=(float(half[0]), float(half[1])),
-        start=tuple(float(v) for v in np.asarray(c.start)),
-        waypoints=tuple(tuple(float(v) for v in w) for w in np.asarray(c.waypoints)),
+        start=(float(start[0]), float(start[1])),
+        waypoints=tuple((float(w[0]), float(w[1])) for w in np.asarray(c.waypoints)),
         reach_radius=ccfg.reach_radius, start_height=env.start_height, box=box,
     )
 

@@ -33,9 +33,9 @@ COMPARE_CURVES: tuple[tuple[str, str], ...] = (
 
 def smooth(y: Sequence[float], window: int) -> np.ndarray:
     """Trailing mean: out[i] = mean(y[max(0, i - window + 1) .. i])."""
-    y = np.asarray(y, np.float64)
-    c = np.concatenate([[0.0], np.cumsum(y)])  # c[j] = sum(y[:j])
-    i = np.arange(1, len(y) + 1)
+    v = np.asarray(y, np.float64)
+    c = np.concatenate([[0.0], np.cumsum(v)])  # c[j] = sum(v[:j])
+    i = np.arange(1, len(v) + 1)
     k = np.minimum(i, window)
     return (c[i] - c[i - k]) / k
 

@@ -195,7 +195,8 @@ def run_breakdown(cfg: RewardsConfig, log=print) -> Path:
     tables = []
     key = jax.random.PRNGKey(cfg.seed)
     for name in policies:
-        policy = (trained_policy(cfg.run, deterministic=not cfg.stochastic) if name == "trained"
+        policy = (trained_policy(cfg.run, deterministic=not cfg.stochastic)
+                  if name == "trained" and cfg.run is not None  # (no run: "trained" dropped)
                   else baseline_policy(name, env.action_size))
         t0 = time.perf_counter()
         rollout = make_rollout(env, policy.act, cfg.envs, cfg.steps, cfg.penalty_scales)

@@ -292,7 +292,8 @@ def config_from_dict(default: Any, value: Any) -> Any:
     ``parkour.config.to_dict``): fields not in ``value`` keep ``default``'s, lists become
     tuples, :data:`RETIRED_FIELDS` at their old value are dropped; a field the dataclass does
     not have is a ValueError naming it."""
-    if dataclasses.is_dataclass(default) and isinstance(value, dict):
+    is_instance = dataclasses.is_dataclass(default) and not isinstance(default, type)
+    if is_instance and isinstance(value, dict):
         value = _drop_retired(type(default).__name__, value)
         names = {f.name for f in dataclasses.fields(default) if f.init}
         unknown = sorted(set(value) - names)

@@ -95,8 +95,7 @@ def build_spec(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjSpec:
     return spec
 
 
-@struct.dataclass
-class PDParams:
+class PDParams(struct.PyTreeNode):
     """Per-env hooks of the PD law (Table V control randomization); nominal = ones / zeros."""
 
     motor_strength: jax.Array  # [12] torque multiplier
@@ -131,8 +130,7 @@ def pd_torque(
     return jnp.clip(tau, -torque_limit, torque_limit)
 
 
-@struct.dataclass
-class PhysicsParams:
+class PhysicsParams(struct.PyTreeNode):
     """Per-env model fields. Every field has the shape of the model field it replaces."""
 
     geom_size: jax.Array  # [ngeom, 3]
@@ -159,8 +157,7 @@ def collide_geoms(ids: go2.Go2Ids) -> np.ndarray:
     return np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, *ids.leg_geoms])
 
 
-@struct.dataclass
-class Readout:
+class Readout(struct.PyTreeNode):
     """What the task reads from the physics after a control step, the same on every backend:
     the values MuJoCo computed at the start of the last substep (``mj_forward`` before the
     integration), as ``mjx.step`` and ``mj_step`` leave them. A contact flag is true when some

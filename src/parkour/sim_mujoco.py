@@ -58,8 +58,7 @@ from parkour.sim import (
 _POS, _NEG = "_pos", "_neg"  # suffixes of the two actuators of a joint
 
 
-@struct.dataclass
-class CState:
+class CState(struct.PyTreeNode):
     """One env's carried MuJoCo state (the fields the env's reset writes, as on MJX)."""
 
     qpos: jax.Array  # [nq]

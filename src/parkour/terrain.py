@@ -25,8 +25,7 @@ ORIENT_WIDTH = 0  # long side along y (across the walking direction)
 ORIENT_LENGTH = 1  # long side along x (along the walking direction)
 
 
-@struct.dataclass
-class Box:
+class Box(struct.PyTreeNode):
     """One env's box (batched: a leading env axis on every field)."""
 
     center: jax.Array  # [2] xy of the box centre (m)

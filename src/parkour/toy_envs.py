@@ -38,8 +38,7 @@ import numpy as np
 from flax import struct
 
 
-@struct.dataclass
-class PointMassState:
+class PointMassState(struct.PyTreeNode):
     pos: jax.Array  # [D]
     vel: jax.Array  # [D]
     target: jax.Array  # [D]

@@ -30,7 +30,7 @@ def train_from_config(
     cfg = dataclasses.replace(cfg, env=env.cfg)  # the physics backend 'auto' resolved
     result = train(
         env, cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
-        extra_config={"train": to_dict(dataclasses.replace(cfg, ppo=None))}, progress=progress,
+        extra_config={"train": to_dict(cfg) | {"ppo": None}}, progress=progress,
         show_metric=("beta", "curriculum/beta_mean"),
     )
     if cfg.plot:

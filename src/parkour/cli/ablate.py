@@ -21,7 +21,7 @@ def ablate_main(argv: list[str]) -> int:
               file=sys.stderr)
         return 2
     args, cfg = parse_cli(
-        tuple[  # type: ignore[misc]
+        tuple[
             Annotated[AblateArgs, tyro.conf.arg(name="")],
             Annotated[TrainConfig, tyro.conf.arg(name="")],
         ],

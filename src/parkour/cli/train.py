@@ -38,7 +38,7 @@ def train_main(argv: list[str]) -> int:
 
     args = expand_shorthands(rest)
     cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
-        tuple[  # type: ignore[misc]
+        tuple[
             Annotated[TrainConfig, tyro.conf.arg(name="")],
             Annotated[Flags, tyro.conf.arg(name="")],
         ],

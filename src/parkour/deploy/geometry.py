@@ -56,4 +56,5 @@ def go2_lidar_offset() -> tuple[float, float, float]:
 
     m = mujoco.MjModel.from_xml_path(go2.model_path())
     sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar")
-    return tuple(float(v) for v in m.site_pos[sid])
+    x, y, z = (float(v) for v in m.site_pos[sid])
+    return x, y, z

@@ -26,7 +26,7 @@ import dataclasses
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,7 +112,9 @@ def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
     (the default ``EnvConfig.fall_reference = 'footprint'``), or trunk/lidar on the floor; box
     contact is trunk/lidar touching the box."""
     box_hit, floor_hit = robot.body_contacts()
-    fell = (tilt_angle(robot.read_state().gravity) > fall_tilt
+    gravity = robot.read_state().gravity
+    assert gravity is not None  # MujocoRobot reads the projected gravity from the model
+    fell = (tilt_angle(gravity) > fall_tilt
             or robot.height_above_footprint() < fall_height or floor_hit)
     return bool(fell), bool(box_hit)
 
@@ -366,7 +368,7 @@ def _argument_problem(
     return None
 
 
-def _print_table(title: str, rows: list[dict[str, Any]], columns: Sequence[str]) -> None:
+def _print_table(title: str, rows: list[dict[str, Any]], columns: Collection[str]) -> None:
     print(f"\n{title}")
     print("  ".join(f"{c:>12s}" for c in columns))
     for r in rows:

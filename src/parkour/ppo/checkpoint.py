@@ -260,7 +260,7 @@ def save_policy(
             flat[f"normalizer/{name}/{field}"] = np.asarray(getattr(stats, field))
     tmp = run_dir / f".{POLICY_FILE}.tmp"
     with open(tmp, "wb") as f:
-        np.savez(f, **flat)
+        np.savez(f, allow_pickle=False, **flat)
     os.replace(tmp, run_dir / POLICY_FILE)
     _fsync_write(run_dir / f".{POLICY_SPEC_FILE}.tmp", json.dumps(spec, indent=1))
     os.replace(run_dir / f".{POLICY_SPEC_FILE}.tmp", run_dir / POLICY_SPEC_FILE)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import jax
 import jax.numpy as jnp
@@ -107,12 +107,13 @@ class PPONetworks:
 
     def policy(self, actor_params: Params, normalized_obs: jax.Array) -> tuple[jax.Array, ...]:
         """Normalized actor obs [..., A_obs] -> (mu [..., A], sigma [..., A])."""
-        head = self.actor.apply({"params": actor_params}, normalized_obs)
+        head = cast(jax.Array, self.actor.apply({"params": actor_params}, normalized_obs))
         return dist.split_params(head, self.config.min_scale)
 
     def value(self, critic_params: Params, normalized_obs: jax.Array) -> jax.Array:
         """Normalized critic obs [..., C_obs] -> V [...]."""
-        return self.critic.apply({"params": critic_params}, normalized_obs)[..., 0]
+        v = cast(jax.Array, self.critic.apply({"params": critic_params}, normalized_obs))
+        return v[..., 0]
 
     def make_inference_fn(self, *, deterministic: bool = True, std_eps: float = 1e-2) -> Callable:
         """See :func:`make_inference_fn`."""

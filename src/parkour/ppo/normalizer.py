@@ -23,8 +23,7 @@ import jax.numpy as jnp
 from flax import struct
 
 
-@struct.dataclass
-class RunningStats:
+class RunningStats(struct.PyTreeNode):
     """Running statistics of one observation's proprio part."""
 
     mean: jax.Array  # [P] float32

@@ -33,7 +33,8 @@ def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
                                           f"integers, got {v!r}")
         sizes[name] = (int(v[0]), int(v[1]))
     try:
-        cfg = NetworkConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in net.items()})
+        kw: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in net.items()}
+        cfg = NetworkConfig(**kw)
         return make_networks(sizes, action_size, cfg)
     except (TypeError, ValueError) as err:
         raise runs.RunFileError(path, f"network spec is not valid: {err}") from None

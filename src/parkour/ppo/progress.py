@@ -47,14 +47,15 @@ class ProgressBar:
     def update(self, env_steps: int, row: dict[str, Any]) -> None:
         if self._progress is None:
             return
-        extra = row.get(self._show[1]) if self._show is not None else None
+        show = self._show
+        extra = row.get(show[1]) if show is not None else None
         self._progress.update(
             self._task,
             completed=env_steps,
             steps=_si(env_steps),
             sps=_si(row["perf/sps"]),
             reward=f"{row['train/reward']:.4f}",
-            extra="" if extra is None else f"{self._show[0]} {extra:.3f}",
+            extra="" if extra is None or show is None else f"{show[0]} {extra:.3f}",
         )
 
     def log(self, message: str) -> None:

@@ -22,7 +22,7 @@ Single-env functions
     ``truncation``/``final_obs`` still describe the step that ended the old one.
 
 State
-    A ``flax.struct.dataclass`` (any pytree of arrays works) with at least the fields of
+    A ``flax.struct.PyTreeNode`` (any pytree of arrays works) with at least the fields of
     :class:`EnvState`. Every array leaf of the batched state gets a leading env axis, which the
     trainer shards over devices. Leaves should be plain arrays (typed PRNG keys are converted to
     raw key data when checkpointing).
@@ -53,7 +53,7 @@ Optional hooks
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 import jax
 
@@ -72,9 +72,14 @@ class EnvState(Protocol):
     metrics: dict[str, jax.Array]  # {name: [] float32}
 
 
+S = TypeVar("S", bound=EnvState)
+"""The env's own state type (a pytree with at least :class:`EnvState`'s fields)."""
+
+
 @runtime_checkable
-class Env(Protocol):
-    """A single-environment, pure-functional RL environment (see the module docstring)."""
+class Env(Protocol[S]):
+    """A single-environment, pure-functional RL environment (see the module docstring), generic
+    in its state type ``S`` (``step`` takes the state its own ``reset`` made)."""
 
     @property
     def action_size(self) -> int:
@@ -86,11 +91,11 @@ class Env(Protocol):
         """{"actor": (proprio_dim, height_dim), "critic": (proprio_dim, height_dim)}."""
         ...
 
-    def reset(self, key: jax.Array) -> EnvState:
+    def reset(self, key: jax.Array) -> S:
         """Start a new episode for one env from a raw uint32[2] key."""
         ...
 
-    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+    def step(self, state: S, action: jax.Array) -> S:
         """Advance one env by one control step (auto-resets when done)."""
         ...
 

@@ -77,8 +77,7 @@ AXIS = "data"
 # ------------------------------------------------------------------------------------------------
 # State
 # ------------------------------------------------------------------------------------------------
-@struct.dataclass
-class EpisodeStats:
+class EpisodeStats(struct.PyTreeNode):
     """Per-env running accumulators (sharded) and the last logged means (replicated)."""
 
     ret: jax.Array  # [B] return of each env's current episode so far
@@ -88,8 +87,7 @@ class EpisodeStats:
     last_length: jax.Array  # []
 
 
-@struct.dataclass
-class TrainState:
+class TrainState(struct.PyTreeNode):
     params: Any  # {"actor": ..., "critic": ...}
     opt_state: Any  # optax state of the params
     normalizer: dict[str, RunningStats]  # {"actor": ..., "critic": ...}
@@ -100,8 +98,7 @@ class TrainState:
     learning_rate: jax.Array  # [] float32, the Adam step size of the next update
 
 
-@struct.dataclass
-class Transition:
+class Transition(struct.PyTreeNode):
     """One rollout step for all local envs; stacked by the scan to [T, B, ...]."""
 
     obs_actor: jax.Array  # [B, A_obs] raw
@@ -119,15 +116,17 @@ class Transition:
 
 def _state_specs() -> TrainState:
     """PartitionSpec prefix tree of a TrainState (env axis sharded, the rest replicated)."""
+    rep: Any = P()  # a spec stands where the state holds a subtree
+    env: Any = P(AXIS)
     return TrainState(
-        params=P(),
-        opt_state=P(),
-        normalizer=P(),
-        env_state=P(AXIS),
-        episode=EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P()),
-        key=P(),
-        iteration=P(),
-        learning_rate=P(),
+        params=rep,
+        opt_state=rep,
+        normalizer=rep,
+        env_state=env,
+        episode=EpisodeStats(ret=env, length=env, last_return=rep, last_length=rep),
+        key=rep,
+        iteration=rep,
+        learning_rate=rep,
     )
 
 
@@ -493,7 +492,7 @@ class Trainer:
     # --- public jitted functions ---------------------------------------------------------------
     def make_train_step(
         self, iterations: int = 1
-    ) -> Callable[[TrainState], tuple[TrainState, dict[str, jax.Array]]]:
+    ) -> jax.stages.Wrapped:
         """``train_step(state) -> (state, metrics)``: one full iteration, jitted, the input
         state donated (do not reuse it after the call). ``iterations > 1``: that many
         iterations in one dispatch (a ``lax.scan``), metrics stacked to [iterations]."""

@@ -14,8 +14,7 @@ from parkour.terrain import Box
 NUM_WAYPOINTS = spec.NUM_WAYPOINTS
 
 
-@struct.dataclass
-class Commands:
+class Commands(struct.PyTreeNode):
     """One env's episode command."""
 
     start: jax.Array  # [2] start xy

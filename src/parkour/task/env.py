@@ -10,6 +10,7 @@ new terrain, DR sample, commands and initial state drawn at the new level.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -38,8 +39,7 @@ from parkour.task.config import EnvConfig
 from parkour.task.dr_apply import apply_dr
 
 
-@struct.dataclass
-class Carry:
+class Carry(struct.PyTreeNode):
     """What an env carries across its auto-resets (a new episode keeps it)."""
 
     key: jax.Array  # [2] uint32 the env's random stream
@@ -52,8 +52,7 @@ class Carry:
     last_orientation: jax.Array  # [] int32
 
 
-@struct.dataclass
-class Episode:
+class Episode(struct.PyTreeNode):
     """What each episode starts afresh (a new episode replaces it)."""
 
     step: jax.Array  # [] int32 control steps in this episode
@@ -70,9 +69,8 @@ class Episode:
     episode_noise: ob.EpisodeNoise
 
 
-@struct.dataclass
-class EnvState:
-    data: object  # mjx.Data
+class EnvState(struct.PyTreeNode):
+    data: Any  # mjx.Data, or the C backend's parkour.sim_mujoco.CState
     params: PhysicsParams
     pd: PDParams
     box: tr.Box
@@ -91,8 +89,7 @@ class EnvState:
 _RESET_DATA_FIELDS = ("qpos", "qvel", "time", "qacc_warmstart", "ctrl")
 
 
-@struct.dataclass
-class Forced:
+class Forced(struct.PyTreeNode):
     """Values forced on a new episode by :meth:`BoxClimbEnv.reset_with` (negative: not set)."""
 
     box_height: jax.Array  # [] m

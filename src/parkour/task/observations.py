@@ -22,8 +22,7 @@ ACTOR_PROPRIO = spec.ACTOR_PROPRIO  # 45
 CRITIC_PROPRIO = spec.CRITIC_PROPRIO  # 53
 
 
-@struct.dataclass
-class EpisodeNoise:
+class EpisodeNoise(struct.PyTreeNode):
     """Per-episode observation noise draws."""
 
     map_xy_offset: jax.Array  # [2] (m), in the yaw frame
@@ -52,7 +51,9 @@ def quat_to_mat(q: jax.Array) -> jax.Array:
     ])
 
 
-def euler_to_quat(roll: jax.Array, pitch: jax.Array, yaw: jax.Array) -> jax.Array:
+def euler_to_quat(
+    roll: jax.typing.ArrayLike, pitch: jax.typing.ArrayLike, yaw: jax.typing.ArrayLike
+) -> jax.Array:
     """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = jnp.cos(roll / 2), jnp.sin(roll / 2)
     cp, sp = jnp.cos(pitch / 2), jnp.sin(pitch / 2)
@@ -85,8 +86,7 @@ def to_yaw_frame(v_xy: jax.Array, yaw: jax.Array) -> jax.Array:
 # --- observation vectors --------------------------------------------------------------------
 
 
-@struct.dataclass
-class Proprio:
+class Proprio(struct.PyTreeNode):
     """Clean proprioceptive signals of one env (inputs to both observation vectors)."""
 
     joint_pos: jax.Array  # [12] q - q_nom (rad)

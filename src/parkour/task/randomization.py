@@ -26,6 +26,7 @@ FR, RL, RR. The formulas, units and targets of every parameter are listed in
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import jax
@@ -65,10 +66,9 @@ def _go2_q_nom() -> tuple[float, ...]:
 
 def _float_tuple(owner: str, name: str, value: object, length: int) -> tuple[float, ...]:
     """Coerce a sequence to a tuple of ``length`` finite floats."""
-    try:
-        items = tuple(value)  # type: ignore[arg-type]
-    except TypeError as err:
-        raise TypeError(f"{owner}.{name} must be a sequence of {length} numbers") from err
+    if not isinstance(value, Iterable):
+        raise TypeError(f"{owner}.{name} must be a sequence of {length} numbers")
+    items = tuple(value)
     if len(items) != length:
         raise ValueError(f"{owner}.{name} must have {length} entries, got {len(items)}")
     return tuple(check_real(owner, f"{name}[{i}]", v) for i, v in enumerate(items))
@@ -121,11 +121,12 @@ def nominal_from_model(model, ids, dt: float) -> NominalParams:
     ``parkour.robot.go2.Go2Ids``: the values the Table V factors multiply, as the model holds
     them (the MJX env and the plain-MuJoCo robot both start from these)."""
     foot = ids.foot_geoms[0]
+    mu, solref, g = model.geom_friction[foot], model.geom_solref[foot], model.opt.gravity
     return NominalParams(
-        foot_friction=tuple(float(v) for v in model.geom_friction[foot]),
-        solref=tuple(float(v) for v in model.geom_solref[foot]),
+        foot_friction=(float(mu[0]), float(mu[1]), float(mu[2])),
+        solref=(float(solref[0]), float(solref[1])),
         impratio=float(model.opt.impratio),
-        gravity=tuple(float(v) for v in model.opt.gravity),
+        gravity=(float(g[0]), float(g[1]), float(g[2])),
         lidar_radius=float(model.geom_size[ids.lidar_geom, 0]),
         trunk_mass=float(model.body_mass[ids.base_body]),
         q_nom=_go2_q_nom(),
@@ -234,8 +235,7 @@ def scaled_factor(
 # --------------------------------------------------------------------------------------------
 
 
-@struct.dataclass
-class DRSample:
+class DRSample(struct.PyTreeNode):
     """One environment's randomized parameters (absolute values unless named delta/factor)."""
 
     motor_strength: Array
@@ -388,8 +388,7 @@ def sample_dr(key: Array, cfg: DRConfig, nominal: NominalParams, s: ArrayLike) -
 # --------------------------------------------------------------------------------------------
 
 
-@struct.dataclass
-class InitSample:
+class InitSample(struct.PyTreeNode):
     """Randomized initial robot state of one environment."""
 
     joint_pos: Array
@@ -494,7 +493,7 @@ def push_probability(cfg: DRConfig, dt: float) -> float:
 
 
 def maybe_push(
-    key: Array, base_linvel: Array, cfg: DRConfig, s: ArrayLike, dt: float
+    key: Array, base_linvel: ArrayLike, cfg: DRConfig, s: ArrayLike, dt: float
 ) -> tuple[Array, Array]:
     """Push with probability ``dt / push_interval_s`` this control step.
 

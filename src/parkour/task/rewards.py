@@ -21,8 +21,7 @@ from flax import struct
 from parkour.task.config import PENALTIES, TERMS, RewardConfig
 
 
-@struct.dataclass
-class RewardInputs:
+class RewardInputs(struct.PyTreeNode):
     """Everything the terms read, for one env at one control step."""
 
     lin_vel_world: jax.Array  # [3] trunk linear velocity (m/s)

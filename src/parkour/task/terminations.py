@@ -21,8 +21,7 @@ from parkour import terrain as tr
 from parkour.task.config import EnvConfig
 
 
-@struct.dataclass
-class Ends:
+class Ends(struct.PyTreeNode):
     """The end flags [] of one step (booleans)."""
 
     fell: jax.Array
