@@ -12,6 +12,7 @@ import types
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from test_export import make_go2_run
@@ -224,6 +225,43 @@ def test_loop_latency_50hz(onnx_policy, params):
           f"controller part mean {1e3 * np.mean(ctl_lat):.2f} ms")
     assert lat_ms.mean() < 20.0  # 50 Hz budget, with margin
     assert np.percentile(lat_ms, 50) < 10.0
+
+
+def test_sim2sim_fall_rule_equals_the_env_fall_rule():
+    """sim2sim's fall test (plain MuJoCo, numpy) against the env's rule
+    (``parkour.task.terminations``: tilt > fall_tilt, trunk z - footprint reference <
+    fall_height, trunk / lidar on the floor) over trunk poses around the box edges, tilted and
+    low; both outcomes occur and the two agree on every pose."""
+    from parkour.deploy.sim2sim import failure_events
+    from parkour.task import terminations as te
+
+    cfg = tc.EnvConfig()
+    pose = BoxPose((0.0, 0.0), (0.8, 1.4, 0.3))
+    box = tr.Box(center=jnp.zeros(2), half=jnp.array([0.4, 0.7, 0.15]),
+                 orientation=jnp.asarray(0), at_max_height=jnp.asarray(True))
+    robot = MujocoRobot(pose)
+    g = robot.ids.trunk_geom
+    r, half_len = robot.model.geom_size[g, 0], robot.model.geom_size[g, 1]
+    rng = np.random.default_rng(0)
+    outcomes = []
+    for _ in range(120):
+        xy = (rng.uniform(-0.9, 0.9), rng.uniform(-1.0, 1.0))
+        top = 0.3 if abs(xy[0]) <= 0.4 and abs(xy[1]) <= 0.7 else 0.0
+        robot.reset(xy, 0.0, z=top + rng.uniform(0.05, 0.45))
+        robot.data.qpos[3:7] = _random_quat(rng, max_tilt=1.4)
+        mujoco.mj_forward(robot.model, robot.data)
+        fell, _ = failure_events(robot, cfg.fall_tilt, cfg.fall_height)
+        _, floor_hit = robot.body_contacts()
+        heading = robot.data.xmat[robot.ids.base_body].reshape(3, 3)[:2, 0]
+        ref = te.fall_reference(jnp.asarray(robot.data.qpos[:2], jnp.float32),
+                                jnp.asarray(heading, jnp.float32), r, half_len, box, "footprint")
+        ends = te.episode_ends(
+            jnp.asarray(robot.read_state().gravity), jnp.asarray(robot.data.qpos[2]), ref,
+            jnp.asarray(floor_hit), jnp.asarray(False), jnp.asarray(True), jnp.asarray(False),
+            jnp.asarray(1), jnp.asarray(500), cfg)
+        assert fell == bool(ends.fell), (xy, robot.data.qpos[:7])
+        outcomes.append(fell)
+    assert 10 < sum(outcomes) < len(outcomes) - 10, sum(outcomes)
 
 
 def test_resized_box_collides(params):
@@ -632,8 +670,8 @@ def test_sim2sim_robot_uses_the_sidecar_torque_limits(params):
 # ------------------------------------------------------------------------------------------------
 def test_dr_sample_is_written_into_the_model_and_read_back(params):
     """Scale 1: every model row of the sample is in the MjModel (read back), the broadphase
-    radii follow the sizes, the box stays where set_box put it, and None restores the
-    nominal model exactly."""
+    radii and boxes follow the sizes, the box stays where set_box put it, and None restores
+    the nominal model exactly."""
     from parkour.deploy.randomize import EpisodeDR
     from parkour.task.dr_config import DRConfig
     from parkour.task.randomization import nominal_from_model
@@ -642,7 +680,8 @@ def test_dr_sample_is_written_into_the_model_and_read_back(params):
     box = BoxPose((0.0, 0.0), (0.8, 1.4, 0.3))
     robot.set_box(box)
     before = {k: np.array(getattr(robot.model, k)) for k in ("geom_size", "body_mass",
-                                                             "dof_damping", "geom_rbound")}
+                                                             "dof_damping", "geom_rbound",
+                                                             "geom_aabb")}
     nominal = nominal_from_model(robot.model, robot.ids, 0.02)
     ep = EpisodeDR.draw(np.random.default_rng(3), DRConfig(), nominal, 1.0)
     robot.randomize(ep)
@@ -650,6 +689,12 @@ def test_dr_sample_is_written_into_the_model_and_read_back(params):
     feet, dofs = np.asarray(ids.foot_geoms), np.asarray(ids.qvel_joints)
     np.testing.assert_allclose(m.geom_size[feet, 0], s["foot_radius"], rtol=1e-6)
     np.testing.assert_allclose(m.geom_rbound[feet], s["foot_radius"], rtol=1e-6)
+    # sphere r: half-extents (r, r, r); capsule (r, l): rbound r + l, half-extents (r, r, r + l)
+    np.testing.assert_allclose(m.geom_aabb[feet, 3:], np.repeat(s["foot_radius"][:, None], 3, 1),
+                               rtol=1e-6)
+    r, half_len = s["trunk_radius"], s["trunk_half_length"]
+    np.testing.assert_allclose(m.geom_rbound[ids.trunk_geom], r + half_len, rtol=1e-6)
+    np.testing.assert_allclose(m.geom_aabb[ids.trunk_geom, 3:], [r, r, r + half_len], rtol=1e-6)
     np.testing.assert_allclose(m.geom_size[ids.trunk_geom, :2],
                                [s["trunk_radius"], s["trunk_half_length"]], rtol=1e-6)
     np.testing.assert_allclose(m.geom_friction[feet], np.tile(s["foot_friction"], (4, 1)),

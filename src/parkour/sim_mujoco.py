@@ -33,6 +33,7 @@ import copy
 import os
 import sys
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import jax
@@ -157,9 +158,16 @@ class _Layout:
         )
 
 
-# The model fields one env owns, in the order of its model row (PhysicsParams fields first).
-_PARAM_FIELDS = ("geom_size", "geom_pos", "geom_friction", "geom_solref", "body_mass",
-                 "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
+PARAM_FIELDS = ("geom_size", "geom_pos", "geom_friction", "geom_solref", "body_mass",
+                "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
+"""The MjModel arrays of a :class:`PhysicsParams` (its fields but gravity, impratio and the
+heightfield), in the order of an env's model row."""
+
+
+def resizable_geoms(ids: go2.Go2Ids) -> np.ndarray:
+    """The geoms [7] whose size DR or the terrain changes (feet, trunk, lidar, box): their
+    collision bounds must follow their size."""
+    return np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, ids.box_geom])
 
 
 def _geom_bounds(gtype: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -174,6 +182,21 @@ def _geom_bounds(gtype: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.nd
     return rbound, half
 
 
+def write_params(m: mujoco.MjModel, fields: Mapping[str, np.ndarray], gravity: np.ndarray,
+                 impratio: float, resizable: np.ndarray) -> None:
+    """Write one env's physics parameters into a plain ``MjModel``: the :data:`PARAM_FIELDS`
+    arrays, gravity and impratio, and the collision bounds MuJoCo derives from the sizes of the
+    ``resizable`` geoms (``geom_rbound``, ``geom_aabb`` half-extents, which MuJoCo computes
+    only when it compiles a model)."""
+    for name in PARAM_FIELDS:
+        getattr(m, name)[:] = fields[name]
+    m.opt.gravity[:] = gravity
+    m.opt.impratio = impratio
+    rbound, half = _geom_bounds(m.geom_type[resizable], m.geom_size[resizable])
+    m.geom_rbound[resizable] = rbound
+    m.geom_aabb[resizable, 3:] = half
+
+
 class _Pool:
     """B model copies (one per env), one MjData per thread, the thread pool and the buffers."""
 
@@ -184,7 +207,6 @@ class _Pool:
         self.pool = mj_rollout.Rollout(nthread=threads if threads > 1 else 0)
         self.rows: np.ndarray | None = None  # [B, F] what each model holds
         self.resizable = resizable  # geoms whose rbound / aabb follow their size
-        self.gtype = base.geom_type[resizable]
         nstate = mujoco.mj_stateSize(base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
         template = np.empty(nstate)
         d = mujoco.MjData(base)
@@ -200,13 +222,7 @@ class _Pool:
         for i in changed:
             m = self.models[i]
             fields, opt, gains = unpack(rows[i])
-            for name, value in fields.items():
-                getattr(m, name)[:] = value
-            m.opt.gravity[:] = opt[:3]
-            m.opt.impratio = opt[3]
-            rbound, half = _geom_bounds(self.gtype, m.geom_size[self.resizable])
-            m.geom_rbound[self.resizable] = rbound
-            m.geom_aabb[self.resizable, 3:] = half
+            write_params(m, fields, opt[:3], opt[3], self.resizable)
             m.actuator_gainprm[:, 0] = gains[0]
             m.actuator_biasprm[:, 1] = -gains[0]
             m.actuator_biasprm[:, 2] = -gains[1]
@@ -254,11 +270,11 @@ class MujocoSim:
         self.torque_limit = jnp.asarray(go2.TORQUE_LIMITS)
         self._layout = _Layout.of(self.mj_model)
         m = self.mj_model
-        self._sizes = [(name, getattr(m, name).shape) for name in _PARAM_FIELDS]
+        self._sizes = [(name, getattr(m, name).shape) for name in PARAM_FIELDS]
         ids = self.ids
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in collide_geoms(ids)]
         assert names == list(COLLIDE_GEOM_NAMES), names  # ids and sensors in one order
-        self._resizable = np.array([*ids.foot_geoms, ids.trunk_geom, ids.lidar_geom, ids.box_geom])
+        self._resizable = resizable_geoms(ids)
         self._pools: dict[int, _Pool] = {}
         # One host step at a time: the shards of a multi-device run call back from several
         # threads and share the pool of their batch size (correct, if slower: rows rewritten).
@@ -278,7 +294,7 @@ class MujocoSim:
         pair = lambda x, a, b: jnp.stack([x * a, x * b], axis=-1).reshape(-1)  # [24]
         gain = pair(self.cfg.kp * pd.kp_factor, m_a, m_b)
         damp = pair(self.cfg.kd * pd.kd_factor, m_a, m_b)
-        parts = [getattr(p, name).reshape(-1) for name in _PARAM_FIELDS]
+        parts = [getattr(p, name).reshape(-1) for name in PARAM_FIELDS]
         parts += [p.gravity.reshape(-1), p.impratio.reshape(1), gain, damp]
         return jnp.concatenate(parts).astype(jnp.float32)
 

@@ -4,10 +4,11 @@ The samples are training's own (:func:`parkour.task.randomization.sample_dr` and
 ``sample_initial_state``, drawn with JAX from a numpy-seeded key) at one DR scale s; this module
 only turns them into numpy and writes them where plain MuJoCo keeps them:
 
-- model rows (:meth:`EpisodeDR.write`): foot / trunk / lidar geom sizes (with the bounding radii
-  MuJoCo's broadphase reads), foot friction, every geom's solref, trunk mass and COM, joint
-  damping / armature / frictionloss, gravity, impratio; each episode starts from the nominal
-  model, so nothing accumulates;
+- model rows (:meth:`EpisodeDR.write`): the env's own :func:`parkour.task.dr_apply.apply_dr`
+  on the nominal model's :class:`parkour.sim.PhysicsParams`, written by the MuJoCo C
+  backend's :func:`parkour.sim_mujoco.write_params` (with the collision bounds that follow the
+  sizes), so sim2sim runs the physics training's C backend runs (float32 model rows included);
+  each episode starts from the nominal model, so nothing accumulates;
 - the PD hooks (:attr:`EpisodeDR.pd`, for ``parkour.deploy.safety.pd_torque``), the action
   delay and the pushes (:meth:`EpisodeDR.maybe_push`), applied by
   :class:`parkour.deploy.mujoco_robot.MujocoRobot`;
@@ -22,13 +23,14 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from parkour.robot import go2
+from parkour.sim_mujoco import PARAM_FIELDS, resizable_geoms, write_params
 from parkour.task.dr_config import DRConfig
 
 if TYPE_CHECKING:  # JAX is imported only when a sample is drawn (the real-robot path has none)
     from parkour.task import randomization as dr
 
-MODEL_ROWS = ("geom_size", "geom_rbound", "geom_friction", "geom_solref", "body_mass",
-              "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
+MODEL_ROWS = (*PARAM_FIELDS, "geom_rbound", "geom_aabb")
 """MjModel arrays a DR sample writes (saved once as the nominal model)."""
 
 
@@ -86,30 +88,22 @@ class EpisodeDR:
     def delay_prob(self) -> float:
         return float(self.sample["delay_prob"])
 
-    def write(self, model: mujoco.MjModel, ids: Any, nominal: dict[str, np.ndarray]) -> None:
-        """The model rows of this sample (from the nominal ones), as
-        :func:`parkour.task.dr_apply.apply_dr` writes them into the env's physics; bounding
-        radii follow the new sizes."""
+    def write(self, model: mujoco.MjModel, ids: go2.Go2Ids, nominal: dict[str, np.ndarray]) -> None:
+        """The model rows of this sample, written over the nominal ones exactly as the env
+        writes a sample into its physics (:func:`parkour.task.dr_apply.apply_dr`)."""
+        import jax.numpy as jnp
+
+        from parkour.sim import default_params
+        from parkour.task import randomization as dr
+        from parkour.task.dr_apply import apply_dr
+
         restore(model, nominal)
-        s = self.sample
-        feet = np.asarray(ids.foot_geoms)
-        model.geom_size[feet, 0] = s["foot_radius"]
-        model.geom_rbound[feet] = s["foot_radius"]
-        model.geom_size[ids.trunk_geom, :2] = [s["trunk_radius"], s["trunk_half_length"]]
-        model.geom_rbound[ids.trunk_geom] = s["trunk_radius"] + s["trunk_half_length"]
-        model.geom_size[ids.lidar_geom, 0] = s["lidar_radius"]
-        model.geom_rbound[ids.lidar_geom] = s["lidar_radius"]
-        model.geom_friction[feet] = s["foot_friction"]
-        model.geom_solref[:] = s["solref"]
-        b = ids.base_body
-        model.body_mass[b] = nominal["body_mass"][b] + s["trunk_mass_delta"]
-        model.body_ipos[b] = nominal["body_ipos"][b] + s["com_offset"]
-        dofs = np.asarray(ids.qvel_joints)
-        model.dof_damping[dofs] = s["joint_damping"]
-        model.dof_armature[dofs] = s["joint_armature"]
-        model.dof_frictionloss[dofs] = s["joint_frictionloss"]
-        model.opt.gravity[:] = s["gravity"]
-        model.opt.impratio = float(s["impratio"])
+        sample = dr.DRSample(**{k: jnp.asarray(v) for k, v in self.sample.items()})
+        trunk_mass = float(nominal["body_mass"][ids.base_body])
+        p = apply_dr(default_params(model, "box"), sample, ids, trunk_mass)
+        rows = {k: np.asarray(getattr(p, k), np.float64) for k in PARAM_FIELDS}
+        write_params(model, rows, np.asarray(p.gravity, np.float64), float(p.impratio),
+                     resizable_geoms(ids))
 
     def initial_state(self, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(trunk quaternion [4] facing ``yaw`` plus the sampled yaw / roll / pitch, joint
