@@ -17,7 +17,7 @@ FOUNDATION = {"parkour", "checks", "cliargs", "runs", "spec", "stats", "versions
 """JAX-free: importable by every layer and by the real-robot deployment."""
 CORE = {"terrain", "sim", "sim_mujoco", "backends", "toy_envs", "task", "task.commands",
         "task.observations", "task.rewards", "task.terminations", "task.curriculum",
-        "task.randomization", "task.dr_apply", "task.env"}
+        "task.randomization", "task.dr_apply", "task.metrics", "task.env"}
 """The task on MJX or MuJoCo C (pure functions over pytrees)."""
 LEARNER = "ppo"
 """PPO: knows the Env protocol only, never the task."""

@@ -223,6 +223,22 @@ def test_random_actions_no_nan_and_shapes(env, step4) -> None:
     assert nan_resets == 0.0
 
 
+def test_metric_names_are_declared_once(env, step4) -> None:
+    """A reset env and a stepped env carry exactly the metrics of ``task.metrics`` (the step
+    builds them in its order, checked while tracing); the event flags the trainer counts are
+    among them and are 0 / 1."""
+    from parkour.task import metrics as mt
+
+    s = _batch(env, seed=3)
+    assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
+    s = step4(s, jnp.zeros((4, 12)))
+    assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
+    assert env.count_metrics == mt.EVENT_METRICS
+    assert set(mt.EVENT_METRICS) <= set(mt.STEP_METRICS)
+    for name in mt.EVENT_METRICS:
+        assert set(np.unique(np.asarray(s.metrics[name]))) <= {0.0, 1.0}, name
+
+
 def test_waypoint_reached_in_sim_gives_goal_reward_once(env, step4) -> None:
     s = _batch(env, seed=4)
     # Put env 0's robot on waypoint 1 (on the box top): the next step reaches it.

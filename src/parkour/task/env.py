@@ -31,6 +31,7 @@ from parkour.sim import (
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import curriculum as cur
+from parkour.task import metrics as mt
 from parkour.task import observations as ob
 from parkour.task import randomization as dr
 from parkour.task import rewards as rw
@@ -318,7 +319,7 @@ class BoxClimbEnv:
                       last_orientation=last[3])
         obs = self._observe(k_obs, qpos, qvel, box, commands, episode, zeros4)
         zero = jnp.zeros((), jnp.float32)
-        metrics = prev.metrics if prev is not None else self._zero_metrics()
+        metrics = prev.metrics if prev is not None else mt.zero_metrics()
         return EnvState(
             data=data, params=params, pd=pd, box=box, commands=commands, carry=carry,
             episode=episode, obs=obs, final_obs=obs, reward=zero, done=zero, truncation=zero,
@@ -434,31 +435,10 @@ class BoxClimbEnv:
         box = state.box
         commands, reached = cmd.advance(state.commands, qpos[:2], cfg.commands)
 
-        quat = qpos[3:7]
-        rot = ob.quat_to_mat(quat)
-        gravity = ob.projected_gravity(quat)
-        foot_pos = jnp.where(finite, readout.foot_pos, ep.foot_pos_prev)  # [4, 3]
-        foot_r = state.params.geom_size[np.asarray(self.ids.foot_geoms), 0]
-        foot_ground = tr.height_at(foot_pos[:, :2], box)
-        clearance = foot_pos[:, 2] - foot_r - foot_ground
-        foot_speed = jnp.linalg.norm(foot_pos[:, :2] - ep.foot_pos_prev[:, :2], axis=-1) / self.dt
-        foot_speed = jnp.where(ep.step == 0, 0.0, foot_speed)
-        air = jnp.where(feet_contact > 0, 0.0, ep.air_time + self.dt)
-        depth = jnp.where(finite, self._geom_depth(readout, state.params.geom_size, box), 0.0)
-        ground = tr.height_at(qpos[:2], box)
-        height = qpos[2] - ground
-        fwd = rot[:2, 0] / jnp.maximum(jnp.linalg.norm(rot[:2, 0]), 1e-6)
-        h_t = cmd.target_heading(state.commands, qpos[:2])
-        inputs = rw.RewardInputs(
-            lin_vel_world=qvel[:3], ang_vel_body=qvel[3:6], gravity_body=gravity,
-            forward_xy=fwd, heading_target=h_t, v_target=commands.v_target, q=qpos[7:],
-            qd=qvel[6:], qd_prev=ep.qd_prev, joint_range=self._jrange,
-            vel_limit=self._vel_limit, torque=tau, action=action, last_action=ep.last_action,
-            air_time=air, contacts=feet_contact, foot_clearance=clearance,
-            foot_speed_xy=foot_speed, base_height=height, penetration=depth,
-            body_box_contact=box_hit.astype(jnp.float32),
-            goal_reached=reached.astype(jnp.float32), dt=self.dt,
-        )
+        inputs, rot, foot_pos, air = self._reward_inputs(
+            state, qpos, qvel, tau, readout, finite, feet_contact, box_hit, commands, reached,
+            action)
+        gravity = inputs.gravity_body
         reward, terms = rw.compute_rewards(inputs, cfg.rewards, ep.penalty_scale)
         # Finite physics can still give a non-finite term (e.g. a huge push squared): such a
         # step is handled like non-finite physics (terms and reward 0, the episode ended and
@@ -497,36 +477,57 @@ class BoxClimbEnv:
         ep = ep.replace(step=step, last_action=action, qd_prev=qvel[6:], air_time=air,
                         foot_pos_prev=foot_pos)
         obs = self._observe(k_obs, qpos, qvel, box, commands, ep, feet_contact)
+        metrics = mt.step_metrics(
+            terms, cur.beta_of(carry.level, cfg.curriculum), promoted, demoted, done, ok_success,
+            fell, box_fail, timeout, commands.index, finite, leg_hit, box_hit, clipped,
+            ep.dr_scale, ep.penalty_scale,
+        )
         f = lambda x: jnp.asarray(x, jnp.float32)
-        metrics = {f"reward/{k}": v for k, v in terms.items()}
-        metrics.update({
-            "curriculum/beta": cur.beta_of(carry.level, cfg.curriculum),
-            "curriculum/promoted": f(promoted),
-            "curriculum/demoted": f(demoted),
-            "episode/done": f(done),
-            "episode/success": f(ok_success & done),
-            "episode/fall": f(fell & done),
-            "episode/box_contact": f(box_fail & done),
-            "episode/timeout": f(timeout),
-            "episode/waypoints": f(commands.index) * f(done),
-            "env/nan_resets": f(~finite),
-            "env/leg_contact": f(leg_hit & finite),
-            "env/box_contact": f(box_hit & finite),
-            "env/reward_clipped": f(clipped & finite),
-            "env/dr_scale": ep.dr_scale,
-            "env/penalty_scale": ep.penalty_scale,
-        })
         return state.replace(
             data=data.replace(qpos=qpos, qvel=qvel), commands=commands, carry=carry,
             episode=ep, obs=obs,
             reward=reward, done=f(done), truncation=f(timeout), metrics=metrics,
         )
 
+    def _reward_inputs(
+        self, state: EnvState, qpos: jax.Array, qvel: jax.Array, tau: jax.Array,
+        readout: Readout, finite: jax.Array, feet_contact: jax.Array, box_hit: jax.Array,
+        commands: cmd.Commands, reached: jax.Array, action: jax.Array,
+    ) -> tuple[rw.RewardInputs, jax.Array, jax.Array, jax.Array]:
+        """What the reward terms read after a control step (the state after the physics,
+        guarded to finite values), and the trunk rotation [3, 3], foot positions [4, 3] and air
+        times [4] the step carries on. Foot clearance = z_foot - r_foot - h(xy_foot); foot
+        speed = |xy_foot - xy_foot_prev| / dt (0 on an episode's first step)."""
+        ep, box, dt = state.episode, state.box, self.dt
+        quat = qpos[3:7]
+        rot = ob.quat_to_mat(quat)
+        gravity = ob.projected_gravity(quat)
+        foot_pos = jnp.where(finite, readout.foot_pos, ep.foot_pos_prev)  # [4, 3]
+        foot_r = state.params.geom_size[np.asarray(self.ids.foot_geoms), 0]
+        foot_ground = tr.height_at(foot_pos[:, :2], box)
+        clearance = foot_pos[:, 2] - foot_r - foot_ground
+        foot_speed = jnp.linalg.norm(foot_pos[:, :2] - ep.foot_pos_prev[:, :2], axis=-1) / dt
+        foot_speed = jnp.where(ep.step == 0, 0.0, foot_speed)
+        air = jnp.where(feet_contact > 0, 0.0, ep.air_time + dt)
+        depth = jnp.where(finite, self._geom_depth(readout, state.params.geom_size, box), 0.0)
+        ground = tr.height_at(qpos[:2], box)
+        height = qpos[2] - ground
+        fwd = rot[:2, 0] / jnp.maximum(jnp.linalg.norm(rot[:2, 0]), 1e-6)
+        h_t = cmd.target_heading(state.commands, qpos[:2])
+        inputs = rw.RewardInputs(
+            lin_vel_world=qvel[:3], ang_vel_body=qvel[3:6], gravity_body=gravity,
+            forward_xy=fwd, heading_target=h_t, v_target=commands.v_target, q=qpos[7:],
+            qd=qvel[6:], qd_prev=ep.qd_prev, joint_range=self._jrange,
+            vel_limit=self._vel_limit, torque=tau, action=action, last_action=ep.last_action,
+            air_time=air, contacts=feet_contact, foot_clearance=clearance,
+            foot_speed_xy=foot_speed, base_height=height, penetration=depth,
+            body_box_contact=box_hit.astype(jnp.float32),
+            goal_reached=reached.astype(jnp.float32), dt=dt,
+        )
+        return inputs, rot, foot_pos, air
+
     # --- optional trainer hooks (parkour.ppo.protocol) --------------------------------------
-    count_metrics: tuple[str, ...] = (
-        "curriculum/promoted", "curriculum/demoted", "episode/done", "episode/success",
-        "episode/fall", "episode/box_contact", "episode/timeout", "env/nan_resets",
-    )
+    count_metrics: tuple[str, ...] = mt.EVENT_METRICS
 
     def summary_fields(self, state: EnvState) -> dict[str, jax.Array]:
         """Per-env fields [B] the trainer gathers after each rollout."""
@@ -543,14 +544,3 @@ class BoxClimbEnv:
         hist = cur.beta_histogram(cur.beta_of(level, self.cfg.curriculum)) / level.shape[0]
         out.update({f"curriculum/beta_hist/{k}": hist[k] for k in range(hist.shape[0])})
         return out
-
-    def _zero_metrics(self) -> dict[str, jax.Array]:
-        names = [f"reward/{k}" for k in tc.TERMS] + [
-            "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
-            "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
-            "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/box_contact",
-            "env/reward_clipped",
-            "env/dr_scale",
-            "env/penalty_scale",
-        ]
-        return {n: jnp.zeros((), jnp.float32) for n in names}
