@@ -262,15 +262,17 @@ def make_rollout(env: BoxClimbEnv, act: ActFn) -> Callable:
     horizon = env.cfg.episode_steps
     level = env.cfg.curriculum.top_level
 
-    def rollout(params, reset_keys, act_keys, heights, orients, v_targets) -> FirstEpisode:
+    def rollout(params: Any, reset_keys: jax.Array, act_keys: jax.Array, heights: jax.Array,
+                orients: jax.Array, v_targets: jax.Array) -> FirstEpisode:
         reset = lambda k, h, o, v: env.reset_with(k, level, h, o, v)
         state = jax.vmap(reset)(reset_keys, heights, orients, v_targets)
 
-        def cond(carry) -> jax.Array:
+        def cond(carry: tuple[jax.Array, Any, FirstEpisode]) -> jax.Array:
             t, _, rec = carry
             return (t < horizon) & ~jnp.all(rec.finished)
 
-        def body(carry):
+        def body(carry: tuple[jax.Array, Any, FirstEpisode]
+                 ) -> tuple[jax.Array, Any, FirstEpisode]:
             t, s, rec = carry
             keys = jax.vmap(jax.random.fold_in, (0, None))(act_keys, t)
             s = jax.vmap(env.step)(s, act(params, s.obs["actor"], keys))

@@ -25,6 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
@@ -229,7 +230,7 @@ def _terrain_z(s: Scene, xy: Sequence[tuple[float, float]]) -> np.ndarray:
     return np.asarray(height_at(jnp.asarray(xy, jnp.float32), s.box), float)
 
 
-def _draw_side(ax, s: Scene) -> None:
+def _draw_side(ax: Axes, s: Scene) -> None:
     hx = s.half[0]
     ax.axhline(0.0, color="k", lw=1)
     ax.add_patch(Rectangle((-hx, 0.0), 2 * hx, s.height, color="0.6", ec="k"))
@@ -251,7 +252,7 @@ def _draw_side(ax, s: Scene) -> None:
     ax.set_ylabel(f"z (m, drawn {SIDE_Z_SCALE:g}x)")
 
 
-def _draw_top(ax, s: Scene) -> None:
+def _draw_top(ax: Axes, s: Scene) -> None:
     hx, hy = s.half
     ax.add_patch(Rectangle((-3.0, -3.0), 6.0, 6.0, fill=False, ec="k", lw=1))
     ax.add_patch(Rectangle((-hx, -hy), 2 * hx, 2 * hy, color="0.6", ec="k"))

@@ -23,10 +23,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import jax
 import jax.numpy as jnp
@@ -86,7 +86,8 @@ def breakdown_env_config(cfg: EnvConfig, level: int, dr_scale: float | None) -> 
     return dataclasses.replace(cfg, fixed_level=level, penalty_scale=1.0, dr_scale=dr_scale)
 
 
-def make_rollout(env: BoxClimbEnv, act, num_envs: int, steps: int, scales: Sequence[float]):
+def make_rollout(env: BoxClimbEnv, act: Callable, num_envs: int, steps: int,
+                 scales: Sequence[float]) -> Callable:
     """Jitted ``rollout(params, key) -> sums``: ``num_envs`` envs for ``steps`` steps; sums over
     all env-steps of every term (``term/<name>``), of raw_s / clip_s / 1[clip_s != raw_s] per
     scale (``raw/<s>``, ``clipped/<s>``, ``clip_steps/<s>``) and of the episode events."""
@@ -94,17 +95,18 @@ def make_rollout(env: BoxClimbEnv, act, num_envs: int, steps: int, scales: Seque
     gains = [f"reward/{k}" for k in tc.TERMS if k not in tc.PENALTIES]
     s = jnp.asarray(scales, jnp.float32)  # [S]
 
-    def rollout(params, key):
+    def rollout(params: Any, key: jax.Array) -> dict[str, jax.Array]:
         k_reset, k_act = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))
 
-        def body(carry, t):
+        def body(carry: tuple[Any, dict[str, jax.Array]],
+                 t: jax.Array) -> tuple[tuple[Any, dict[str, jax.Array]], None]:
             state, sums = carry
             keys = jax.random.split(jax.random.fold_in(k_act, t), num_envs)
             state = jax.vmap(env.step)(state, act(params, state.obs["actor"], keys))
             m = state.metrics
-            pos = sum(m[k] for k in gains)  # [B]
-            neg = sum(m[k] for k in penalties)  # [B] at scale 1
+            pos = cast(jax.Array, sum(m[k] for k in gains))  # [B]
+            neg = cast(jax.Array, sum(m[k] for k in penalties))  # [B] at scale 1
             raw = pos[None] + s[:, None] * neg[None]  # [S, B]
             clipped = jnp.maximum(raw, 0.0)
             step = {f"term/{k}": jnp.sum(m[f"reward/{k}"]) for k in tc.TERMS}
@@ -170,7 +172,7 @@ def format_table(policy: str, rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def run_breakdown(cfg: RewardsConfig, log=print) -> Path:
+def run_breakdown(cfg: RewardsConfig, log: Callable[[str], None] = print) -> Path:
     """Roll out every policy and write ``rewards.json`` / ``rewards.md``; returns the folder."""
     from parkour.config import load_env_config
     from parkour.evaluate import baseline_policy, trained_policy

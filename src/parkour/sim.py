@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import io
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -173,7 +174,7 @@ class Readout(struct.PyTreeNode):
     geom_zaxis: jax.Array  # [14, 3] their z axes (world; a capsule's axis)
 
 
-def mjx_readout(data, ids: go2.Go2Ids) -> Readout:
+def mjx_readout(data: Any, ids: go2.Go2Ids) -> Readout:
     """:class:`Readout` of one env's MJX data (the one place that reads MJX's contact array,
     ``data._impl.contact``: MJX has no public per-pair query)."""
     con = data._impl.contact
@@ -245,7 +246,7 @@ class Sim:
         """The compiled model's own values (one env)."""
         return default_params(self.mj_model, self.cfg.terrain)
 
-    def model_for(self, p: PhysicsParams):
+    def model_for(self, p: PhysicsParams) -> Any:  # mjx.Model
         """The shared MJX model with one env's parameters written in (call inside vmap)."""
         fields = {
             "geom_size": p.geom_size,
@@ -265,23 +266,24 @@ class Sim:
         return self.mjx_model.tree_replace(fields)
 
     # -- state --------------------------------------------------------------------------------
-    def make_data(self):
+    def make_data(self) -> Any:  # mjx.Data
         """A fresh MJX data for one env."""
         return mjx.make_data(self.mj_model, impl=self.impl)
 
-    def init_data(self, params: PhysicsParams, qpos: jax.Array, qvel: jax.Array):
+    def init_data(self, params: PhysicsParams, qpos: jax.Array, qvel: jax.Array) -> Any:
         """Data at (qpos [19], qvel [18]) with kinematics computed (one env)."""
         d = self.make_data().replace(qpos=qpos, qvel=qvel, ctrl=jnp.zeros(self.mj_model.nu))
         return mjx.forward(self.model_for(params), d)
 
-    def step(self, params: PhysicsParams, data, action: jax.Array, pd: PDParams):
+    def step(self, params: PhysicsParams, data: Any, action: jax.Array,
+             pd: PDParams) -> tuple[Any, jax.Array, Readout]:
         """One control step (one env): the PD law recomputed at each of the n substeps.
         Returns (data, torques [12] of the last substep, :class:`Readout`)."""
         model = self.model_for(params)
         j_q = np.asarray(self.ids.qpos_joints)
         j_v = np.asarray(self.ids.qvel_joints)
 
-        def substep(d, _):
+        def substep(d: Any, _: None) -> tuple[Any, jax.Array]:
             tau = pd_torque(
                 d.qpos[j_q], d.qvel[j_v], action, pd, self.cfg, self.q_nom, self.torque_limit
             )
@@ -311,7 +313,7 @@ def warp_available() -> bool:
     )
 
 
-def _put_model(m: mujoco.MjModel, backend: Backend):
+def _put_model(m: mujoco.MjModel, backend: Backend) -> Any:  # mjx.Model
     if backend == "warp" and not warp_available():
         said = f" (importing MJX said: {'; '.join(WARP_IMPORT_MESSAGE.splitlines())})" if (
             WARP_IMPORT_MESSAGE) else ""

@@ -33,8 +33,9 @@ import copy
 import os
 import sys
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -215,7 +216,7 @@ class _Pool:
         self.state = np.empty((batch, nstep, nstate))
         self.sensordata = np.empty((batch, nstep, base.nsensordata))
 
-    def write(self, rows: np.ndarray, unpack) -> None:
+    def write(self, rows: np.ndarray, unpack: Callable[[np.ndarray], Any]) -> None:
         """Write each changed row [F] into its env's model (``unpack`` splits a row)."""
         changed = (np.arange(rows.shape[0]) if self.rows is None
                    else np.nonzero(np.any(rows != self.rows, axis=1))[0])
@@ -298,7 +299,7 @@ class MujocoSim:
         parts += [p.gravity.reshape(-1), p.impratio.reshape(1), gain, damp]
         return jnp.concatenate(parts).astype(jnp.float32)
 
-    def _unpack(self, row: np.ndarray):
+    def _unpack(self, row: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
         fields, at = {}, 0
         for name, shape in self._sizes:
             n = int(np.prod(shape))
@@ -321,7 +322,8 @@ class MujocoSim:
         del params  # MuJoCo computes the kinematics inside the step
         return self.make_data().replace(qpos=qpos, qvel=qvel)
 
-    def step(self, params: PhysicsParams, data: CState, action: jax.Array, pd: PDParams):
+    def step(self, params: PhysicsParams, data: CState, action: jax.Array,
+             pd: PDParams) -> tuple[CState, jax.Array, Readout]:
         """One control step (one env; batch it with vmap): returns (data, torques [12] of the
         last substep, :class:`Readout`), as :meth:`parkour.sim.Sim.step`."""
         target = self.q_nom + self.cfg.action_scale * action + pd.joint_offset  # [12]
@@ -357,11 +359,13 @@ class MujocoSim:
                                        self.cfg.n_substeps, self._resizable)
         return self._pools[batch]
 
-    def _host_step(self, *args):
+    def _host_step(self, *args: np.ndarray) -> tuple[np.ndarray, ...]:
         with self._lock:
             return self._host_step_locked(*args)
 
-    def _host_step_locked(self, row, time, qpos, qvel, warm, target):
+    def _host_step_locked(self, row: np.ndarray, time: np.ndarray, qpos: np.ndarray,
+                          qvel: np.ndarray, warm: np.ndarray,
+                          target: np.ndarray) -> tuple[np.ndarray, ...]:
         lead = qpos.shape[:-1]  # () for one env, (B,) under vmap
         b = int(np.prod(lead, dtype=int))
         pool = self._pool(b)

@@ -31,11 +31,15 @@ from __future__ import annotations
 import dataclasses
 import itertools
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+
+if TYPE_CHECKING:
+    from parkour.ppo.config import PPOConfig
 
 
 class PointMassState(struct.PyTreeNode):
@@ -151,7 +155,7 @@ class PointMassEnv:
         )
 
     # --- helpers -------------------------------------------------------------------------------
-    def _new_episode(self, key):
+    def _new_episode(self, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
         k_pos, k_target, k_limit = jax.random.split(key, 3)
         pos = jax.random.uniform(k_pos, (self.dim,), minval=-0.1, maxval=0.1)
         r = self.beta * self.target_range
@@ -166,7 +170,7 @@ class PointMassEnv:
         axis = self.grid_spacing * (np.arange(n) - (n - 1) / 2.0)
         return np.array(list(itertools.product(axis, repeat=self.dim)), np.float32)  # [n^D, D]
 
-    def _obs(self, pos, vel, target) -> dict[str, jax.Array]:
+    def _obs(self, pos: jax.Array, vel: jax.Array, target: jax.Array) -> dict[str, jax.Array]:
         critic_proprio = jnp.concatenate([pos, vel, target - pos])  # [3D]
         if self.height_grid > 0:
             points = pos[None, :] + jnp.asarray(self._offsets())  # [n^D, D]
@@ -177,7 +181,8 @@ class PointMassEnv:
             actor = critic = critic_proprio
         return {"actor": actor.astype(jnp.float32), "critic": critic.astype(jnp.float32)}
 
-    def _metrics(self, pos, target, tracking) -> dict[str, jax.Array]:
+    def _metrics(self, pos: jax.Array, target: jax.Array,
+                 tracking: jax.Array) -> dict[str, jax.Array]:
         return {
             "reward/tracking": jnp.asarray(tracking, jnp.float32),
             "env/distance": jnp.sqrt(jnp.sum(jnp.square(pos - target))).astype(jnp.float32),
@@ -185,7 +190,7 @@ class PointMassEnv:
         }
 
 
-def toy_ppo_config(**overrides):
+def toy_ppo_config(**overrides: Any) -> PPOConfig:
     """A small PPO config that solves the default ``PointMassEnv`` on CPU in ~20-40k env steps
     (small networks; 64 envs x 16 steps, 4 minibatches x 4 epochs, Adam 1e-3). Keyword
     arguments override ``PPOConfig`` fields. Tests share it so they share one compiled program.

@@ -223,7 +223,7 @@ class UnitreeSdkTransport:
         self._sub = ChannelSubscriber("rt/lowstate", LowState_)
         self._sub.Init(self._on_state, 10)
 
-    def _on_state(self, msg) -> None:
+    def _on_state(self, msg: Any) -> None:  # unitree_go LowState_
         m = msg.motor_state
         self._latest = Go2LowState(
             q=np.array([m[i].q for i in range(12)], np.float32),

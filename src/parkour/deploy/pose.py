@@ -10,10 +10,14 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from parkour.deploy.interfaces import Pose
+
+if TYPE_CHECKING:
+    from parkour.deploy.mujoco_robot import MujocoRobot
 
 CSV_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 
@@ -73,7 +77,7 @@ class RecordedPoseSource:
 class SimPoseSource:
     """The trunk pose of a :class:`MujocoRobot` (ground truth, as a perfect motion capture)."""
 
-    def __init__(self, robot) -> None:
+    def __init__(self, robot: MujocoRobot) -> None:
         self.robot = robot
 
     def read_pose(self) -> Pose:

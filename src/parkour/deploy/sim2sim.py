@@ -29,7 +29,7 @@ import time
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import tyro
@@ -57,6 +57,9 @@ from parkour.stats import wilson_interval as wilson_interval
 from parkour.task.config import CommandConfig
 from parkour.task.dr_config import DRConfig
 from parkour.task.randomization import nominal_from_model
+
+if TYPE_CHECKING:
+    from parkour.export.loader import OnnxPolicy
 
 
 @dataclass(frozen=True)
@@ -242,7 +245,7 @@ def _keys(cell: dict[str, Any], commands: CommandConfig) -> dict[str, Any]:
             "v_target": sampled if v is None else v}
 
 
-def _resolve_policy(run: Path):
+def _resolve_policy(run: Path) -> OnnxPolicy:
     """An ONNX file, a directory holding policy.onnx, or a run dir to export first."""
     from parkour.export import ONNX_FILE, export_policy, load_onnx_policy
 

@@ -4,13 +4,16 @@ traced from the JAX ``apply_fn`` (jax2onnx). The graph is the one in
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
 from parkour.export.arrays import ActorArrays
 from parkour.export.schema import INPUT_NAME, LAYERNORM_EPS, OPSET, OUTPUT_NAME
 
 
-def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor"):
+def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor") -> Any:  # onnx.ModelProto
     """The actor as an ``onnx.ModelProto`` written node by node (opset 17)."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -22,7 +25,7 @@ def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor"):
         inits.append(numpy_helper.from_array(np.asarray(x), n))
         return n
 
-    def node(op: str, inputs: list[str], out: str, **attrs) -> str:
+    def node(op: str, inputs: list[str], out: str, **attrs: Any) -> str:
         nodes.append(helper.make_node(op, inputs, [out], name=out, **attrs))
         return out
 
@@ -82,7 +85,8 @@ def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor"):
     return model
 
 
-def build_jax2onnx_graph(apply_fn, params, normalizer, obs_dim: int, name: str = "parkour_actor"):
+def build_jax2onnx_graph(apply_fn: Callable, params: Any, normalizer: Any, obs_dim: int,
+                         name: str = "parkour_actor") -> Any:  # onnx.ModelProto
     """The actor traced from the JAX ``apply_fn`` by jax2onnx (dynamic batch)."""
     from jax2onnx import to_onnx
 

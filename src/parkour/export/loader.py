@@ -22,7 +22,7 @@ from parkour.export.schema import (
 )
 
 
-def onnx_session(model_bytes: bytes):
+def onnx_session(model_bytes: bytes) -> Any:  # onnxruntime.InferenceSession
     import onnxruntime as ort
 
     opts = ort.SessionOptions()
@@ -31,7 +31,7 @@ def onnx_session(model_bytes: bytes):
     return ort.InferenceSession(model_bytes, opts, providers=["CPUExecutionProvider"])
 
 
-def _shape_of(value_info) -> list[int | str]:
+def _shape_of(value_info: Any) -> list[int | str]:  # onnx.ValueInfoProto
     dims = value_info.type.tensor_type.shape.dim
     return [d.dim_value if d.HasField("dim_value") else (d.dim_param or "?") for d in dims]
 

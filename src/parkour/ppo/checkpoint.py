@@ -97,7 +97,7 @@ def _to_savable(tree: Any) -> Any:
     """Typed keys -> raw key data; zero-size arrays (e.g. MJX's empty ``act``), which orbax
     cannot write, -> a scalar placeholder restored from the template's shape."""
 
-    def out(x):
+    def out(x: Any) -> Any:
         if _is_typed_key(x):
             return jax.random.key_data(x)
         if getattr(x, "size", 1) == 0:
@@ -108,7 +108,7 @@ def _to_savable(tree: Any) -> Any:
 
 
 def _from_savable(restored: Any, like: Any) -> Any:
-    def back(r, t):
+    def back(r: Any, t: Any) -> Any:
         if _is_typed_key(t):
             return jax.random.wrap_key_data(r, impl=jax.random.key_impl(t))
         if getattr(t, "size", 1) == 0:

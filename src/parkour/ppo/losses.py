@@ -52,7 +52,8 @@ def gae(
     deltas = rewards + gamma * (1.0 - terminations) * next_values - values  # [T, B]
     continues = gamma * gae_lambda * (1.0 - dones)  # [T, B]
 
-    def backward(next_adv, xs):  # next_adv: [B] = A_{t+1}
+    def backward(next_adv: jax.Array,  # [B] = A_{t+1}
+                 xs: tuple[jax.Array, jax.Array]) -> tuple[jax.Array, jax.Array]:
         delta_t, cont_t = xs
         adv_t = delta_t + cont_t * next_adv  # A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}
         return adv_t, adv_t

@@ -161,7 +161,7 @@ def _policy_bias_init(action_size: int, config: NetworkConfig) -> Callable:
     scales, so the initial pre-tanh std is ``init_std``."""
     scale_bias = _inverse_softplus(config.init_std - config.min_scale)
 
-    def init(key, shape, dtype=jnp.float32):
+    def init(key: jax.Array, shape: tuple[int, ...], dtype: Any = jnp.float32) -> jax.Array:
         del key
         return jnp.concatenate(
             [jnp.zeros((action_size,), dtype), jnp.full((action_size,), scale_bias, dtype)]

@@ -143,12 +143,12 @@ def _varying(tree: Any) -> Any:
     if not _CHECK_VMA:
         return tree
 
-    def is_varying(x) -> bool:
+    def is_varying(x: Any) -> bool:
         aval = jax.typeof(x)
         manual = getattr(aval, "manual_axis_type", None)  # jax 0.10
         return AXIS in (manual.varying if manual is not None else getattr(aval, "vma", ()))
 
-    def cast(x):
+    def cast(x: Any) -> Any:
         return x if is_varying(x) else jax.lax.pcast(x, AXIS, to="varying")
 
     return jax.tree.map(cast, tree)
@@ -224,21 +224,24 @@ class Trainer:
         return jax.jit(self._init, out_shardings=shardings)(key)
 
     # --- per-device pieces (run inside shard_map) ----------------------------------------------
-    def _normalize(self, normalizer, name, obs):
+    def _normalize(self, normalizer: dict[str, RunningStats], name: str,
+                   obs: jax.Array) -> jax.Array:
         return normalize(normalizer[name], obs, self.std_eps)
 
-    def _batch_step(self, env_state, action):
+    def _batch_step(self, env_state: Any, action: jax.Array) -> Any:
         """One step of the local env batch: ``env.step_batch`` if the env has it, else vmap."""
         if isinstance(self.env, BatchStepEnv):
             return self.env.step_batch(env_state, action)
         return jax.vmap(self.env.step)(env_state, action)
 
-    def _value(self, params, normalizer, critic_obs):
+    def _value(self, params: Any, normalizer: dict[str, RunningStats],
+               critic_obs: jax.Array) -> jax.Array:
         """V(obs) [N] of raw critic observations [N, C_obs]."""
         return self.networks.value(params["critic"], self._normalize(normalizer, "critic",
                                                                      critic_obs))
 
-    def _final_values(self, params, normalizer, critic_obs, done):
+    def _final_values(self, params: Any, normalizer: dict[str, RunningStats],
+                      critic_obs: jax.Array, done: jax.Array) -> jax.Array:
         """V(final_obs) [B_l] where ``done`` [B_l], 0 elsewhere; no critic pass at all in a
         step where no local env ended. When one did, the whole local batch is evaluated: a
         gathered subset of rows gives values that differ in the last bit (XLA's dot results
@@ -253,7 +256,8 @@ class Trainer:
         )
         return jnp.where(ended, values, 0.0)
 
-    def _rollout(self, params, normalizer, env_state, episode: EpisodeStats, key):
+    def _rollout(self, params: Any, normalizer: dict[str, RunningStats], env_state: Any,
+                 episode: EpisodeStats, key: jax.Array) -> tuple[Any, ...]:
         """Local rollout over T steps of the local envs. Returns the new env state, the new
         per-env accumulators, the Transition [T, B_l, ...], V(obs_T) [B_l] of the state
         reached, and per-step sums/means.
@@ -262,7 +266,8 @@ class Trainer:
         b_local = episode.ret.shape[0]
         env_ids = jax.lax.axis_index(AXIS) * b_local + jnp.arange(b_local)  # [B_l] global ids
 
-        def one_step(carry, k):
+        def one_step(carry: tuple[Any, jax.Array, jax.Array],
+                     k: jax.Array) -> tuple[tuple[Any, jax.Array, jax.Array], Any]:
             env_state, ep_ret, ep_len = carry
             obs = env_state.obs
             mu, sigma = nets.policy(
@@ -309,7 +314,9 @@ class Trainer:
         last_value = self._value(params, normalizer, env_state.obs["critic"])  # [B_l] V(obs_T)
         return env_state, ep_ret, ep_len, traj, last_value, stats
 
-    def _minibatch_step(self, data, normalizer, carry, xs):
+    def _minibatch_step(self, data: dict[str, Any], normalizer: dict[str, RunningStats],
+                        carry: tuple[Any, ...], xs: tuple[jax.Array, jax.Array]
+                        ) -> tuple[tuple[Any, ...], dict[str, jax.Array]]:
         """One Adam step on the local part of a minibatch, gradients averaged over devices.
         ``xs = (idx [n], key)``: the minibatch is gathered here from ``data`` [N_l, ...], so only
         one minibatch is ever materialized besides the batch itself.
@@ -327,7 +334,7 @@ class Trainer:
         obs_a = self._normalize(normalizer, "actor", mb["obs_actor"])
         obs_c = self._normalize(normalizer, "critic", mb["obs_critic"])
 
-        def loss_fn(p):
+        def loss_fn(p: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
             mu, sigma = self.networks.policy(p["actor"], obs_a)
             logp = dist.log_prob(mu, sigma, mb["raw_action"])
             ent = dist.entropy(mu, sigma, noise)
@@ -371,7 +378,9 @@ class Trainer:
         metrics["losses/early_stopped"] = stopped.astype(jnp.float32)
         return (new_params, new_opt_state, new_lr, stopped), metrics
 
-    def _update(self, params, opt_state, lr, normalizer, data, key):
+    def _update(self, params: Any, opt_state: Any, lr: jax.Array,
+                normalizer: dict[str, RunningStats], data: dict[str, Any],
+                key: jax.Array) -> tuple[Any, Any, jax.Array, dict[str, jax.Array]]:
         """``num_updates_per_batch`` shuffled epochs over the local data [N_l, ...]; returns
         the new params, optimizer state, learning rate and the metrics' means over [E, M]."""
         cfg = self.cfg
@@ -380,7 +389,8 @@ class Trainer:
 
         step = functools.partial(self._minibatch_step, data, normalizer)
 
-        def epoch(carry, k):
+        def epoch(carry: tuple[Any, Any, jax.Array],
+                  k: jax.Array) -> tuple[tuple[Any, Any, jax.Array], dict[str, jax.Array]]:
             k_perm, k_ent = jax.random.split(k)
             perm = jax.random.permutation(k_perm, n).reshape(m, n // m)  # [M, n]
             params, opt_state, lr = carry
@@ -498,7 +508,7 @@ class Trainer:
         iterations in one dispatch (a ``lax.scan``), metrics stacked to [iterations]."""
         local = self._local_train_step
         if iterations > 1:
-            def local(ts: TrainState):
+            def local(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
                 return jax.lax.scan(lambda c, _: self._local_train_step(c), ts, None,
                                     length=iterations)
 
@@ -515,7 +525,7 @@ class Trainer:
         """``rollout(state) -> (env_state, reward_mean)``: the rollout alone (policy sampling +
         env stepping, no update), for benchmarking; does not donate."""
 
-        def local(ts: TrainState):
+        def local(ts: TrainState) -> tuple[Any, jax.Array]:
             env_state, _, _, traj, _, _ = self._rollout(
                 ts.params, ts.normalizer, ts.env_state, ts.episode, ts.key
             )

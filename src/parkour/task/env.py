@@ -326,7 +326,7 @@ class BoxClimbEnv:
             metrics=metrics,
         )
 
-    def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array):
+    def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array) -> Any:
         """Data for a new episode: the fields in ``_RESET_DATA_FIELDS`` rewritten.
 
         Derived quantities (xpos, contacts) are recomputed by the first ``mjx.step``, so no
@@ -345,7 +345,8 @@ class BoxClimbEnv:
         return p.replace(geom_size=size, geom_pos=pos)
 
     # --- observations --------------------------------------------------------------------
-    def _proprio(self, qpos, qvel, box, commands, episode, contacts) -> ob.Proprio:
+    def _proprio(self, qpos: jax.Array, qvel: jax.Array, box: tr.Box, commands: cmd.Commands,
+                 episode: Episode, contacts: jax.Array) -> ob.Proprio:
         quat = qpos[3:7]
         rot = ob.quat_to_mat(quat)
         yaw = ob.yaw_of(quat)
@@ -364,7 +365,9 @@ class BoxClimbEnv:
             contacts=contacts,
         )
 
-    def _observe(self, key, qpos, qvel, box, commands, episode, contacts) -> dict[str, jax.Array]:
+    def _observe(self, key: jax.Array, qpos: jax.Array, qvel: jax.Array, box: tr.Box,
+                 commands: cmd.Commands, episode: Episode,
+                 contacts: jax.Array) -> dict[str, jax.Array]:
         k_p, k_m = jax.random.split(key)
         p = self._proprio(qpos, qvel, box, commands, episode, contacts)
         quat = qpos[3:7]

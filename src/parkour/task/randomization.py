@@ -28,6 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import jax
 import jax.numpy as jnp
@@ -35,6 +36,9 @@ import numpy as np
 from flax import struct
 
 from parkour.task.dr_config import DRConfig, Factor, Range, check_real
+
+if TYPE_CHECKING:
+    from parkour.robot.go2 import Go2Ids
 
 Array = jax.Array
 ArrayLike = jax.typing.ArrayLike
@@ -116,7 +120,7 @@ class NominalParams:
             raise ValueError(f"{own}.solref entries must be > 0, got {self.solref}")
 
 
-def nominal_from_model(model, ids, dt: float) -> NominalParams:
+def nominal_from_model(model: Any, ids: Go2Ids, dt: float) -> NominalParams:
     """The :class:`NominalParams` of a compiled Go2 model (``mujoco.MjModel``) and its
     ``parkour.robot.go2.Go2Ids``: the values the Table V factors multiply, as the model holds
     them (the MJX env and the plain-MuJoCo robot both start from these)."""
