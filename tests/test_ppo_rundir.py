@@ -270,3 +270,34 @@ def test_a_checkpoint_of_another_tree_is_one_clear_line(tmp_path):
     assert "\n" not in msg and not msg.rstrip().endswith(":")
     assert f"could not restore checkpoint {path}" in msg
     assert "another version of parkour" in msg and "start a new run" in msg
+
+
+def test_an_earlier_env_state_layout_is_migrated_on_restore(tmp_path):
+    """A checkpoint of the env state as earlier versions wrote it (one ``info`` record holding
+    the carry and episode fields) restores through the env's ``migrate_state`` hook to exactly
+    the saved arrays; without the hook, or when an array's shape differs, it is refused with
+    the one-line 'another tree' error."""
+    from flax import serialization
+
+    from parkour.config import preset
+    from parkour.task.env import BoxClimbEnv
+
+    env = BoxClimbEnv(preset("cpu").env)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 2))
+    like = {"env_state": state, "iteration": jnp.int32(3)}
+    saved = serialization.to_state_dict(state)
+    old = {k: v for k, v in saved.items() if k not in ("carry", "episode")}
+    old["info"] = {**saved["carry"], **saved["episode"]}
+    save_checkpoint(tmp_path, 1, {"env_state": old, "iteration": jnp.int32(3)}, {})
+    path = tmp_path / "step_000000001"
+    migrate = lambda s: {**s, "env_state": env.migrate_state(s["env_state"])}
+
+    back = restore_checkpoint(path, like, migrate)
+    for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(like), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert env.migrate_state(saved) is saved  # the current layout passes through
+    with pytest.raises(CheckpointError, match="could not restore checkpoint"):
+        restore_checkpoint(path, like)
+    wider = {**like, "env_state": state.replace(reward=jnp.zeros(3))}  # [3] where [2] was saved
+    with pytest.raises(CheckpointError, match="could not restore checkpoint"):
+        restore_checkpoint(path, wider, migrate)

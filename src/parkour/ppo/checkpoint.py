@@ -20,6 +20,11 @@ resumed) removes the ``.tmp-*`` / ``.del-*`` folders and incomplete ``step_*`` f
 left. :func:`restore_newest` falls back from an unreadable newest checkpoint to the previous
 complete one and reports what it skipped.
 
+Earlier layouts: when a checkpoint's tree is not the target's, a ``migrate`` function (the env's
+``migrate_state`` hook, :class:`parkour.ppo.protocol.MigrateStateEnv`) may map the saved arrays,
+read as nested dicts by name, onto the current layout; every array must then match the target's
+shape and dtype, else the restore fails as before.
+
 Multi-host note: orbax saves are collective (every process must call ``save_checkpoint``); this
 module's rename/meta step assumes a filesystem shared by all processes and is only exercised
 single-process here.
@@ -33,6 +38,7 @@ import re
 import shutil
 import uuid
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -177,8 +183,12 @@ def clean_leftovers(root: Path) -> list[Path]:
     return removed
 
 
+Migrate = Callable[[dict[str, Any]], dict[str, Any]]
+"""A saved state as nested dicts of arrays (by field name), earlier layout -> current layout."""
+
+
 def restore_newest(
-    root: Path, like: Any, check: Any = None
+    root: Path, like: Any, check: Any = None, migrate: Migrate | None = None
 ) -> tuple[Path, Any, dict[str, Any], list[str]]:
     """Restore the newest checkpoint under ``root`` that reads back, falling back to older
     complete ones. ``check(state, meta)`` may raise :class:`CheckpointError` to reject one.
@@ -189,7 +199,7 @@ def restore_newest(
     for _, path in reversed(list_checkpoints(root)):
         try:
             meta = read_meta(path)
-            state = restore_checkpoint(path, like)
+            state = restore_checkpoint(path, like, migrate)
             if check is not None:
                 check(state, meta)
             return path, state, meta, skipped
@@ -201,9 +211,10 @@ def restore_newest(
     raise first_error
 
 
-def restore_checkpoint(path: Path, like: Any) -> Any:
+def restore_checkpoint(path: Path, like: Any, migrate: Migrate | None = None) -> Any:
     """Restore the full state saved at ``path`` into the structure, dtypes and shardings of
-    ``like`` (a state of the same setup, e.g. a freshly initialized one)."""
+    ``like`` (a state of the same setup, e.g. a freshly initialized one); a checkpoint of
+    another tree is read through ``migrate`` when one is given (module docstring)."""
     path = Path(path).absolute()
     if not path.is_dir():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -220,6 +231,10 @@ def restore_checkpoint(path: Path, like: Any) -> Any:
         checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
         restored = checkpointer.restore(path / STATE_DIR, abstract)
     except Exception as err:  # orbax/tensorstore raise many types
+        if migrate is not None:
+            migrated = _restore_migrated(path, savable, migrate)
+            if migrated is not None:
+                return _from_savable(migrated, like)
         # orbax's messages run over several lines (a tree dump): keep the first, one line in all
         first = (str(err).strip().splitlines() or [""])[0].strip().rstrip(":")
         raise CheckpointError(
@@ -230,6 +245,34 @@ def restore_checkpoint(path: Path, like: Any) -> Any:
             "a new run."
         ) from err
     return _from_savable(restored, like)
+
+
+def _key_name(k: Any) -> Any:
+    """The name a pytree path entry has in a restored nested dict."""
+    for attr in ("name", "key", "idx"):  # GetAttrKey, DictKey, SequenceKey
+        if hasattr(k, attr):
+            return getattr(k, attr)
+    raise TypeError(f"unsupported pytree path entry {k!r}")
+
+
+def _restore_migrated(path: Path, savable: Any, migrate: Migrate) -> Any | None:
+    """The checkpoint's arrays through ``migrate``, placed into ``savable``'s tree (its
+    shardings); None when an array is missing or differs in shape or dtype."""
+    try:
+        tree = migrate(restore_raw(path))
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(savable)
+        out = []
+        for key_path, target in leaves:
+            node: Any = tree
+            for k in key_path:
+                node = node[_key_name(k)]
+            value = np.asarray(node)
+            if value.shape != target.shape or value.dtype != target.dtype:
+                return None
+            out.append(jax.device_put(value, target.sharding))
+    except (CheckpointError, KeyError, IndexError, TypeError, ValueError):
+        return None
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 def restore_raw(path: Path) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from parkour import runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
 from parkour.ppo.progress import ProgressBar, UpdateHealth
-from parkour.ppo.protocol import Env
+from parkour.ppo.protocol import Env, MigrateStateEnv
 from parkour.ppo.trainer import Trainer, TrainState, make_trainer
 
 
@@ -148,6 +148,13 @@ def train(
                               show_metric)
 
 
+def _migration(env: Env) -> ckpt.Migrate | None:
+    """The env's ``migrate_state`` hook applied to a saved TrainState's ``env_state``."""
+    if not isinstance(env, MigrateStateEnv):
+        return None
+    return lambda saved: {**saved, "env_state": env.migrate_state(saved["env_state"])}
+
+
 def _train_claimed(
     trainer: Trainer,
     cfg: PPOConfig,
@@ -174,7 +181,8 @@ def _train_claimed(
 
         if ckpt.latest_checkpoint(ckpt_root) is None:
             raise ckpt.CheckpointError(f"resume=True but {ckpt_root} holds no complete checkpoint")
-        latest, state, meta, skipped = ckpt.restore_newest(ckpt_root, state, consistent)
+        latest, state, meta, skipped = ckpt.restore_newest(ckpt_root, state, consistent,
+                                                           _migration(env))
         for line in skipped:
             print(f"{line}; resuming from {latest.name}", file=sys.stderr)
         start = int(meta["iteration"])

@@ -46,8 +46,12 @@ Optional hooks
     auto-reset, :meth:`parkour.task.env.BoxClimbEnv.step_batch`).
     ``env.stagger(state, key) -> state``: applied once to every freshly reset env when
     ``PPOConfig.stagger_start`` (spread the episodes' clocks so time-outs do not arrive together).
+    ``env.migrate_state(saved) -> saved``: a checkpointed batched env state (nested dicts of
+    arrays by field name) in an earlier layout of the env's state -> the current layout, so
+    ``--resume`` reads checkpoints an earlier version wrote.
     Each hook is a typed protocol below (:class:`BatchStepEnv`, :class:`StaggerEnv`,
-    :class:`CountMetricsEnv`, :class:`SummaryEnv`); the trainer checks them with ``isinstance``.
+    :class:`CountMetricsEnv`, :class:`SummaryEnv`, :class:`MigrateStateEnv`); the trainer checks
+    them with ``isinstance``.
 """
 
 from __future__ import annotations
@@ -135,6 +139,16 @@ class SummaryEnv(Protocol):
 
     def summarize(self, fields: Mapping[str, jax.Array]) -> Mapping[str, jax.Array]:
         """{name: [B]} over all envs -> {name: []}."""
+        ...
+
+
+@runtime_checkable
+class MigrateStateEnv(Protocol):
+    """Optional: read env states checkpointed in an earlier layout of the env's state."""
+
+    def migrate_state(self, saved: dict[str, Any]) -> dict[str, Any]:
+        """A saved batched env state (nested dicts of arrays) -> the current layout (returned
+        unchanged when it already is)."""
         ...
 
 

@@ -530,6 +530,20 @@ class BoxClimbEnv:
         return inputs, rot, foot_pos, air
 
     # --- optional trainer hooks (parkour.ppo.protocol) --------------------------------------
+    def migrate_state(self, saved: dict[str, Any]) -> dict[str, Any]:
+        """Checkpoints written before the env state was split into carry and episode hold
+        one ``info`` record with the fields of both :class:`Carry` and :class:`Episode`: split
+        it by field name. Any other layout is returned unchanged."""
+        if "info" not in saved or "carry" in saved:
+            return saved
+        info = dict(saved["info"])
+        carry = {f.name: info.pop(f.name) for f in dataclasses.fields(Carry)}
+        episode = {f.name: info.pop(f.name) for f in dataclasses.fields(Episode)}
+        if info:
+            raise KeyError(f"unknown env-state fields {sorted(info)}")
+        rest = {k: v for k, v in saved.items() if k != "info"}
+        return {**rest, "carry": carry, "episode": episode}
+
     count_metrics: tuple[str, ...] = mt.EVENT_METRICS
 
     def summary_fields(self, state: EnvState) -> dict[str, jax.Array]:
