@@ -27,7 +27,7 @@ from parkour.robot import go2
 from parkour.sim_mujoco import PARAM_FIELDS, resizable_geoms, write_params
 from parkour.task.dr_config import DRConfig
 
-if TYPE_CHECKING:  # JAX is imported only when a sample is drawn (the real-robot path has none)
+if TYPE_CHECKING:  # (sim2sim only: the real-robot path never imports this module)
     from parkour.task import randomization as dr
 
 MODEL_ROWS = (*PARAM_FIELDS, "geom_rbound", "geom_aabb")
