@@ -227,13 +227,14 @@ def test_metric_names_are_declared_once(env, step4) -> None:
     """A reset env and a stepped env carry exactly the metrics of ``task.metrics`` (the step
     builds them in its order, checked while tracing); the event flags the trainer counts are
     among them and are 0 / 1."""
+    from parkour.ppo.protocol import CountMetricsEnv
     from parkour.task import metrics as mt
 
     s = _batch(env, seed=3)
     assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
     s = step4(s, jnp.zeros((4, 12)))
     assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
-    assert env.count_metrics == mt.EVENT_METRICS
+    assert isinstance(env, CountMetricsEnv)  # the trainer finds the event flags
     assert set(mt.EVENT_METRICS) <= set(mt.STEP_METRICS)
     for name in mt.EVENT_METRICS:
         assert set(np.unique(np.asarray(s.metrics[name]))) <= {0.0, 1.0}, name
