@@ -425,3 +425,30 @@ def test_metrics_histogram_bin_edges() -> None:
     hist = np.asarray(cur.beta_histogram(cur.beta_of(jnp.array([19, 39, 199]), CFG)))
     np.testing.assert_array_equal(hist, [1, 1, 0, 0, 0, 0, 0, 0, 0, 1])
     assert not math.isnan(float(metrics["curriculum/beta_mean"]))
+
+
+def test_episode_diagnostics_by_hand() -> None:
+    """The curriculum diagnostics of four finished episodes and one running one: demotion
+    causes, a promoted episode that touched the box, the gate, and the height bins (edges 2,
+    5, 10, 15, 25, 45 cm; a box exactly at an edge belongs to the bin above it)."""
+    from parkour.task import metrics as mt
+
+    b = lambda *v: jnp.asarray(v, bool)
+    out = mt.episode_diagnostics(
+        done=b(1, 1, 1, 1, 0), success=b(0, 1, 0, 0, 0), fell=b(1, 0, 0, 0, 0),
+        box_fail=b(0, 0, 0, 1, 0), timeout=b(0, 0, 1, 0, 0),
+        waypoints=jnp.asarray([0, 3, 1, 2, 0]), promoted=b(0, 1, 0, 0, 0),
+        demoted=b(1, 0, 1, 1, 0), touched=b(0, 1, 0, 1, 1),
+        height=jnp.asarray([0.03, 0.10, 0.1499, 0.45, 0.2]), gated=b(1, 1, 1, 0, 1))
+    o = {k: np.asarray(v).tolist() for k, v in out.items()}
+    assert o["curriculum/gated"] == [1, 1, 1, 0, 0]  # env 4 is still running
+    assert o["curriculum/demoted_fall"] == [1, 0, 0, 0, 0]
+    assert o["curriculum/demoted_timeout"] == [0, 0, 1, 0, 0]
+    assert o["curriculum/demoted_box"] == [0, 0, 0, 1, 0]
+    assert o["curriculum/promoted_touched"] == [0, 1, 0, 0, 0]
+    assert o["episode/touched"] == [0, 1, 0, 1, 0]
+    assert o["by_height/2-5cm/done"] == [1, 0, 0, 0, 0]
+    assert o["by_height/10-15cm/done"] == [0, 1, 1, 0, 0]
+    assert o["by_height/10-15cm/success"] == [0, 1, 0, 0, 0]
+    assert o["by_height/25-45cm/done"] == [0, 0, 0, 1, 0]
+    assert o["by_height/15-25cm/done"] == [0, 0, 0, 0, 0]

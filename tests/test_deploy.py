@@ -733,9 +733,11 @@ def test_dr_pd_law_equals_the_training_pd_law():
                            kd=np.full(12, cfg.kd))
     limit = np.asarray(go2.TORQUE_LIMITS)
     ours = np_pd(command, q, qd, limit, hooks)
+    # targets within q_nom +- 0.3 lie inside the joint ranges: the training clamp is inactive
+    jr = ControlParams.default().joint_range
     ref = jax_pd(jnp.asarray(q), jnp.asarray(qd), jnp.asarray(a),
                  PDParams(**{k: jnp.asarray(v) for k, v in hooks.items()}), cfg,
-                 jnp.asarray(q_nom), jnp.asarray(limit))
+                 jnp.asarray(q_nom), jnp.asarray(limit), jnp.asarray(jr))
     np.testing.assert_allclose(ours, np.asarray(ref), rtol=1e-5, atol=1e-5)
 
 
@@ -750,3 +752,26 @@ def test_sim2sim_dr_scale(onnx_policy, tmp_path):
     assert sim2sim_main([str(onnx_policy.path), "--out", str(tmp_path / "x"),
                          "--dr-scale", "2"]) == 2
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("bound", [1.0, 4.0])
+def test_deploy_target_is_the_training_target(params, bound):
+    """The controller's joint target for any action equals the training physics' target
+    (``parkour.sim.joint_target``: clip(q_nom + s clip(a, -c, c)) into the joint ranges) for
+    the policy's bound c; with c = 4 targets reach +- 1.2 rad where the ranges allow."""
+    import jax.numpy as jnp
+
+    from parkour.physics_config import SimConfig
+    from parkour.sim import PDParams, joint_target
+
+    p = dataclasses.replace(params, action_bound=bound)
+    ctl, _ = _dds_controller(FakeTransport([]), p, FakeClock())
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = rng.uniform(-1.5 * bound, 1.5 * bound, 12).astype(np.float32)
+        got = ctl.target_command(a).q_target
+        want = joint_target(jnp.clip(jnp.asarray(a), -bound, bound), PDParams.nominal(),
+                            SimConfig(), jnp.asarray(go2.Q_NOM), jnp.asarray(p.joint_range))
+        np.testing.assert_allclose(got, np.asarray(want), atol=1e-6)
+    big = ctl.target_command(np.full(12, 10.0, np.float32)).q_target
+    np.testing.assert_allclose(big[1], go2.Q_NOM[1] + 0.3 * bound, atol=1e-6)  # thigh: in range

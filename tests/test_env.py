@@ -157,6 +157,8 @@ def test_box_contact_is_a_penalty_by_default(env, step4) -> None:
     assert m["env/box_contact"][2] == 1.0
     assert float(out.done[2]) == 0.0 and m["episode/box_contact"][2] == 0.0
     assert m["episode/fall"][2] == 0.0
+    # the episode remembers the touch (diagnostics: promotions of touched episodes)
+    np.testing.assert_array_equal(np.asarray(out.episode.box_touched), [False, False, True, False])
 
 
 def _terminal_batch(env):
@@ -171,6 +173,8 @@ def _terminal_batch(env):
 
 
 def test_terminations_fall_nan_and_auto_reset(env, step4) -> None:
+    from parkour.task import metrics as mt
+
     s = _terminal_batch(env)
     out = step4(s, jnp.zeros((4, 12)))
     m = jax.device_get(out.metrics)
@@ -181,6 +185,12 @@ def test_terminations_fall_nan_and_auto_reset(env, step4) -> None:
     assert m["env/box_contact"][2] == 1.0 and m["episode/box_contact"][2] == 0.0
     assert m["env/nan_resets"][3] == 1.0 and m["env/nan_resets"][:3].sum() == 0
     assert np.asarray(out.truncation).sum() == 0
+    # Diagnostics of the ended episodes: env 2 touched the box (and fell), all in the
+    # 2-5 cm bin (level 0: 0.02 m boxes); env 0 runs on.
+    np.testing.assert_array_equal(m["episode/touched"], [0, 0, 1, 0])
+    np.testing.assert_array_equal(m["by_height/2-5cm/done"], [0, 1, 1, 1])
+    np.testing.assert_array_equal(m["by_height/2-5cm/fall"], [0, 1, 1, 0])
+    assert sum(m[f"by_height/{b}/done"].sum() for b in mt.HEIGHT_BIN_NAMES) == 3
     # Done envs were reset: upright again, at their start, every number finite, step counter 0.
     assert np.isfinite(np.asarray(out.data.qpos)).all()
     assert np.isfinite(np.asarray(out.data.qvel)).all()
@@ -231,11 +241,11 @@ def test_metric_names_are_declared_once(env, step4) -> None:
     from parkour.task import metrics as mt
 
     s = _batch(env, seed=3)
-    assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
+    assert sorted(s.metrics) == sorted(mt.ALL_METRICS)
     s = step4(s, jnp.zeros((4, 12)))
-    assert sorted(s.metrics) == sorted(mt.STEP_METRICS)
+    assert sorted(s.metrics) == sorted(mt.ALL_METRICS)
     assert isinstance(env, CountMetricsEnv)  # the trainer finds the event flags
-    assert set(mt.EVENT_METRICS) <= set(mt.STEP_METRICS)
+    assert set(mt.EVENT_METRICS) <= set(mt.ALL_METRICS)
     for name in mt.EVENT_METRICS:
         assert set(np.unique(np.asarray(s.metrics[name]))) <= {0.0, 1.0}, name
 

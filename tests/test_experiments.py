@@ -212,3 +212,56 @@ def test_ablate_tiny_budget_then_skip(tmp_path, capsys) -> None:
     out = capsys.readouterr().out
     assert out.count("skipped ") == 4 and "training " not in out and "evaluating " not in out
     assert again < 60
+
+
+def test_core_sets_split_the_allowed_cores() -> None:
+    from parkour.parallel_runs import core_sets
+
+    assert core_sets(2, [0, 1]) == [(0,), (1,)]
+    assert core_sets(2, [0, 1, 2, 3, 4]) == [(0, 1, 2), (3, 4)]
+    assert core_sets(3, [4, 5, 6, 7]) == [(4, 5), (6,), (7,)]
+    assert core_sets(1, [2, 3]) == [(2, 3)]
+    with pytest.raises(ValueError, match="--jobs 3 exceeds the 2 cores"):
+        core_sets(3, [0, 1])
+    with pytest.raises(ValueError, match="jobs must be >= 1"):
+        core_sets(0, [0, 1])
+
+
+def test_last_iteration_reads_the_tail_and_skips_a_torn_line(tmp_path) -> None:
+    from parkour.parallel_runs import last_iteration
+
+    assert last_iteration(tmp_path / "missing") == 0
+    rows = "".join(json.dumps({"iteration": i, "pad": "x" * 500}) + "\n" for i in range(1, 400))
+    (tmp_path / "metrics.jsonl").write_text(rows + '{"iteration": 400, "pa')
+    assert last_iteration(tmp_path) == 399
+
+
+def test_ablate_refuses_more_jobs_than_cores_before_any_work(tmp_path, capsys) -> None:
+    import os
+
+    n = len(os.sched_getaffinity(0))
+    root = tmp_path / "ablate"
+    assert ablate_main(["--root", str(root), "--jobs", str(n + 1), *TINY]) == 2
+    assert f"--jobs {n + 1} exceeds" in capsys.readouterr().err
+    assert not root.exists()
+
+
+@pytest.mark.slow
+def test_ablate_two_jobs_pinned_then_skip_and_resume(tmp_path, capfd) -> None:
+    """Two runs at once (one core each on a 2-core machine), then a second call retrains
+    nothing; a third with a larger budget resumes both from their checkpoints."""
+    root = tmp_path / "ablate"
+    args = ["--root", str(root), "--jobs", "2", "--no-eval", "--no-figures", *TINY]
+    assert ablate_main(args) == 0
+    out = capfd.readouterr().out
+    assert out.count("started ") == 2 and out.count("finished ") == 2
+    assert "cores [0]" in out and "cores [1]" in out
+    for name in ("none-s0", "dr_rp-s0"):
+        assert (root / name / "policy.npz").is_file()
+    assert ablate_main(args) == 0
+    out = capfd.readouterr().out
+    assert out.count("skipped ") == 2 and "started " not in out
+    more = [a if a != "64" else "128" for a in args]  # --total-env-steps: one more iteration
+    assert ablate_main(more) == 0
+    out = capfd.readouterr().out
+    assert out.count("resuming ") == 2

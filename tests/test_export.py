@@ -31,13 +31,15 @@ GO2_LAYOUT = {"actor": (45, 784), "critic": (53, 784)}
 TOL = 1e-5  # max |onnxruntime - JAX| on float32 actions in [-1, 1]
 
 
-def make_go2_run(run_dir: Path, seed: int = 0, head_gain: float = 60.0) -> Path:
+def make_go2_run(run_dir: Path, seed: int = 0, head_gain: float = 60.0,
+                 action_bound: float = 1.0) -> Path:
     """A Go2-shaped (45 + 784 -> 12) Table I policy without training, written like train.py.
 
-    The actor head kernel is multiplied by ``head_gain`` so the actions spread over (-1, 1)
+    The actor head kernel is multiplied by ``head_gain`` so the actions spread over (-c, c)
     (the fresh head is initialized at 0.01 scale), and the normalizer gets random statistics.
     """
-    net = make_networks(GO2_LAYOUT, 12, NetworkConfig())
+    net_cfg = NetworkConfig(action_bound=action_bound)
+    net = make_networks(GO2_LAYOUT, 12, net_cfg)
     params = jax.device_get(net.init(jax.random.PRNGKey(seed)))
     params["actor"]["head"]["kernel"] = params["actor"]["head"]["kernel"] * head_gain
     rng = np.random.default_rng(seed)
@@ -50,7 +52,7 @@ def make_go2_run(run_dir: Path, seed: int = 0, head_gain: float = 60.0) -> Path:
         )
 
     spec = {
-        "network": dataclasses.asdict(NetworkConfig()),
+        "network": dataclasses.asdict(net_cfg),
         "obs_layout": {k: list(v) for k, v in GO2_LAYOUT.items()},
         "action_size": 12,
         "normalizer_std_eps": 1e-2,
@@ -115,6 +117,25 @@ def test_onnx_matches_jax_go2(go2_export):
     # single observation -> [12]; the batch dimension is dynamic
     np.testing.assert_allclose(policy(obs[3]), ref[3], atol=TOL)
     assert policy(obs[:1]).shape == (1, 12)
+
+
+def test_onnx_of_a_bounded_policy_matches_jax_and_sets_the_deploy_clip(tmp_path):
+    """A policy with action bound c = 4: the graph computes c tanh(mean / c) (actions beyond
+    +-1, within +-4, equal to JAX's), and the sidecar's robot.action_bound is the deploy
+    controller's clip."""
+    from parkour.deploy.controller import ControlParams
+
+    run = make_go2_run(tmp_path / "run", seed=3, head_gain=200.0, action_bound=4.0)
+    res = export_policy(run)
+    policy = load_onnx_policy(res.onnx_path)
+    apply_fn, params, norm = load_policy(run, deterministic=True)
+    obs = _obs_batch(128, seed=2)
+    got, ref = policy(obs), np.asarray(apply_fn(params, norm, obs))
+    assert float(np.max(np.abs(got - ref))) <= 4 * TOL
+    assert 1.5 < float(np.max(np.abs(ref))) < 4.0  # past the old +-1, inside the bound
+    meta = json.loads(sidecar_path(res.onnx_path).read_text())
+    assert meta["robot"]["action_bound"] == 4.0
+    assert ControlParams.from_sidecar(meta).action_bound == 4.0
 
 
 def test_onnx_matches_independent_numpy_forward(toy_run):

@@ -48,3 +48,25 @@ def test_compare_plot_of_two_runs(tmp_path, capsys) -> None:
     assert cli.main(["plot", str(a), str(b), "--out", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "c.png").is_file() and sorted(p.name for p in a.iterdir()) == [
         "metrics.jsonl"]
+
+
+def test_rates_per_finished_episode_by_hand() -> None:
+    from parkour.plots import beta_histogram_over_time, rate_per_episode
+
+    rows = [
+        {"env_steps": 10, "episode/success_count": 1.0, "episode/done_count": 4.0},
+        {"env_steps": 20, "episode/success_count": 0.0, "episode/done_count": 0.0},
+        {"env_steps": 30, "episode/success_count": 3.0, "episode/done_count": 4.0},
+        {"env_steps": 40},  # a row without the columns is skipped
+    ]
+    x, y = rate_per_episode(rows, "episode/success_count", window=2)
+    # windows: [1/4], [1+0 / 4+0], [0+3 / 0+4]
+    np.testing.assert_allclose(x, [10, 20, 30])
+    np.testing.assert_allclose(y, [0.25, 0.25, 0.75])
+    x, y = rate_per_episode(rows[1:2], "episode/success_count", window=1)
+    assert np.isnan(y[0])  # no finished episode: no rate
+    hist_rows = [{"env_steps": 5, "curriculum/beta_hist/0": 0.75, "curriculum/beta_hist/1": 0.25},
+                 {"env_steps": 9, "curriculum/beta_hist/0": 0.5, "curriculum/beta_hist/1": 0.5}]
+    x, h = beta_histogram_over_time(hist_rows)
+    np.testing.assert_allclose(x, [5, 9])
+    np.testing.assert_allclose(h, [[0.75, 0.5], [0.25, 0.5]])

@@ -118,3 +118,43 @@ def test_entropy_estimate():
     eps = jax.random.normal(jax.random.PRNGKey(0), (200_000, 1))
     mc = dist.entropy(jnp.full((200_000, 1), mu), jnp.full((200_000, 1), sigma), eps)
     np.testing.assert_allclose(float(jnp.mean(mc)), numeric, atol=5e-3)
+
+
+def test_bounded_squash_hand_computed():
+    # a = c tanh(u / c), c = 4: u = 2 -> 4 tanh(0.5) = 4 * 0.46211716 = 1.84846863
+    np.testing.assert_allclose(float(dist.squash(jnp.asarray(2.0), 4.0)), 1.84846863, 1e-6)
+    # slope 1 at the origin: a small raw sample passes through unchanged
+    np.testing.assert_allclose(float(dist.squash(jnp.asarray(1e-3), 4.0)), 1e-3, 1e-6)
+    # u = 2, mu = 0, sigma = 1, c = 4: log N = -2 - 0.9189385 = -2.9189385;
+    #   da/du = 1 - tanh(0.5)^2 = 0.78644773, ln = -0.24022901 -> log pi = -2.6787095
+    lp = dist.log_prob(jnp.zeros(1), jnp.ones(1), jnp.full(1, 2.0), 4.0)
+    np.testing.assert_allclose(float(lp), -2.6787095, rtol=1e-6)
+    # the bound never exceeds c, however large the raw sample
+    assert float(dist.squash(jnp.asarray(1e4), 4.0)) <= 4.0
+
+
+def test_bounded_log_prob_is_a_density_over_the_bounded_actions():
+    c, mu, sigma = 4.0, 1.5, 2.0
+    a = np.linspace(-c + 1e-6, c - 1e-6, 400_001)
+    u = c * np.arctanh(a / c)
+    lp = dist.log_prob(jnp.full((a.size, 1), mu), jnp.full((a.size, 1), sigma),
+                       jnp.asarray(u, jnp.float32)[:, None], c)
+    np.testing.assert_allclose(np.trapezoid(np.exp(np.asarray(lp, np.float64)), a), 1.0, 2e-3)
+    # the entropy estimate's Monte-Carlo mean equals -int p log p over (-c, c)
+    pdf = (np.exp(-0.5 * ((u - mu) / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
+           / (1 - (a / c) ** 2))
+    numeric = -np.trapezoid(pdf * np.log(np.maximum(pdf, 1e-300)), a)
+    eps = jax.random.normal(jax.random.PRNGKey(1), (200_000, 1))
+    mc = dist.entropy(jnp.full((200_000, 1), mu), jnp.full((200_000, 1), sigma), eps, c)
+    np.testing.assert_allclose(float(jnp.mean(mc)), numeric, atol=5e-3)
+
+
+def test_bound_one_is_the_plain_tanh_bitwise():
+    u = jax.random.normal(jax.random.PRNGKey(2), (1000, 12)) * 3.0
+    mu, sigma = u * 0.5, jnp.full_like(u, 0.7)
+    assert np.array_equal(np.asarray(dist.squash(u)), np.asarray(jnp.tanh(u)))
+    assert np.array_equal(np.asarray(dist.mode(mu)), np.asarray(jnp.tanh(mu)))
+    z = (u - mu) / sigma
+    old = jnp.sum(-0.5 * z**2 - jnp.log(sigma) - 0.5 * math.log(2 * math.pi)
+                  - 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u)), axis=-1)
+    assert np.array_equal(np.asarray(dist.log_prob(mu, sigma, u)), np.asarray(old))

@@ -56,7 +56,8 @@ def test_pd_torque_matches_hand_computed() -> None:
     q = q_nom + 0.1
     qd = jnp.full(12, 2.0)
     a = jnp.zeros(12).at[0].set(1.0).at[1].set(-1.0).at[2].set(10.0)
-    tau = pd_torque(q, qd, a, PDParams.nominal(), cfg, q_nom, limit)
+    wide = jnp.tile(jnp.asarray([[-10.0, 10.0]]), (12, 1))  # no joint-range clamp
+    tau = pd_torque(q, qd, a, PDParams.nominal(), cfg, q_nom, limit, wide)
     # joint 0: 20 * (0.3 * 1 - 0.1) - 0.5 * 2 = 3.0
     # joint 1: 20 * (-0.3 - 0.1) - 1 = -9.0
     # joint 2 (calf): 20 * (3.0 - 0.1) - 1 = 57 -> clipped at 45.43
@@ -64,9 +65,15 @@ def test_pd_torque_matches_hand_computed() -> None:
     expected = np.full(12, -3.0)
     expected[:3] = [3.0, -9.0, 45.43]
     np.testing.assert_allclose(tau, expected, rtol=1e-5)
+    # The joint ranges clamp the target: the calf's -1.5 + 0.3 * 10 = 1.5 becomes its upper
+    # limit -0.83776, so 20 * (-0.83776 - (-1.4)) - 1 = 10.2448; the others are in range.
+    jr = jnp.asarray(Sim(cfg, TerrainConfig()).ids.joint_range)
+    tau = pd_torque(q, qd, a, PDParams.nominal(), cfg, q_nom, limit, jr)
+    expected[2] = 10.2448
+    np.testing.assert_allclose(tau, expected, rtol=1e-5)
     # Hip clipping at 23.7.
     big = pd_torque(q_nom - 5.0, jnp.zeros(12), jnp.zeros(12), PDParams.nominal(), cfg, q_nom,
-                    limit)
+                    limit, wide)
     np.testing.assert_allclose(big, go2.TORQUE_LIMITS, rtol=1e-6)
     # DR hooks on joint 0: strength 1.5, kp x 1.2, kd x 0.8, asymmetry 1.02, offset 0.02.
     pd = PDParams.nominal()
@@ -77,7 +84,7 @@ def test_pd_torque_matches_hand_computed() -> None:
         asymmetry=pd.asymmetry.at[0].set(1.02).at[1].set(1.02),
         joint_offset=pd.joint_offset.at[0].set(0.02),
     )
-    tau = pd_torque(q, qd, a, pd, cfg, q_nom, limit)
+    tau = pd_torque(q, qd, a, pd, cfg, q_nom, limit, wide)
     # joint 0: raw = 20*1.2*(0.3 + 0.02 - 0.1) - 0.5*0.8*2 = 5.28 - 0.8 = 4.48 (> 0: x 1.02)
     #          tau = 1.5 * 1.02 * 4.48 = 6.8544
     # joint 1: raw = -9.0 (< 0: x (2 - 1.02) = 0.98); tau = 0.5 * 0.98 * -9 = -4.41
@@ -154,7 +161,7 @@ def test_mujoco_c_agrees_on_standing_height(sim: Sim) -> None:
     for _ in range(250 * cfg.n_substeps):
         tau = pd_torque(
             jnp.asarray(d.qpos[7:]), jnp.asarray(d.qvel[6:]), jnp.zeros(12), PDParams.nominal(),
-            cfg, jnp.asarray(go2.Q_NOM), jnp.asarray(go2.TORQUE_LIMITS),
+            cfg, jnp.asarray(go2.Q_NOM), jnp.asarray(go2.TORQUE_LIMITS), sim.joint_range,
         )
         d.ctrl[:] = np.asarray(tau)
         mujoco.mj_step(m, d)
@@ -245,3 +252,67 @@ def test_foot_condim_sets_the_foot_contacts(condim: int) -> None:
         assert dims == {condim}, (foot, dims)
     with pytest.raises(ValueError, match="foot_condim"):
         SimConfig(foot_condim=5)  # type: ignore[arg-type]
+
+
+def _front_foot_reach(m: mujoco.MjModel, bound_rad: float, n: int = 25) -> tuple[float, np.ndarray]:
+    """Highest rise (m) of the front-left foot above its q_nom stance, ahead of that stance,
+    over a grid of FL joint targets within q_nom +- bound_rad clamped into the joint ranges
+    (trunk level at its standing pose), and the targets [3] that reach it."""
+    ids = go2.lookup_ids(m)
+    d = mujoco.MjData(m)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "FL_foot")
+
+    def foot(q3: np.ndarray) -> np.ndarray:
+        d.qpos[:] = m.qpos0
+        d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+        d.qpos[7:] = go2.Q_NOM
+        d.qpos[7:10] = q3
+        mujoco.mj_kinematics(m, d)
+        return d.site_xpos[site].copy()
+
+    stance = foot(go2.Q_NOM[:3])
+    lo = np.maximum(go2.Q_NOM[:3] - bound_rad, ids.joint_range[:3, 0])
+    hi = np.minimum(go2.Q_NOM[:3] + bound_rad, ids.joint_range[:3, 1])
+    grid = np.stack(np.meshgrid(*[np.linspace(a, b, n) for a, b in zip(lo, hi, strict=True)],
+                                indexing="ij"), -1).reshape(-1, 3)
+    best, best_q = -1.0, go2.Q_NOM[:3]
+    for q in grid:
+        p = foot(q)
+        if p[0] >= stance[0] and p[2] - stance[2] > best:
+            best, best_q = float(p[2] - stance[2]), q
+    return best, best_q
+
+
+def test_the_action_bound_decides_which_boxes_a_front_foot_reaches() -> None:
+    """Joint targets within q_nom +- s c (eq. 1, clamped into the joint ranges): the default
+    bound c = 1 (+- 0.3 rad) cannot lift a front foot over a 0.15 m box edge (the climbing
+    goal); the ``climb`` preset's c (+- 1.2 rad) reaches 0.40 m with the trunk level. The PD
+    law of eq. 1 (p 20, d 0.5, torque limits), trunk held, really puts the foot there."""
+    from parkour.config import preset
+
+    m = build_model(SimConfig(), TerrainConfig())
+    s = SimConfig().action_scale
+    low, _ = _front_foot_reach(m, s * preset("cpu").ppo.network.action_bound)
+    high, q_best = _front_foot_reach(m, s * preset("climb").ppo.network.action_bound)
+    assert 0.06 < low < 0.15, low
+    assert high > 0.40, high
+    # Physics: hold the trunk level (0.3 m above its standing pose, so the swing clears the
+    # floor), drive the leg with eq. 1 to q_best; the rise is measured from the q_nom stance.
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.qpos0
+    d.qpos[2] += 0.3
+    d.qpos[7:] = go2.Q_NOM
+    mujoco.mj_forward(m, d)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "FL_foot")
+    stance_z = d.site_xpos[site, 2]
+    target = go2.Q_NOM.copy()
+    target[:3] = q_best
+    root = d.qpos[:7].copy()
+    for _ in range(400):  # 2 s at 5 ms
+        tau = np.clip(20.0 * (target - d.qpos[7:]) - 0.5 * d.qvel[6:], -go2.TORQUE_LIMITS,
+                      go2.TORQUE_LIMITS)
+        d.qfrc_applied[6:] = tau
+        mujoco.mj_step(m, d)
+        d.qpos[:7], d.qvel[:6] = root, 0.0
+    mujoco.mj_forward(m, d)
+    assert d.site_xpos[site, 2] - stance_z > 0.38

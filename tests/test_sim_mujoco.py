@@ -102,7 +102,8 @@ def test_pd_actuators_equal_eq1_with_the_table_v_hooks() -> None:
     step = jax.vmap(lambda p, q, qd, a, h: sim.step(p, sim.init_data(p, q, qd), a, h)[1])
     tau = np.asarray(jax.jit(step)(params, qpos0, qd0, action, pd))
     want = np.asarray(jax.vmap(lambda q, qd, a, h: pd_torque(
-        q, qd, a, h, cfg, sim.q_nom, sim.torque_limit))(qpos0[:, 7:], qd0[:, 6:], action, pd))
+        q, qd, a, h, cfg, sim.q_nom, sim.torque_limit, sim.joint_range))(
+            qpos0[:, 7:], qd0[:, 6:], action, pd))
     limit = np.broadcast_to(go2.TORQUE_LIMITS, want.shape)
     assert (np.abs(want) >= limit - 1e-6).mean() > 0.1  # the clip is exercised (16 %)
     np.testing.assert_allclose(tau, want, rtol=1e-5, atol=1e-4)

@@ -7,6 +7,8 @@ factory functions:
 - ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task.
 - ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning
   (64 envs x 24 steps, entropy bonus :data:`CPU_ENTROPY_COST`).
+- ``climb``: ``cpu`` with the wider action bound :data:`CLIMB_ACTION_BOUND` and a budget long
+  enough to climb the curriculum (docs/results.md).
 
 Every field can be overridden on the command line (``parkour train --preset cpu
 --ppo.learning-rate 1e-4 --env.curriculum.variant rp``).
@@ -37,8 +39,32 @@ With 1,536-sample batches 7e-4 lets the ``none`` variant's exploration collapse 
 lunge-and-fall policy (0 waypoints in 1.7M steps, entropy -12); with 0.01 ``none`` walks to the
 waypoints from ~1.5M steps, and ``dr_rp`` learns as fast as with 7e-4 (docs/results.md)."""
 
-Preset = Literal["cpu", "paper"]
-PRESETS: tuple[str, ...] = ("cpu", "paper")
+CLIMB_ACTION_BOUND = 4.0
+"""Action bound c of the ``climb`` preset: joint targets within q_nom +- 0.3 * 4 = +- 1.2 rad
+(Extreme Parkour's clip), inside which a front foot can reach a 0.43 m box edge; the default
+c = 1 (+- 0.3 rad) caps the foot's lift at ~6.7 cm (docs/results.md, "The 5 cm wall")."""
+
+CLIMB_NETWORK: dict[str, Any] = {
+    "encoder_hidden": (128, 64), "encoder_latent": 64,
+    "actor_hidden": (256, 128, 64), "critic_hidden": (256, 128, 64),
+}
+"""Network widths of the ``climb`` preset (Table I's layout, half the widths; the ``paper``
+preset keeps Table I): 1.9x the env-steps/s of the Table I nets on one core of the 2-core
+machine (1,595 vs 841, the PPO update being most of an iteration there), learning as fast per
+env step (docs/results.md, "Climbing")."""
+
+CLIMB_ENTROPY_COST = 7e-4
+"""Entropy bonus of the ``climb`` preset: Table II's value. With the wide bound the squashed
+policy's entropy is no longer capped near the tanh's (-1, 1), and the ``cpu`` preset's 0.01
+drove the exploration std up through training while the penalties are scaled to ~0 (entropy
+16 -> 19.5 nats in 1.9M steps, falls 0.44-0.62 per episode); 7e-4 kept it falling and the
+policy walking (docs/results.md)."""
+
+CLIMB_ENV_STEPS = 12_000_000
+"""Budget of the ``climb`` preset: ~2 h of one process on the 2-core machine."""
+
+Preset = Literal["cpu", "climb", "paper"]
+PRESETS: tuple[str, ...] = ("cpu", "climb", "paper")
 
 
 @dataclass(frozen=True)
@@ -72,6 +98,13 @@ def preset(name: str) -> TrainConfig:
         ppo = dataclasses.replace(ppo_cpu(), num_envs=64, unroll_length=24, total_env_steps=300_000,
                                   checkpoint_every=25, entropy_cost=CPU_ENTROPY_COST)
         return TrainConfig(env=EnvConfig(), ppo=ppo, preset="cpu")
+    if name == "climb":
+        base = preset("cpu").ppo
+        net = dataclasses.replace(base.network, action_bound=CLIMB_ACTION_BOUND,
+                                  **CLIMB_NETWORK)
+        ppo = dataclasses.replace(base, network=net, entropy_cost=CLIMB_ENTROPY_COST,
+                                  total_env_steps=CLIMB_ENV_STEPS, checkpoint_every=50)
+        return TrainConfig(env=EnvConfig(), ppo=ppo, preset="climb")
     raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
 
 

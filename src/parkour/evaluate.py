@@ -212,7 +212,7 @@ def baseline_policy(kind: str, action_size: int = 12) -> Policy:
 
 
 def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
-    """A run's (or checkpoint's) policy: tanh(mu) if ``deterministic`` else a tanh-normal sample.
+    """A run's (or checkpoint's) policy: c tanh(mu / c) if ``deterministic`` else a sample.
     """
     from parkour.ppo.policy import load_policy, load_policy_spec
 
@@ -382,7 +382,7 @@ class EvalConfig:
     velocity_height: float = VELOCITY_SWEEP_HEIGHT_M
     """Box height of the velocity sweep (m)."""
     stochastic: bool = False
-    """Sample actions from the policy distribution (default: its mean, tanh(mu))."""
+    """Sample actions from the policy distribution (default: its mean, c tanh(mu / c))."""
     seed: int = 0
     """Seed of the env resets, v_t draws and action noise."""
     batch_size: int = 1000
@@ -445,7 +445,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
     base = {
         "source": cfg.run, "policy": cfg.policy,
         "actions": (cfg.policy if cfg.policy != "trained" else
-                    "stochastic" if cfg.stochastic else "deterministic (tanh(mu))"),
+                    "stochastic" if cfg.stochastic else "deterministic (c tanh(mu / c))"),
         "seed": cfg.seed, "episode_length_s": env.cfg.episode_length_s,
         "max_steps": env.cfg.episode_steps, "trials": cfg.trials,
         "success": "first episode reaches all 3 waypoints before the time-out without fall or "

@@ -65,6 +65,11 @@ class AblateArgs:
     """Skip the figures."""
     no_progress: bool = False
     """Hide the training progress bars."""
+    jobs: int = 1
+    """Trainings at once, each in its own process pinned to its own share of the cores this
+    process may use (JAX and MuJoCo thread pools follow the pinning); a progress line shows
+    runs done / running / left and an ETA. 1: one run after another in this process. On the
+    2-core machine see docs/results.md for what 2 jobs give against 1."""
 
 
 def run_config(base: Any, root: str | Path, variant: str, seed: int) -> Any:
@@ -97,6 +102,13 @@ def run_status(run_dir: Path, num_iterations: int) -> str:
     if latest_checkpoint(run_dir / run_files.CHECKPOINT_DIR) is not None:
         return "resume"
     return "finished" if has_policy else "restart"
+
+
+def is_trained(cfg: Any) -> bool:
+    """The run of ``cfg`` reached its budget (:func:`run_status` 'done')."""
+    from parkour.training import run_dir_for
+
+    return run_status(run_dir_for(cfg), cfg.ppo.num_iterations) == "done"
 
 
 def trained_iterations(run_dir: Path) -> int:
@@ -177,15 +189,26 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
         get_variant(v)
     if args.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {args.seeds}")
+    if args.jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {args.jobs}")
+    if args.jobs > 1:
+        from parkour.parallel_runs import allowed_cores, core_sets
+
+        core_sets(args.jobs, allowed_cores())  # too many jobs: refused before any work
     root = Path(args.root)
     status: dict[str, dict[str, str]] = {}
-    for v in args.variants:
-        for seed in range(args.first_seed, args.first_seed + args.seeds):
-            cfg = run_config(base, root, v, seed)
-            name = run_name(v, seed)
+    cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants
+            for seed in range(args.first_seed, args.first_seed + args.seeds)}
+    if args.jobs > 1:  # train everything first, N at a time, then evaluate in this process
+        from parkour.parallel_runs import train_parallel
+
+        trained = train_parallel(list(cfgs.values()), args.jobs, train_run, is_trained, log)
+        status = {name: {"train": trained.get(name, "?")} for name in cfgs}
+    for name, cfg in cfgs.items():
+        if args.jobs == 1:
             status[name] = {"train": train_run(cfg, not args.no_progress, log)}
-            if not args.no_eval:
-                status[name]["eval"] = eval_run(root / name, args, log)
+        if not args.no_eval:
+            status[name]["eval"] = eval_run(root / name, args, log)
     res = collect_results(root, args.variants, args.thresholds, args.last_rows)
     md, _ = write_results(root, res)
     log(md.read_text())

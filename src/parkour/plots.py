@@ -13,14 +13,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from parkour.runs import CURVES_FILE, read_metrics  # noqa: E402
 
-CURVES: tuple[tuple[str, str], ...] = (
-    ("train/episode_return", "episode return"),
-    ("reward/tracking", "tracking reward per step"),
-    ("curriculum/beta", "mean curriculum beta"),
-    ("episode/success", "successes per env-step"),
-)
-
-
 COMPARE_CURVES: tuple[tuple[str, str], ...] = (
     ("train/episode_return", "episode return"),
     ("train/episode_length", "episode length (steps)"),
@@ -31,7 +23,7 @@ COMPARE_CURVES: tuple[tuple[str, str], ...] = (
 )
 
 
-def smooth(y: Sequence[float], window: int) -> np.ndarray:
+def smooth(y: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
     """Trailing mean: out[i] = mean(y[max(0, i - window + 1) .. i])."""
     v = np.asarray(y, np.float64)
     c = np.concatenate([[0.0], np.cumsum(v)])  # c[j] = sum(v[:j])
@@ -69,21 +61,116 @@ def plot_compare(
     return out
 
 
-def plot_curves(run_dir: str | Path, out: str | Path | None = None) -> Path:
-    """Plot the main training curves against env steps; returns the PNG path."""
+def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
+    """Mean and max curriculum beta of several runs against env steps and against wall-clock
+    hours (``time_s``: training time since the run's start, resumes included), so levers that
+    trade speed for sample efficiency compare on both axes; returns the PNG path."""
+    runs = [(Path(r).name, read_metrics(r)) for r in run_dirs]
+    fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True)
+    for row, (key, what) in enumerate((("curriculum/beta_mean", "mean beta"),
+                                       ("curriculum/beta_max", "max beta"))):
+        for col, (xkey, xlabel, scale) in enumerate((("env_steps", "env steps", 1.0),
+                                                     ("time_s", "wall-clock hours", 3600.0))):
+            ax = axes[row, col]
+            for name, rows in runs:
+                pts = [(r[xkey] / scale, r[key]) for r in rows
+                       if r.get(key) is not None and r.get(xkey) is not None]
+                if pts:
+                    x, y = zip(*pts, strict=True)
+                    ax.plot(x, y, lw=1.3, label=name)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(what)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"curriculum beta of {len(runs)} runs (0.02 + 0.43 beta m boxes)")
+    out = Path(out)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def rate_per_episode(rows: Sequence[dict], event: str, window: int,
+                     per: str = "episode/done_count") -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, events per finished episode) over a trailing window of ``window``
+    iterations: sum(event counts) / sum(episode counts) (the ``<name>_count`` columns the
+    trainer logs); rows without both columns are skipped, windows without an episode are NaN."""
+    pts = [(r["env_steps"], r[event], r[per]) for r in rows
+           if r.get(event) is not None and r.get(per) is not None]
+    if not pts:
+        return np.zeros(0), np.zeros(0)
+    x, ev, n = (np.asarray(v, np.float64) for v in zip(*pts, strict=True))
+    ev_s, n_s = smooth(ev, window) * window, smooth(n, window) * window
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return x, np.where(n_s > 0, ev_s / n_s, np.nan)
+
+
+def beta_histogram_over_time(rows: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps [T], share of envs per beta bin [B, T]) from ``curriculum/beta_hist/<k>``."""
+    bins = sorted(int(k.rsplit("/", 1)[1]) for k in (rows[-1] if rows else {})
+                  if k.startswith("curriculum/beta_hist/"))
+    rows = [r for r in rows if all(f"curriculum/beta_hist/{k}" in r for k in bins)]
+    if not bins or not rows:
+        return np.zeros(0), np.zeros((0, 0))
+    x = np.asarray([r["env_steps"] for r in rows], np.float64)
+    h = np.asarray([[r[f"curriculum/beta_hist/{k}"] for r in rows] for k in bins], np.float64)
+    return x, h
+
+
+def _line(ax: plt.Axes, rows: Sequence[dict], key: str, label: str, window: int = 1) -> bool:
+    pts = [(r["env_steps"], r[key]) for r in rows if r.get(key) is not None]
+    if not pts:
+        return False
+    x, y = zip(*pts, strict=True)
+    ax.plot(x, smooth(y, window), lw=1.4, label=label)
+    return True
+
+
+def plot_curves(run_dir: str | Path, out: str | Path | None = None, window: int = 20) -> Path:
+    """The main training curves against env steps; returns the PNG path. Panels: episode
+    return, tracking reward per step, mean / max beta, success and fall rate per finished
+    episode (trailing ``window`` iterations), promotions / demotions per gated episode, and
+    the histogram of beta over the envs over time."""
     rows = read_metrics(run_dir)
     out = Path(out) if out is not None else Path(run_dir) / CURVES_FILE
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), constrained_layout=True)
-    for ax, (key, label) in zip(axes.ravel(), CURVES, strict=True):
-        pts = [(r["env_steps"], r[key]) for r in rows if key in r and r[key] is not None]
-        if pts:
-            x, y = zip(*pts, strict=True)
-            ax.plot(x, y, lw=1.5)
-        else:
-            ax.text(0.5, 0.5, f"no '{key}' logged", ha="center", transform=ax.transAxes)
+    fig, axes = plt.subplots(2, 3, figsize=(15, 7.5), constrained_layout=True)
+    (a_ret, a_trk, a_beta), (a_rate, a_cur, a_hist) = axes
+    panels: list[tuple[plt.Axes, str, bool]] = []
+    panels.append((a_ret, "episode return", _line(a_ret, rows, "train/episode_return", "")))
+    panels.append((a_trk, "tracking reward per step",
+                   _line(a_trk, rows, "reward/tracking", "")))
+    ok = _line(a_beta, rows, "curriculum/beta_mean", "mean")
+    ok |= _line(a_beta, rows, "curriculum/beta_max", "max")
+    panels.append((a_beta, "curriculum beta over the envs", ok))
+    ok = False
+    for ev, label in (("episode/success_count", "success"), ("episode/fall_count", "fall"),
+                      ("episode/touched_count", "trunk touched box")):
+        x, y = rate_per_episode(rows, ev, window)
+        if x.size:
+            a_rate.plot(x, y, lw=1.4, label=label)
+            ok = True
+    panels.append((a_rate, f"per finished episode ({window}-iteration window)", ok))
+    ok = False
+    for ev, label in (("curriculum/promoted_count", "promoted"),
+                      ("curriculum/demoted_count", "demoted")):
+        x, y = rate_per_episode(rows, ev, window, per="curriculum/gated_count")
+        if x.size:
+            a_cur.plot(x, y, lw=1.4, label=label)
+            ok = True
+    panels.append((a_cur, "per gated episode (eq. 4 / 5)", ok))
+    x, h = beta_histogram_over_time(rows)
+    if x.size:
+        nb = h.shape[0]
+        a_hist.imshow(h, aspect="auto", origin="lower", cmap="viridis", vmin=0.0, vmax=1.0,
+                      extent=(float(x[0]), float(x[-1]), 0.0, 1.0), interpolation="nearest")
+        a_hist.set_ylabel(f"beta ({nb} bins)")
+    panels.append((a_hist, "share of envs per beta bin", bool(x.size)))
+    for ax, title, drawn in panels:
+        if not drawn:
+            ax.text(0.5, 0.5, "not logged", ha="center", transform=ax.transAxes)
+        elif any(ax.get_legend_handles_labels()[1]):
+            ax.legend(fontsize=8)
         ax.set_xlabel("env steps")
-        ax.set_ylabel(label)
-        ax.set_title(key)
+        ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3)
     fig.suptitle(f"training curves: {Path(run_dir).name}")
     fig.savefig(out, dpi=110)

@@ -63,7 +63,7 @@ class RewardsConfig:
     steps: int = 500
     """Control steps per env (10 s; episodes auto-reset)."""
     stochastic: bool = False
-    """Sample the trained policy's actions (default: its mean tanh(mu))."""
+    """Sample the trained policy's actions (default: its mean c tanh(mu / c))."""
     seed: int = 0
     out: str | None = None
     """Output folder (default RUN/rewards, or runs/rewards without a run)."""

@@ -111,6 +111,20 @@ class PDParams(struct.PyTreeNode):
         return PDParams(one, one, one, one, zero)
 
 
+def joint_target(
+    action: jax.Array, pd: PDParams, cfg: SimConfig, q_nom: jax.Array, joint_range: jax.Array
+) -> jax.Array:
+    """The position target [12] of eq. 1 for an action [12]:
+
+    target = clip(q_nom + s * a, lo, hi) + offset
+
+    The joint ranges ``joint_range`` [12, 2] are the outer bound of the target (as the deploy
+    controller clamps it); the policy's own bound (``NetworkConfig.action_bound``) lies inside
+    them or not. ``offset`` is Table V's encoder bias, which the robot does not know of."""
+    return jnp.clip(q_nom + cfg.action_scale * action, joint_range[:, 0],
+                    joint_range[:, 1]) + pd.joint_offset
+
+
 def pd_torque(
     q: jax.Array,
     qd: jax.Array,
@@ -119,13 +133,14 @@ def pd_torque(
     cfg: SimConfig,
     q_nom: jax.Array,
     torque_limit: jax.Array,
+    joint_range: jax.Array,
 ) -> jax.Array:
     """Joint torques [12], paper eq. 1 with the Table V control hooks.
 
-    tau_pd = p * kp_f * ((q_nom + s * a + offset) - q) - d * kd_f * qd        (eq. 1)
+    tau_pd = p * kp_f * (target - q) - d * kd_f * qd        (eq. 1, target: joint_target)
     tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
     """
-    target = q_nom + cfg.action_scale * action + pd.joint_offset
+    target = joint_target(action, pd, cfg, q_nom, joint_range)
     tau = cfg.kp * pd.kp_factor * (target - q) - cfg.kd * pd.kd_factor * qd
     tau = tau * jnp.where(tau > 0, pd.asymmetry, 2.0 - pd.asymmetry) * pd.motor_strength
     return jnp.clip(tau, -torque_limit, torque_limit)
@@ -240,6 +255,7 @@ class Sim:
         self.mjx_model = _put_model(self.mj_model, self.impl)
         self.q_nom = jnp.asarray(go2.Q_NOM)
         self.torque_limit = jnp.asarray(go2.TORQUE_LIMITS)
+        self.joint_range = jnp.asarray(self.ids.joint_range)  # [12, 2]
 
     # -- per-env parameters ------------------------------------------------------------------
     def default_params(self) -> PhysicsParams:
@@ -285,7 +301,8 @@ class Sim:
 
         def substep(d: Any, _: None) -> tuple[Any, jax.Array]:
             tau = pd_torque(
-                d.qpos[j_q], d.qvel[j_v], action, pd, self.cfg, self.q_nom, self.torque_limit
+                d.qpos[j_q], d.qvel[j_v], action, pd, self.cfg, self.q_nom, self.torque_limit,
+                self.joint_range,
             )
             d = mjx.step(model, d.replace(ctrl=tau))
             return d, tau

@@ -16,7 +16,7 @@ for each sign of the torque:
 
     f_+ = clip(a * m * (p' (c - q) - d' qd), 0, L),   f_- = clip((2 - a) * m * (...), -L, 0)
 
-with c = q_nom + s * action + offset the held target (the control), p' = p kp_f, d' = d kd_f,
+with c = :func:`parkour.sim.joint_target` the held target (the control), p' = p kp_f, d' = d kd_f,
 m the motor strength, a the asymmetry and L the torque limit. Because a, 2 - a > 0, exactly one
 of f_+, f_- is non-zero and f_+ + f_- equals :func:`parkour.sim.pd_torque` (float64 here).
 
@@ -55,6 +55,7 @@ from parkour.sim import (
     build_spec,
     collide_geoms,
     default_params,
+    joint_target,
 )
 
 _POS, _NEG = "_pos", "_neg"  # suffixes of the two actuators of a joint
@@ -269,6 +270,7 @@ class MujocoSim:
         self.threads = self.cfg.threads or default_threads()
         self.q_nom = jnp.asarray(go2.Q_NOM)
         self.torque_limit = jnp.asarray(go2.TORQUE_LIMITS)
+        self.joint_range = jnp.asarray(self.ids.joint_range)  # [12, 2]
         self._layout = _Layout.of(self.mj_model)
         m = self.mj_model
         self._sizes = [(name, getattr(m, name).shape) for name in PARAM_FIELDS]
@@ -326,7 +328,7 @@ class MujocoSim:
              pd: PDParams) -> tuple[CState, jax.Array, Readout]:
         """One control step (one env; batch it with vmap): returns (data, torques [12] of the
         last substep, :class:`Readout`), as :meth:`parkour.sim.Sim.step`."""
-        target = self.q_nom + self.cfg.action_scale * action + pd.joint_offset  # [12]
+        target = joint_target(action, pd, self.cfg, self.q_nom, self.joint_range)  # [12]
         row = self.model_row(params, pd)
         f32, m = jnp.float32, self.mj_model
         n_con, n_geom = len(self._layout.contact), len(COLLIDE_GEOM_NAMES)

@@ -4,7 +4,9 @@ train`` and ``parkour ablate``."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from parkour.config import TrainConfig, to_dict
 from parkour.plots import plot_curves
@@ -19,6 +21,21 @@ def run_dir_for(cfg: TrainConfig) -> Path:
     return run_dir_in(cfg.runs_dir, cfg.resolved_run_name())
 
 
+def progress_text(cfg: TrainConfig) -> Callable[[dict[str, Any]], str]:
+    """What the progress bar shows of a metrics row: mean / max beta and the highest box in
+    cm (h_max = min_height + beta_max * height_range, the most advanced env's max height)."""
+    terrain = cfg.env.terrain
+
+    def text(row: dict[str, Any]) -> str:
+        mean, top = row.get("curriculum/beta_mean"), row.get("curriculum/beta_max")
+        if mean is None or top is None:
+            return ""
+        box_cm = 100.0 * (terrain.min_height + top * terrain.height_range)
+        return f"beta {mean:.3f}/{top:.3f} box {box_cm:.1f}cm"
+
+    return text
+
+
 def train_from_config(
     cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, progress: bool = True
 ) -> TrainResult:
@@ -31,7 +48,7 @@ def train_from_config(
     result = train(
         env, cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
         extra_config={"train": to_dict(cfg) | {"ppo": None}}, progress=progress,
-        show_metric=("beta", "curriculum/beta_mean"),
+        show=progress_text(cfg),
     )
     if cfg.plot:
         plot_curves(run_dir)

@@ -2,7 +2,7 @@
 rewards. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
 library functions; this one dispatches and turns user errors into one ``error:`` line.
 
-``parkour train --preset cpu|paper [--variant none|dr|rp|dr_rp] [--seed N] [any config field]``
+``parkour train --preset cpu|climb|paper [--variant none|dr|rp|dr_rp] [--seed N] [any field]``
 """
 
 from __future__ import annotations

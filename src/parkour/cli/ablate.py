@@ -29,7 +29,7 @@ def ablate_main(argv: list[str]) -> int:
         args=expand_shorthands(rest),
         prog="parkour ablate",
         description="Train the curriculum variants (none, dr, rp, dr_rp) over seeds from one "
-        "preset (--preset cpu|paper) plus overrides (--total-env-steps, --num-envs, "
+        "preset (--preset cpu|climb|paper) plus overrides (--total-env-steps, --num-envs, "
         "--unroll-length, --episode-length-s or any --env.* / --ppo.* field), evaluate them and "
         "write ROOT/results.md, results.json and figures/. Finished work is skipped.",
     )

@@ -12,7 +12,7 @@ from parkour.cliargs import parse as parse_cli
 
 def plot_main(argv: list[str]) -> int:
     """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
-    from parkour.plots import plot_compare, plot_curves
+    from parkour.plots import plot_beta_study, plot_compare, plot_curves
 
     @dataclasses.dataclass(frozen=True)
     class Args:
@@ -22,16 +22,21 @@ def plot_main(argv: list[str]) -> int:
         """Output PNG (default RUN/curves.png for one run; needed for several)."""
         window: int = 20
         """Comparison plot: trailing mean over this many iterations."""
+        beta: bool = False
+        """Plot mean / max curriculum beta against env steps and wall-clock hours instead
+        (one or several runs; needs --out)."""
 
     a = parse_cli(Args, args=argv, prog="parkour plot")
-    if len(a.runs) > 1 and a.out is None:
-        print("error: comparing several runs needs --out FILE.png", file=sys.stderr)
+    if (len(a.runs) > 1 or a.beta) and a.out is None:
+        print("error: comparing several runs (or --beta) needs --out FILE.png", file=sys.stderr)
         return 2
     if a.window < 1:
         print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
         return 2
     try:
-        if len(a.runs) == 1:
+        if a.beta:
+            print(plot_beta_study(a.runs, a.out))
+        elif len(a.runs) == 1:
             print(plot_curves(a.runs[0], a.out))
         else:
             print(plot_compare(a.runs, a.out, a.window))

@@ -9,7 +9,8 @@ One :meth:`Controller.step`:
        q) or a pose source that raises RuntimeError (lost / stale tracking) latches the damping
        stop;
     4. build the raw actor observation (``actor_observation``) and run the policy;
-    5. q* = q_nom + action_scale * clip(a, -1, 1), clamped into the joint ranges;
+    5. q* = q_nom + action_scale * clip(a, -c, c), clamped into the joint ranges (c: the
+       policy's action bound, ``robot.action_bound`` of the sidecar);
     6. send (kp, kd, q*) unless ``dry_run`` (the command is still computed and returned).
 
 The robot evaluates tau = clip(kp (q* - q) - kd qd, +-limit): the simulator at every physics
@@ -66,6 +67,7 @@ class ControlParams:
     map_spacing: float = 0.06
     map_relative_to_trunk: bool = True
     lidar_offset: tuple[float, float, float] | None = None
+    action_bound: float = 1.0  # |a| <= c (NetworkConfig.action_bound of the policy)
 
     @staticmethod
     def from_sidecar(meta: Mapping[str, Any]) -> ControlParams:
@@ -83,6 +85,7 @@ class ControlParams:
             map_spacing=float(hm.get("spacing", 0.06)),
             map_relative_to_trunk=bool(hm.get("relative_to_trunk", True)),
             lidar_offset=tuple(hm["lidar_offset"]) if "lidar_offset" in hm else None,
+            action_bound=float(r.get("action_bound", 1.0)),
         )
 
     @staticmethod
@@ -159,7 +162,8 @@ class Controller:
 
     def target_command(self, action: np.ndarray) -> JointCommand:
         p = self.params
-        target = p.q_nom + p.action_scale * np.clip(action, -1.0, 1.0)
+        c = p.action_bound
+        target = p.q_nom + p.action_scale * np.clip(action, -c, c)
         target = clamp_targets(target, p.joint_range, self.cfg.joint_margin)
         n = len(target)
         return JointCommand(q_target=target, kp=np.full(n, p.kp, np.float32),
@@ -201,7 +205,8 @@ class Controller:
             action = np.zeros(12, np.float32)
             cmd = damping_command(state.q, self.cfg.damping_kd)
         else:
-            action = np.clip(np.asarray(self.policy(obs), np.float32).reshape(-1), -1.0, 1.0)
+            c = self.params.action_bound
+            action = np.clip(np.asarray(self.policy(obs), np.float32).reshape(-1), -c, c)
             cmd = self.target_command(action)
             self.last_action = action
         return self._send(cmd, obs, action, tilt, t0)

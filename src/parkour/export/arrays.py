@@ -27,6 +27,7 @@ class ActorArrays:
     proprio_dim: int
     height_dim: int
     action_size: int
+    action_bound: float = 1.0  # actions = c tanh(mean / c) (NetworkConfig.action_bound)
 
     @property
     def obs_dim(self) -> int:
@@ -63,6 +64,7 @@ def actor_arrays(
         proprio_dim=proprio,
         height_dim=height,
         action_size=int(spec["action_size"]),
+        action_bound=float(net.get("action_bound", 1.0)),
     )
 
 

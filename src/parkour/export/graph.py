@@ -68,7 +68,12 @@ def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor") -> Any:  # onn
         x = node("Elu", [x], f"mlp/elu_{i}", alpha=1.0)
     head = dense(x, a.head, "head")
     mu = slice_cols(head, 0, a.action_size, "mean")
-    node("Tanh", [mu], OUTPUT_NAME)
+    if a.action_bound == 1.0:
+        node("Tanh", [mu], OUTPUT_NAME)
+    else:  # c tanh(mu / c)
+        c = np.asarray(a.action_bound, np.float32)
+        t = node("Tanh", [node("Div", [mu, const("bound", c)], "mean_over_bound")], "tanh")
+        node("Mul", [t, const("bound_out", c)], OUTPUT_NAME)
 
     graph = helper.make_graph(
         nodes,

@@ -18,8 +18,9 @@ from parkour.export.schema import (
 from parkour.spec import ACTOR_PROPRIO, observation_layout
 
 
-def robot_section(sim_cfg: Any) -> dict[str, Any]:
-    """Go2 low-level control constants (paper eq. 1) for the deployment side."""
+def robot_section(sim_cfg: Any, action_bound: float = 1.0) -> dict[str, Any]:
+    """Go2 low-level control constants (paper eq. 1) for the deployment side; ``action_bound``
+    is the policy's bound c (its actions lie in (-c, c))."""
     from parkour.physics_config import TerrainConfig
     from parkour.robot import go2
     from parkour.sim import build_model
@@ -31,9 +32,11 @@ def robot_section(sim_cfg: Any) -> dict[str, Any]:
         "joint_order": "FL, FR, RL, RR legs; (hip, thigh, calf) each; = MuJoCo qpos[7:]",
         "q_nom": [float(v) for v in go2.Q_NOM],
         "action_scale": float(sim_cfg.action_scale),
+        "action_bound": float(action_bound),
         "kp": float(sim_cfg.kp),
         "kd": float(sim_cfg.kd),
-        "pd_law": "tau = clip(kp * (q_nom + action_scale * a - q) - kd * qd, -limit, limit)",
+        "pd_law": "tau = clip(kp * (clip(q_nom + action_scale * a, joint_range) - q) - kd * qd, "
+                  "-limit, limit), a in [-action_bound, action_bound]",
         "torque_limits": [float(v) for v in go2.TORQUE_LIMITS],
         "velocity_limits": [float(v) for v in go2.VELOCITY_LIMITS],
         "joint_range": [[float(lo), float(hi)] for lo, hi in ids.joint_range],
@@ -108,11 +111,13 @@ def make_sidecar(
         "opset": OPSET,
         "input": {"name": INPUT_NAME, "shape": ["batch", arrays.obs_dim], "dtype": "float32"},
         "output": {"name": OUTPUT_NAME, "shape": ["batch", arrays.action_size],
-                   "dtype": "float32", "meaning": "deterministic action tanh(mean) in [-1, 1]"},
+                   "dtype": "float32",
+                   "meaning": f"deterministic action c tanh(mean / c) in [-c, c], c = "
+                              f"{arrays.action_bound:g}"},
         "observation": obs,
         "height_map": (height_map_section(terrain_cfg, sim_cfg)
                        if go2_like and arrays.height_dim else None),
-        "robot": robot_section(sim_cfg) if go2_like else None,
+        "robot": robot_section(sim_cfg, arrays.action_bound) if go2_like else None,
         "parity": {"max_abs_diff": max_abs_diff, "batch": check_batch, "tolerance": PARITY_TOL,
                    "reference": "parkour.ppo.policy.load_policy(deterministic=True)"},
     }

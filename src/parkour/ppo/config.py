@@ -37,10 +37,16 @@ class NetworkConfig:
     """Pre-tanh std at initialization (sets the bias of the scale half of the actor head)."""
     policy_head_init_scale: float = 0.01
     """Multiplier of the actor head's kernel init, so initial means are near 0."""
+    action_bound: float = 1.0
+    """Bound c of the actions: a = c * tanh(u / c) in (-c, c) for the Gaussian sample u
+    (``distribution.py``), so eq. 1's joint targets stay within q_nom +- action_scale * c (and
+    inside the joint ranges, which clamp them). 1.0: the plain tanh squash (Brax's), targets
+    within +- 0.3 rad at s = 0.3, which caps a front foot's lift at ~6.7 cm (docs/results.md);
+    the ``climb`` preset uses 4.0 (+- 1.2 rad, Extreme Parkour's bound)."""
 
     def validate(self) -> None:
         checks.require_finite(self)
-        checks.positive(self, "min_scale")
+        checks.positive(self, "min_scale", "action_bound")
         checks.non_negative(self, "policy_head_init_scale")
         for name in ("encoder_hidden", "actor_hidden", "critic_hidden"):
             widths = getattr(self, name)

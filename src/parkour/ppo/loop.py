@@ -123,7 +123,7 @@ def train(
     progress: bool = True,
     eval_fn: Callable[[TrainState, int], dict[str, float]] | None = None,
     devices: Sequence[jax.Device] | None = None,
-    show_metric: tuple[str, str] | None = None,
+    show: Callable[[dict[str, Any]], str] | None = None,
 ) -> TrainResult:
     """Train PPO on ``env`` and write a run directory.
 
@@ -137,7 +137,7 @@ def train(
     ``overwrite`` raises ``FileExistsError``. A non-finite loss raises ``FloatingPointError``
     naming the iteration. ``eval_fn(state, iteration) -> {name: value}`` is called every
     ``cfg.eval_every`` iterations and its values are logged with the iteration's metrics.
-    ``show_metric = (label, metric name)``: a task metric the progress bar shows.
+    ``show(row) -> text``: what the progress bar shows of the task's metrics row.
     """
     run_dir = Path(run_dir)
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
@@ -145,7 +145,7 @@ def train(
     with runs.RunLock(run_dir):  # one writer per run, held until this call returns or raises
         _claim_run_dir(run_dir, resume, overwrite)
         return _train_claimed(trainer, cfg, run_dir, resume, extra_config, progress, eval_fn,
-                              show_metric)
+                              show)
 
 
 def _migration(env: Env) -> ckpt.Migrate | None:
@@ -163,7 +163,7 @@ def _train_claimed(
     extra_config: dict[str, Any] | None,
     progress: bool,
     eval_fn: Callable[[TrainState, int], dict[str, float]] | None,
-    show_metric: tuple[str, str] | None = None,
+    show: Callable[[dict[str, Any]], str] | None = None,
 ) -> TrainResult:
     """The body of :func:`train`, run while holding the run dir's lock."""
     env = trainer.env
@@ -208,7 +208,7 @@ def _train_claimed(
     batch = cfg.batch_size
     total_iters = cfg.num_iterations
     writer = SummaryWriter(str(run_dir / runs.TB_DIR), purge_step=start * batch if resume else None)
-    bar = ProgressBar(progress, total_iters * batch, start * batch, show_metric)
+    bar = ProgressBar(progress, total_iters * batch, start * batch, show)
     history: list[dict[str, Any]] = []
     meta_base = {"policy_spec": trainer.policy_spec()}
     health = UpdateHealth(cfg)

@@ -176,19 +176,22 @@ def make_inference_fn(
     """Return ``policy(params, normalizer, actor_obs, key=None) -> action``.
 
     ``params`` are the ACTOR params, ``normalizer`` the actor :class:`RunningStats`,
-    ``actor_obs`` [..., A_obs] raw (unnormalized) actor observations. Deterministic: tanh(mu);
+    ``actor_obs`` [..., A_obs] raw (unnormalized) actor observations. Deterministic:
+    c tanh(mu / c) (c = ``config.action_bound``);
     otherwise a sample (``key`` required). Pure, so it can be jitted or exported.
     """
+
+    bound = networks.config.action_bound
 
     def policy(
         params: Params, normalizer: RunningStats, actor_obs: jax.Array, key: jax.Array | None = None
     ) -> jax.Array:
         mu, sigma = networks.policy(params, normalize(normalizer, actor_obs, std_eps))
         if deterministic:
-            return dist.mode(mu)
+            return dist.mode(mu, bound)
         if key is None:
             raise ValueError("a stochastic policy needs a PRNG key")
-        return jnp.tanh(dist.sample_raw(key, mu, sigma))
+        return dist.squash(dist.sample_raw(key, mu, sigma), bound)
 
     return policy
 

@@ -97,7 +97,7 @@ def load_policy(
     ``run_dir_or_ckpt`` is a run dir (its ``policy.npz``, or else its latest checkpoint) or one
     checkpoint directory (``.../checkpoints/step_XXXXXXXXX``). ``apply_fn(params, normalizer,
     actor_obs, key=None) -> action`` takes RAW actor observations [..., A_obs] and returns
-    actions in [-1, 1] (tanh(mu) when ``deterministic``).
+    actions in (-c, c) (c tanh(mu / c) when ``deterministic``; c = the network's action_bound).
     """
     kind, path = policy_source(run_dir_or_ckpt)
     if kind == "policy":

@@ -4,6 +4,7 @@ names the metric it shows besides the reward) and the one-line update-health war
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from parkour.ppo.config import PPOConfig
@@ -18,12 +19,12 @@ def _si(x: float) -> str:
 
 
 class ProgressBar:
-    """A rich progress bar over env steps (no-op when disabled). ``show = (label, metric)``
-    adds ``label <value>`` of that metrics-row entry (e.g. ``("beta", "curriculum/beta_mean")``);
-    the trainer itself knows no task metric."""
+    """A rich progress bar over env steps (no-op when disabled). ``show(row) -> text`` adds
+    what the task wants shown of each metrics row (e.g. the curriculum's beta); the trainer
+    itself knows no task metric."""
 
     def __init__(self, enabled: bool, total: int, start: int,
-                 show: tuple[str, str] | None = None):
+                 show: Callable[[dict[str, Any]], str] | None = None):
         self._progress = None
         self._show = show
         if not enabled:
@@ -47,15 +48,13 @@ class ProgressBar:
     def update(self, env_steps: int, row: dict[str, Any]) -> None:
         if self._progress is None:
             return
-        show = self._show
-        extra = row.get(show[1]) if show is not None else None
         self._progress.update(
             self._task,
             completed=env_steps,
             steps=_si(env_steps),
             sps=_si(row["perf/sps"]),
             reward=f"{row['train/reward']:.4f}",
-            extra="" if extra is None or show is None else f"{show[0]} {extra:.3f}",
+            extra=self._show(row) if self._show is not None else "",
         )
 
     def log(self, message: str) -> None:

@@ -265,6 +265,7 @@ class Trainer:
         nets = self.networks
         b_local = episode.ret.shape[0]
         env_ids = jax.lax.axis_index(AXIS) * b_local + jnp.arange(b_local)  # [B_l] global ids
+        bound = nets.config.action_bound  # a = c tanh(u / c)
 
         def one_step(carry: tuple[Any, jax.Array, jax.Array],
                      k: jax.Array) -> tuple[tuple[Any, jax.Array, jax.Array], Any]:
@@ -275,11 +276,11 @@ class Trainer:
             )
             env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
             u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
-            logp = dist.log_prob(mu, sigma, u)  # [B_l]
+            logp = dist.log_prob(mu, sigma, u, bound)  # [B_l]
             value = self._value(params, normalizer, obs["critic"])
             # env outputs that do not depend on the state (constants) must still be marked
             # device-varying to match the scan carry
-            nxt = _varying(self._batch_step(env_state, jnp.tanh(u)))
+            nxt = _varying(self._batch_step(env_state, dist.squash(u, bound)))
             reward = nxt.reward.astype(jnp.float32)
             done = nxt.done.astype(jnp.float32)
             final_value = self._final_values(params, normalizer, nxt.final_obs["critic"], done)
@@ -336,8 +337,9 @@ class Trainer:
 
         def loss_fn(p: Any) -> tuple[jax.Array, dict[str, jax.Array]]:
             mu, sigma = self.networks.policy(p["actor"], obs_a)
-            logp = dist.log_prob(mu, sigma, mb["raw_action"])
-            ent = dist.entropy(mu, sigma, noise)
+            bound = self.networks.config.action_bound
+            logp = dist.log_prob(mu, sigma, mb["raw_action"], bound)
+            ent = dist.entropy(mu, sigma, noise, bound)
             v = self.networks.value(p["critic"], obs_c)
             total, metrics = ppo_loss_terms(
                 logp,

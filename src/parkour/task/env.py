@@ -68,6 +68,7 @@ class Episode(struct.PyTreeNode):
     delay_prob: jax.Array  # [] action-delay probability (Table V, drawn per episode)
     push_scale: jax.Array  # [] push magnitude scale (Table V, drawn per episode)
     episode_noise: ob.EpisodeNoise
+    box_touched: jax.Array  # [] bool: the trunk / lidar has touched the box this episode
 
 
 class EnvState(struct.PyTreeNode):
@@ -307,6 +308,7 @@ class BoxClimbEnv:
             delay_prob=sample.delay_prob,
             push_scale=sample.push_scale,
             episode_noise=noise,
+            box_touched=jnp.asarray(False),
         )
         if prev is None:  # the first episode: no finished one yet, its own box on record
             last = (jnp.asarray(0, jnp.int32), jnp.zeros((), jnp.float32), box.height,
@@ -422,7 +424,8 @@ class BoxClimbEnv:
         cfg = self.cfg
         carry, ep = state.carry, state.episode
         key, k_delay, k_push, k_obs = jax.random.split(carry.key, 4)
-        action = jnp.clip(action, -1.0, 1.0)
+        # No clip here: the policy bounds its actions (NetworkConfig.action_bound) and the
+        # joint ranges bound the targets (parkour.sim.joint_target).
         applied = dr.delay_action(k_delay, action, ep.last_action, ep.delay_prob)
         data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
         new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)
@@ -477,13 +480,17 @@ class BoxClimbEnv:
             last_orientation=jnp.where(done, box.orientation, carry.last_orientation),
             episodes=carry.episodes + done.astype(jnp.int32),
         )
+        touched = ep.box_touched | (box_hit & finite)
         ep = ep.replace(step=step, last_action=action, qd_prev=qvel[6:], air_time=air,
-                        foot_pos_prev=foot_pos)
+                        foot_pos_prev=foot_pos, box_touched=touched)
         obs = self._observe(k_obs, qpos, qvel, box, commands, ep, feet_contact)
         metrics = mt.step_metrics(
             terms, cur.beta_of(carry.level, cfg.curriculum), promoted, demoted, done, ok_success,
             fell, box_fail, timeout, commands.index, finite, leg_hit, box_hit, clipped,
             ep.dr_scale, ep.penalty_scale,
+        ) | mt.episode_diagnostics(
+            done, ok_success, fell, box_fail, timeout, commands.index, promoted, demoted,
+            touched, box.height, box.at_max_height & (commands.v_target > 0),
         )
         f = lambda x: jnp.asarray(x, jnp.float32)
         return state.replace(
@@ -531,18 +538,28 @@ class BoxClimbEnv:
 
     # --- optional trainer hooks (parkour.ppo.protocol) --------------------------------------
     def migrate_state(self, saved: dict[str, Any]) -> dict[str, Any]:
-        """Checkpoints written before the env state was split into carry and episode hold
-        one ``info`` record with the fields of both :class:`Carry` and :class:`Episode`: split
-        it by field name. Any other layout is returned unchanged."""
-        if "info" not in saved or "carry" in saved:
-            return saved
-        info = dict(saved["info"])
-        carry = {f.name: info.pop(f.name) for f in dataclasses.fields(Carry)}
-        episode = {f.name: info.pop(f.name) for f in dataclasses.fields(Episode)}
-        if info:
-            raise KeyError(f"unknown env-state fields {sorted(info)}")
-        rest = {k: v for k, v in saved.items() if k != "info"}
-        return {**rest, "carry": carry, "episode": episode}
+        """Read checkpoints of earlier env-state layouts:
+
+        - before the env state was split into carry and episode, one ``info`` record held the
+          fields of both :class:`Carry` and :class:`Episode`: split it by field name;
+        - before ``Episode.box_touched`` existed: the running episodes start it at False (they
+          count as untouched until their next box contact).
+
+        Any other layout is returned unchanged."""
+        if "info" in saved and "carry" not in saved:
+            info = dict(saved["info"])
+            carry = {f.name: info.pop(f.name) for f in dataclasses.fields(Carry)}
+            episode = {f.name: info.pop(f.name) for f in dataclasses.fields(Episode)
+                       if f.name in info}
+            if info:
+                raise KeyError(f"unknown env-state fields {sorted(info)}")
+            rest = {k: v for k, v in saved.items() if k != "info"}
+            saved = {**rest, "carry": carry, "episode": episode}
+        ep = saved.get("episode")
+        if isinstance(ep, dict) and "box_touched" not in ep and "step" in ep:
+            saved = {**saved, "episode": {**ep, "box_touched": np.zeros(np.shape(ep["step"]),
+                                                                         bool)}}
+        return saved
 
     count_metrics: tuple[str, ...] = mt.EVENT_METRICS
 

@@ -13,12 +13,34 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from parkour.task.config import TERMS
+
+HEIGHT_BINS_CM: tuple[int, ...] = (2, 5, 10, 15, 25, 45)
+"""Edges (cm) of the box-height bins of the per-height episode counts (the last bin is closed
+at the top, 0.45 m)."""
+
+HEIGHT_BIN_NAMES: tuple[str, ...] = tuple(
+    f"{lo}-{hi}cm" for lo, hi in zip(HEIGHT_BINS_CM[:-1], HEIGHT_BINS_CM[1:], strict=True))
+
+DIAGNOSTIC_METRICS: tuple[str, ...] = (
+    "curriculum/gated", "curriculum/promoted_touched", "curriculum/demoted_fall",
+    "curriculum/demoted_timeout", "curriculum/demoted_box", "episode/touched",
+    *(f"by_height/{b}/{k}" for b in HEIGHT_BIN_NAMES for k in ("done", "success", "fall")),
+)
+"""Event flags of a finished episode that show where the curriculum stalls (all 0/1 on the
+step an episode ends): ``curriculum/gated`` the episode could move the level (v_t > 0, at the
+env's max height; eq. 4 / 5 apply), ``promoted_touched`` promoted although the trunk / lidar
+touched the box (a failure in evaluation), ``demoted_fall`` / ``_timeout`` / ``_box`` demoted
+and ended by a fall / a time-out (w < 3) / a box-contact termination, ``episode/touched`` the
+trunk / lidar touched the box during the episode, ``by_height/<bin>/<end>`` the episode's box
+height bin (:data:`HEIGHT_BINS_CM`) and how it ended."""
 
 EVENT_METRICS: tuple[str, ...] = (
     "curriculum/promoted", "curriculum/demoted", "episode/done", "episode/success",
     "episode/fall", "episode/box_contact", "episode/timeout", "env/nan_resets",
+    *DIAGNOSTIC_METRICS,
 )
 """The metrics that are 0/1 event flags per step (the trainer's ``count_metrics`` hook)."""
 
@@ -29,12 +51,15 @@ STEP_METRICS: tuple[str, ...] = (
     "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/box_contact",
     "env/reward_clipped", "env/dr_scale", "env/penalty_scale",
 )
-"""Every metric of a step, in the order of :func:`step_metrics`."""
+"""The metrics of :func:`step_metrics`, in its order."""
+
+ALL_METRICS: tuple[str, ...] = (*STEP_METRICS, *DIAGNOSTIC_METRICS)
+"""Every metric of a step: :func:`step_metrics` | :func:`episode_diagnostics`."""
 
 
 def zero_metrics() -> dict[str, jax.Array]:
     """{name: 0.0} for every metric (a freshly reset env's)."""
-    return {n: jnp.zeros((), jnp.float32) for n in STEP_METRICS}
+    return {n: jnp.zeros((), jnp.float32) for n in ALL_METRICS}
 
 
 def step_metrics(
@@ -67,4 +92,38 @@ def step_metrics(
         "env/penalty_scale": penalty_scale,
     })
     assert tuple(out) == STEP_METRICS, tuple(out)  # at trace time: one list of names
+    return out
+
+
+def height_bin(height: jax.Array) -> jax.Array:
+    """Index [...] int32 of box heights (m) in :data:`HEIGHT_BINS_CM` (clipped to the bins):
+    the number of inner edges at or below the height."""
+    inner = jnp.asarray(np.asarray(HEIGHT_BINS_CM[1:-1]) / 100.0, jnp.float32)  # [B - 1]
+    h = jnp.asarray(height, jnp.float32)[..., None]
+    return jnp.sum(h >= inner, axis=-1).astype(jnp.int32)
+
+
+def episode_diagnostics(
+    done: jax.Array, success: jax.Array, fell: jax.Array, box_fail: jax.Array,
+    timeout: jax.Array, waypoints: jax.Array, promoted: jax.Array, demoted: jax.Array,
+    touched: jax.Array, height: jax.Array, gated: jax.Array,
+) -> dict[str, jax.Array]:
+    """The :data:`DIAGNOSTIC_METRICS` [] of one step (booleans in; ``promoted`` / ``demoted``
+    are the gated eq. 4 / 5 outcomes, ``touched`` the episode's box-contact flag so far)."""
+    f = lambda x: jnp.asarray(x, jnp.float32)
+    out = {
+        "curriculum/gated": f(done & gated),
+        "curriculum/promoted_touched": f(promoted & touched),
+        "curriculum/demoted_fall": f(demoted & fell),
+        "curriculum/demoted_timeout": f(demoted & timeout & (waypoints < 3)),
+        "curriculum/demoted_box": f(demoted & box_fail),
+        "episode/touched": f(done & touched),
+    }
+    here = height_bin(height)
+    for i, b in enumerate(HEIGHT_BIN_NAMES):
+        in_bin = done & (here == i)
+        out[f"by_height/{b}/done"] = f(in_bin)
+        out[f"by_height/{b}/success"] = f(in_bin & success)
+        out[f"by_height/{b}/fall"] = f(in_bin & fell)
+    assert tuple(out) == DIAGNOSTIC_METRICS, tuple(out)
     return out
