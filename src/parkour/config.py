@@ -61,7 +61,8 @@ drove the exploration std up through training while the penalties are scaled to 
 policy walking (docs/results.md)."""
 
 CLIMB_ENV_STEPS = 12_000_000
-"""Budget of the ``climb`` preset: ~2 h of one process on the 2-core machine."""
+"""Budget of the ``climb`` preset: ~2 h of one process on the 2-core machine (1,427 env-steps/s
+on both cores, 1,532 pinned to one; ``benchmarks/jobs_pinning.py``)."""
 
 Preset = Literal["cpu", "climb", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "climb", "paper")

@@ -69,7 +69,8 @@ class AblateArgs:
     """Trainings at once, each in its own process pinned to its own share of the cores this
     process may use (JAX and MuJoCo thread pools follow the pinning); a progress line shows
     runs done / running / left and an ETA. 1: one run after another in this process. On the
-    2-core machine see docs/results.md for what 2 jobs give against 1."""
+    2-core machine 2 jobs give 2.09x the env steps per hour of one run at the ``climb`` preset
+    (``benchmarks/jobs_pinning.py``, docs/results.md)."""
 
 
 def run_config(base: Any, root: str | Path, variant: str, seed: int) -> Any:
