@@ -436,8 +436,7 @@ def test_episode_diagnostics_by_hand() -> None:
     b = lambda *v: jnp.asarray(v, bool)
     out = mt.episode_diagnostics(
         done=b(1, 1, 1, 1, 0), success=b(0, 1, 0, 0, 0), fell=b(1, 0, 0, 0, 0),
-        box_fail=b(0, 0, 0, 1, 0), timeout=b(0, 0, 1, 0, 0),
-        waypoints=jnp.asarray([0, 3, 1, 2, 0]), promoted=b(0, 1, 0, 0, 0),
+        box_fail=b(0, 0, 0, 1, 0), timeout=b(0, 0, 1, 0, 0), promoted=b(0, 1, 0, 0, 0),
         demoted=b(1, 0, 1, 1, 0), touched=b(0, 1, 0, 1, 1),
         height=jnp.asarray([0.03, 0.10, 0.1499, 0.45, 0.2]), gated=b(1, 1, 1, 0, 1))
     o = {k: np.asarray(v).tolist() for k, v in out.items()}

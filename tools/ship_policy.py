@@ -19,12 +19,14 @@ import shutil
 import sys
 from pathlib import Path
 
+from parkour.runs import CONFIG_FILE, METRICS_FILE, POLICY_FILE, POLICY_SPEC_FILE, read_metrics
+
 KEEP_PREFIXES = ("curriculum/", "by_height/")
 KEEP_KEYS = ("iteration", "env_steps", "time_s", "train/episode_return", "train/episode_length",
              "losses/entropy", "perf/sps", "episode/done_count", "episode/success_count",
              "episode/fall_count", "episode/timeout_count", "episode/touched_count",
              "episode/waypoints", "episode/done")
-FILES = ("policy.npz", "policy.json", "config.json")
+FILES = (POLICY_FILE, POLICY_SPEC_FILE, CONFIG_FILE)
 
 
 def thin_row(row: dict) -> dict:
@@ -40,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--every", type=int, default=10, help="keep every N-th metrics row")
     a = p.parse_args(argv)
     run, dest = Path(a.run), Path(a.dest)
-    missing = [f for f in (*FILES, "metrics.jsonl") if not (run / f).is_file()]
+    missing = [f for f in (*FILES, METRICS_FILE) if not (run / f).is_file()]
     if missing:
         print(f"error: {run} lacks {', '.join(missing)}", file=sys.stderr)
         return 2
@@ -53,10 +55,9 @@ def main(argv: list[str] | None = None) -> int:
     dest.mkdir(parents=True)
     for f in FILES:
         shutil.copy2(run / f, dest / f)
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()
-            if line.strip()]
+    rows = read_metrics(run)
     kept = [thin_row(r) for i, r in enumerate(rows) if i % a.every == 0 or i == len(rows) - 1]
-    (dest / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
+    (dest / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in kept))
     (dest / "COMMAND.txt").write_text(a.command.strip() + "\n")
     from parkour.export import export_policy
 

@@ -41,8 +41,8 @@ waypoints from ~1.5M steps, and ``dr_rp`` learns as fast as with 7e-4 (docs/resu
 
 CLIMB_ACTION_BOUND = 4.0
 """Action bound c of the ``climb`` preset: joint targets within q_nom +- 0.3 * 4 = +- 1.2 rad
-(Extreme Parkour's clip), inside which a front foot can reach a 0.43 m box edge; the default
-c = 1 (+- 0.3 rad) caps the foot's lift at ~6.7 cm (docs/results.md, "The 5 cm wall")."""
+(Extreme Parkour's clip), inside which a front foot rises 40.4 cm above its stance; the default
+c = 1 (+- 0.3 rad) caps that at 10.6 cm (docs/results.md, "Climbing (issue 24)")."""
 
 CLIMB_NETWORK: dict[str, Any] = {
     "encoder_hidden": (128, 64), "encoder_latent": 64,

@@ -192,10 +192,6 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
         raise ValueError(f"seeds must be >= 1, got {args.seeds}")
     if args.jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {args.jobs}")
-    if args.jobs > 1:
-        from parkour.parallel_runs import allowed_cores, core_sets
-
-        core_sets(args.jobs, allowed_cores())  # too many jobs: refused before any work
     root = Path(args.root)
     status: dict[str, dict[str, str]] = {}
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants

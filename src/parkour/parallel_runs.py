@@ -105,7 +105,6 @@ def last_iteration(run_dir: Path) -> int:
 class _Running:
     name: str
     process: Any  # multiprocessing.Process
-    cores: tuple[int, ...]
     run_dir: Path
     budget: int
     start_iter: int
@@ -176,7 +175,7 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
                 slot = free.pop(0)
                 p = ctx.Process(target=_job, args=(cfg, slots[slot], train_one), name=name)
                 p.start()
-                running[slot] = _Running(name, p, slots[slot], run_dir, cfg.ppo.num_iterations,
+                running[slot] = _Running(name, p, run_dir, cfg.ppo.num_iterations,
                                          last_iteration(run_dir))
                 log(f"started {name} on cores {list(slots[slot])} (pid {p.pid})")
                 last_line = 0.0

@@ -44,10 +44,7 @@ def plot_compare(
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), constrained_layout=True)
     for ax, (key, label) in zip(np.ravel(axes), curves, strict=False):
         for name, rows in runs:
-            pts = [(r["env_steps"], r[key]) for r in rows if r.get(key) is not None]
-            if pts:
-                x, y = zip(*pts, strict=True)
-                ax.plot(x, smooth(y, window), lw=1.4, label=name)
+            _line(ax, rows, key, name, window)
         ax.set_xlabel("env steps")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
@@ -73,11 +70,7 @@ def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
                                                      ("time_s", "wall-clock hours", 3600.0))):
             ax = axes[row, col]
             for name, rows in runs:
-                pts = [(r[xkey] / scale, r[key]) for r in rows
-                       if r.get(key) is not None and r.get(xkey) is not None]
-                if pts:
-                    x, y = zip(*pts, strict=True)
-                    ax.plot(x, y, lw=1.3, label=name)
+                _line(ax, rows, key, name, x_key=xkey, x_scale=scale)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(what)
             ax.grid(alpha=0.3)
@@ -99,7 +92,7 @@ def rate_per_episode(rows: Sequence[dict], event: str, window: int,
     if not pts:
         return np.zeros(0), np.zeros(0)
     x, ev, n = (np.asarray(v, np.float64) for v in zip(*pts, strict=True))
-    ev_s, n_s = smooth(ev, window) * window, smooth(n, window) * window
+    ev_s, n_s = smooth(ev, window), smooth(n, window)  # same divisor: their ratio is the rate
     with np.errstate(invalid="ignore", divide="ignore"):
         return x, np.where(n_s > 0, ev_s / n_s, np.nan)
 
@@ -116,8 +109,12 @@ def beta_histogram_over_time(rows: Sequence[dict]) -> tuple[np.ndarray, np.ndarr
     return x, h
 
 
-def _line(ax: plt.Axes, rows: Sequence[dict], key: str, label: str, window: int = 1) -> bool:
-    pts = [(r["env_steps"], r[key]) for r in rows if r.get(key) is not None]
+def _line(ax: plt.Axes, rows: Sequence[dict], key: str, label: str, window: int = 1,
+          x_key: str = "env_steps", x_scale: float = 1.0) -> bool:
+    """Plot ``key`` of the rows that log it against ``x_key / x_scale`` (trailing mean over
+    ``window`` rows); False when no row logs it."""
+    pts = [(r[x_key] / x_scale, r[key]) for r in rows
+           if r.get(key) is not None and r.get(x_key) is not None]
     if not pts:
         return False
     x, y = zip(*pts, strict=True)

@@ -41,7 +41,7 @@ class NetworkConfig:
     """Bound c of the actions: a = c * tanh(u / c) in (-c, c) for the Gaussian sample u
     (``distribution.py``), so eq. 1's joint targets stay within q_nom +- action_scale * c (and
     inside the joint ranges, which clamp them). 1.0: the plain tanh squash (Brax's), targets
-    within +- 0.3 rad at s = 0.3, which caps a front foot's lift at ~6.7 cm (docs/results.md);
+    within +- 0.3 rad at s = 0.3, which caps a front foot's lift at 10.6 cm (docs/results.md);
     the ``climb`` preset uses 4.0 (+- 1.2 rad, Extreme Parkour's bound)."""
 
     def validate(self) -> None:

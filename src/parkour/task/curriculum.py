@@ -106,6 +106,12 @@ def scaled_range(low: ArrayLike, high: ArrayLike, scale: ArrayLike) -> tuple[jax
 # --------------------------------------------------------------------------------------------
 
 
+def curriculum_gate(v_target: ArrayLike, at_max_height: ArrayLike) -> jax.Array:
+    """Whether a finished episode may move the level: ``v_t > 0`` and the env was placed on a
+    box of its current maximum height."""
+    return (jnp.asarray(v_target, jnp.float32) > 0.0) & jnp.asarray(at_max_height, jnp.bool_)
+
+
 def promotion_demotion(
     waypoints_reached: ArrayLike,
     progress: ArrayLike,
@@ -122,7 +128,7 @@ def promotion_demotion(
     t = jnp.asarray(truncated, jnp.bool_)
     all_waypoints = w >= spec.NUM_WAYPOINTS
     # Gate: updates only for episodes with v_t > 0 placed on a box of the current max height.
-    gate = (jnp.asarray(v_target, jnp.float32) > 0.0) & jnp.asarray(at_max_height, jnp.bool_)
+    gate = curriculum_gate(v_target, at_max_height)
     # Eq. 4  I: w = 3 OR (d > 0.9 D AND NOT t)
     promote = all_waypoints | ((d > threshold) & ~t)
     # Eq. 5  S: w < 3 AND d < 0.9 D

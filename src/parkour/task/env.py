@@ -489,8 +489,8 @@ class BoxClimbEnv:
             fell, box_fail, timeout, commands.index, finite, leg_hit, box_hit, clipped,
             ep.dr_scale, ep.penalty_scale,
         ) | mt.episode_diagnostics(
-            done, ok_success, fell, box_fail, timeout, commands.index, promoted, demoted,
-            touched, box.height, box.at_max_height & (commands.v_target > 0),
+            done, ok_success, fell, box_fail, timeout, promoted, demoted, touched, box.height,
+            cur.curriculum_gate(commands.v_target, box.at_max_height),
         )
         f = lambda x: jnp.asarray(x, jnp.float32)
         return state.replace(

@@ -105,17 +105,18 @@ def height_bin(height: jax.Array) -> jax.Array:
 
 def episode_diagnostics(
     done: jax.Array, success: jax.Array, fell: jax.Array, box_fail: jax.Array,
-    timeout: jax.Array, waypoints: jax.Array, promoted: jax.Array, demoted: jax.Array,
-    touched: jax.Array, height: jax.Array, gated: jax.Array,
+    timeout: jax.Array, promoted: jax.Array, demoted: jax.Array, touched: jax.Array,
+    height: jax.Array, gated: jax.Array,
 ) -> dict[str, jax.Array]:
     """The :data:`DIAGNOSTIC_METRICS` [] of one step (booleans in; ``promoted`` / ``demoted``
-    are the gated eq. 4 / 5 outcomes, ``touched`` the episode's box-contact flag so far)."""
+    are the gated eq. 4 / 5 outcomes, so a demotion already means w < 3; ``touched`` the
+    episode's box-contact flag so far)."""
     f = lambda x: jnp.asarray(x, jnp.float32)
     out = {
         "curriculum/gated": f(done & gated),
         "curriculum/promoted_touched": f(promoted & touched),
         "curriculum/demoted_fall": f(demoted & fell),
-        "curriculum/demoted_timeout": f(demoted & timeout & (waypoints < 3)),
+        "curriculum/demoted_timeout": f(demoted & timeout),
         "curriculum/demoted_box": f(demoted & box_fail),
         "episode/touched": f(done & touched),
     }
