@@ -205,6 +205,25 @@ def test_terminations_fall_nan_and_auto_reset(env, step4) -> None:
     assert np.isfinite(np.asarray(out.obs["actor"])).all()
 
 
+def test_non_physical_finite_state_is_reset_like_nan(env, step4) -> None:
+    """A state that MuJoCo steps on finite but that no Go2 reaches (env 0: trunk at 60 m/s, as
+    an extreme push leaves it; env 1: a hip at 1,000 rad/s) is handled as non-finite physics:
+    the episode ends, the env is reset and counted in env/nan_resets, and no observation
+    carries the blow-up to the running normalizer. Env 2 and 3 step on normally. (Far larger
+    speeds, 1e6 m/s, make MuJoCo itself report an instability, the NaN path.)"""
+    s = _batch(env)
+    v = s.data.qvel.at[0, 0].set(60.0).at[1, 6].set(1000.0)
+    out = step4(s.replace(data=s.data.replace(qvel=v)), jnp.zeros((4, 12)))
+    m = jax.device_get(out.metrics)
+    np.testing.assert_array_equal(m["env/nan_resets"], [1, 1, 0, 0])
+    np.testing.assert_array_equal(np.asarray(out.done), [1, 1, 0, 0])
+    np.testing.assert_array_equal(np.asarray(out.episode.step), [0, 0, 1, 1])
+    assert np.abs(np.asarray(out.obs["actor"])).max() < 1e3
+    assert np.abs(np.asarray(out.obs["critic"])).max() < 1e3
+    assert np.abs(np.asarray(out.data.qvel)).max() < env.cfg.max_joint_speed
+    assert np.isfinite(np.asarray(out.reward)).all()
+
+
 @pytest.mark.slow  # a second compiled env step (~2 min on 2 cores)
 def test_box_contact_ends_the_episode_when_asked(env_terminal) -> None:
     """As in evaluation: the same batch with contact termination on counts env 2 as a box

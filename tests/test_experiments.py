@@ -137,7 +137,7 @@ def test_finished_run_for_a_smaller_budget_is_never_deleted(tmp_path, capsys) ->
     d = write_run(root, "none-s0", [])
     (d / "policy.npz").write_bytes(b"trained")
     before = sorted(p.name for p in d.iterdir())
-    assert ablate_main(["--root", str(root), *TINY, "--no-eval", "--no-figures"]) == 2
+    assert ablate_main(["--runs-dir", str(root), *TINY, "--no-eval", "--no-figures"]) == 2
     err = capsys.readouterr().err
     assert "refusing to delete" in err and "policy.npz, 0 iterations" in err
     assert "than 1 iterations" in err
@@ -174,9 +174,9 @@ def test_results_json_is_strict_json(tmp_path) -> None:
 
 def test_argv_handling(capsys) -> None:
     assert expand_shorthands(["--num-envs", "8", "--total_env_steps=64", "--episode-length-s",
-                              "1", "--root", "x"]) == [
+                              "1", "--runs-dir", "x"]) == [
         "--ppo.num-envs", "8", "--ppo.total-env-steps=64", "--env.episode-length-s", "1",
-        "--root", "x"]
+        "--runs-dir", "x"]
     assert split_preset(["--preset", "paper", "--seeds", "2"]) == ("paper", ["--seeds", "2"])
     assert split_preset(["--preset=cpu"]) == ("cpu", [])
     assert ablate_main(["--preset", "gpu"]) == 2
@@ -194,7 +194,7 @@ TINY = ["--variants", "none", "dr_rp", "--num-envs", "8", "--unroll-length", "8"
 @pytest.mark.slow
 def test_ablate_tiny_budget_then_skip(tmp_path, capsys) -> None:
     root = tmp_path / "ablate"
-    assert ablate_main(["--root", str(root), *TINY]) == 0
+    assert ablate_main(["--runs-dir", str(root), *TINY]) == 0
     out = capsys.readouterr().out
     assert out.count("training ") == 2 and out.count("evaluating ") == 2
     for name in ("none-s0", "dr_rp-s0"):
@@ -207,7 +207,7 @@ def test_ablate_tiny_budget_then_skip(tmp_path, capsys) -> None:
                 "fig6_success_vs_velocity"):
         assert (root / "figures" / f"{png}.png").is_file()
     t0 = time.perf_counter()
-    assert ablate_main(["--root", str(root), *TINY]) == 0
+    assert ablate_main(["--runs-dir", str(root), *TINY]) == 0
     again = time.perf_counter() - t0
     out = capsys.readouterr().out
     assert out.count("skipped ") == 4 and "training " not in out and "evaluating " not in out
@@ -241,7 +241,7 @@ def test_ablate_refuses_more_jobs_than_cores_before_any_work(tmp_path, capsys) -
 
     n = len(os.sched_getaffinity(0))
     root = tmp_path / "ablate"
-    assert ablate_main(["--root", str(root), "--jobs", str(n + 1), *TINY]) == 2
+    assert ablate_main(["--runs-dir", str(root), "--jobs", str(n + 1), *TINY]) == 2
     assert f"--jobs {n + 1} exceeds" in capsys.readouterr().err
     assert not root.exists()
 
@@ -251,7 +251,7 @@ def test_ablate_two_jobs_pinned_then_skip_and_resume(tmp_path, capfd) -> None:
     """Two runs at once (one core each on a 2-core machine), then a second call retrains
     nothing; a third with a larger budget resumes both from their checkpoints."""
     root = tmp_path / "ablate"
-    args = ["--root", str(root), "--jobs", "2", "--no-eval", "--no-figures", *TINY]
+    args = ["--runs-dir", str(root), "--jobs", "2", "--no-eval", "--no-figures", *TINY]
     assert ablate_main(args) == 0
     out = capfd.readouterr().out
     assert out.count("started ") == 2 and out.count("finished ") == 2
@@ -265,3 +265,20 @@ def test_ablate_two_jobs_pinned_then_skip_and_resume(tmp_path, capfd) -> None:
     assert ablate_main(more) == 0
     out = capfd.readouterr().out
     assert out.count("resuming ") == 2
+
+
+def test_ablate_writes_only_under_its_runs_dir(tmp_path, monkeypatch, capsys) -> None:
+    """--runs-dir is the ablation's root: the runs, results.md / .json land there and the
+    working directory stays empty (the old --root flag is gone: one flag, one meaning)."""
+    cwd, root = tmp_path / "cwd", tmp_path / "mine"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    tiny = [a for a in TINY if a != "dr_rp"]  # --variants none
+    assert ablate_main(["--runs-dir", str(root), *tiny, "--no-eval", "--no-figures"]) == 0
+    assert f"ablate: wrote {root}/results.md" in capsys.readouterr().out
+    assert list(cwd.iterdir()) == []
+    assert (root / "none-s0" / "policy.npz").is_file()
+    assert (root / "results.md").is_file() and (root / "results.json").is_file()
+    with pytest.raises(SystemExit) as stop:
+        ablate_main(["--root", str(root), *tiny])
+    assert stop.value.code == 2 and "--root" in capsys.readouterr().err

@@ -291,3 +291,35 @@ def test_mujoco_warnings_print_once_per_kind_and_are_restored(capsys) -> None:
     assert mujoco.get_mju_user_warning() is None
     err = capsys.readouterr().err.splitlines()
     assert err == ["MuJoCo warning: Pre-allocated constraint buffer is full. Time = 0.5."]
+
+
+# ------------------------------------------------------------------------------------------------
+# The callback-hang fix: JAX's CPU programs run inline once the MuJoCo C backend is imported
+# ------------------------------------------------------------------------------------------------
+_READY_SCRIPT = """
+import sys
+if sys.argv[1] == "parkour":
+    import parkour.sim_mujoco  # noqa: F401
+import jax, jax.numpy as jnp
+f = jax.jit(lambda x: jax.lax.fori_loop(0, 30, lambda i, y: jnp.tanh(y @ y), x))
+x = jnp.ones((600, 600)) * 1e-3
+f(x).block_until_ready()
+print(f(x).is_ready())
+"""
+
+
+@pytest.mark.parametrize("first_import,ready", [("parkour", "True"), ("plain", "False")])
+def test_mujoco_backend_turns_cpu_async_dispatch_off(first_import, ready):
+    """A ~50 ms program: with async dispatch (JAX's default, the 'plain' control) the call
+    returns before its result is ready; after importing the MuJoCo C backend it returns
+    finished (dispatch inline, parkour.cpu_dispatch_inline). The control shows the check can
+    tell the two apart."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PARKOUR_CPU_ASYNC_DISPATCH"}
+    out = subprocess.run([sys.executable, "-c", _READY_SCRIPT, first_import], env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-1000:]
+    assert out.stdout.strip().splitlines()[-1] == ready

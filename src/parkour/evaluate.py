@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -401,20 +402,37 @@ class EvalConfig:
     picks for this machine: MuJoCo C on a CPU, MJX on a GPU)."""
 
     def validate(self) -> None:
-        if self.trials < 1 or self.batch_size < 1:
-            raise ValueError("trials and batch_size must be >= 1")
-        height_grid(self.heights, self.height_min, self.height_max)
-        if not self.velocities or min(self.velocities) < 0:
-            raise ValueError(f"velocities must be a non-empty list of speeds >= 0, got "
-                             f"{self.velocities}")
+        """Every flag checked before any work; one ValueError naming the flag."""
+        for flag, n in (("--trials", self.trials), ("--batch-size", self.batch_size),
+                        ("--heights", self.heights)):
+            if n < 1:
+                raise ValueError(f"{flag} must be >= 1, got {n}")
+        if self.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {self.seed}")
+        finite = lambda x: x is None or math.isfinite(x)
+        for flag, x in (("--height-min", self.height_min), ("--height-max", self.height_max),
+                        ("--velocity-height", self.velocity_height),
+                        ("--height-v-target", self.height_v_target),
+                        ("--episode-length-s", self.episode_length_s),
+                        ("--dr-scale", self.dr_scale)):
+            if not finite(x):
+                raise ValueError(f"{flag} must be a finite number, got {x}")
+        if not 0 < self.height_min <= self.height_max:
+            raise ValueError(f"--height-min / --height-max: need 0 < height_min <= height_max, "
+                             f"got {self.height_min}, {self.height_max}")
+        if not self.velocities or not all(math.isfinite(v) and v >= 0 for v in self.velocities):
+            raise ValueError(f"--velocities must be a non-empty list of finite speeds >= 0 "
+                             f"(m/s), got {' '.join(map(str, self.velocities))}")
+        if self.height_v_target is not None and self.height_v_target < 0:
+            raise ValueError(f"--height-v-target must be >= 0, got {self.height_v_target}")
         if self.velocity_height <= 0:
-            raise ValueError("velocity_height must be > 0")
+            raise ValueError(f"--velocity-height must be > 0, got {self.velocity_height}")
         if self.policy == "trained" and self.run is None:
             raise ValueError("--policy trained needs a RUN_OR_CHECKPOINT argument")
         if self.episode_length_s is not None and not self.episode_length_s > 0:
-            raise ValueError("episode_length_s must be > 0")
+            raise ValueError(f"--episode-length-s must be > 0, got {self.episode_length_s}")
         if self.dr_scale is not None and not 0.0 <= self.dr_scale <= 1.0:
-            raise ValueError(f"dr_scale must lie in [0, 1], got {self.dr_scale}")
+            raise ValueError(f"--dr-scale must lie in [0, 1], got {self.dr_scale}")
 
 
 def default_out_dir(cfg: EvalConfig) -> Path:

@@ -1,7 +1,8 @@
 """``parkour ablate``: the paper's ablation (section IV-A, Fig. 5) over curriculum variants.
 
 For every variant in {none, dr, rp, dr_rp} and seed 0 .. K-1 (sequentially) a run is trained
-under ``ROOT/<variant>-s<seed>/`` from one preset plus overrides, then evaluated
+under ``ROOT/<variant>-s<seed>/`` (ROOT: ``--runs-dir``, default ``runs/ablate``) from one
+preset plus overrides, then evaluated
 (:mod:`parkour.evaluate`, a small trial count by default so it fits a CPU), and the results are
 written to ``ROOT/results.md`` / ``ROOT/results.json`` with the figures under ``ROOT/figures/``.
 
@@ -37,8 +38,6 @@ from parkour.task.config import VARIANTS, get_variant
 class AblateArgs:
     """``parkour ablate`` settings (besides the training config)."""
 
-    root: str = "runs/ablate"
-    """Folder of the runs, results.md/json and figures/."""
     variants: tuple[str, ...] = VARIANTS
     """Curriculum variants to train."""
     seeds: int = 1
@@ -71,6 +70,27 @@ class AblateArgs:
     runs done / running / left and an ETA. 1: one run after another in this process. On the
     2-core machine 2 jobs give 2.09x the env steps per hour of one run at the ``climb`` preset
     (``benchmarks/jobs_pinning.py``, docs/results.md)."""
+
+    def validate(self) -> None:
+        """Every setting checked before any training (one ValueError naming the flag)."""
+        if not self.variants:
+            raise ValueError("--variants: give at least one variant")
+        for v in self.variants:
+            get_variant(v)
+        if len(set(self.variants)) != len(self.variants):
+            raise ValueError(f"--variants: {' '.join(self.variants)} names a variant twice")
+        for flag, value in (("--seeds", self.seeds), ("--jobs", self.jobs),
+                            ("--last-rows", self.last_rows), ("--eval-trials", self.eval_trials),
+                            ("--eval-heights", self.eval_heights),
+                            ("--eval-batch-size", self.eval_batch_size)):
+            if value < 1:
+                raise ValueError(f"{flag} must be >= 1, got {value}")
+        for flag, value in (("--first-seed", self.first_seed), ("--eval-seed", self.eval_seed)):
+            if value < 0:
+                raise ValueError(f"{flag} must be >= 0, got {value}")
+        for t in self.thresholds:
+            if not 0.0 < t <= 1.0:  # also refuses nan
+                raise ValueError(f"--thresholds: each beta threshold must lie in (0, 1], got {t}")
 
 
 def run_config(base: Any, root: str | Path, variant: str, seed: int) -> Any:
@@ -138,7 +158,7 @@ def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
             f"{run_dir} holds a finished policy (policy.npz, {trained_iterations(run_dir)} "
             f"iterations) trained to a smaller budget than {budget} iterations and no "
             "checkpoint to resume from; refusing to delete it: move it away, use another "
-            "--root, or train with a checkpoint (--ppo.checkpoint-every) to extend runs"
+            "--runs-dir, or train with a checkpoint (--ppo.checkpoint-every) to extend runs"
         )
     if status == "restart":
         log(f"restarting {run_dir}: a partial run without policy.npz or a checkpoint "
@@ -184,15 +204,12 @@ def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None]) -> str
 
 
 def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Train, evaluate and summarise every variant / seed; returns the results dict with a
+    """Train, evaluate and summarise every variant / seed under ``base.runs_dir`` (the
+    ablation's root: nothing is written outside it); returns the results dict with a
     ``status`` entry ``{run name: {"train": ..., "eval": ...}}``."""
-    for v in args.variants:
-        get_variant(v)
-    if args.seeds < 1:
-        raise ValueError(f"seeds must be >= 1, got {args.seeds}")
-    if args.jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {args.jobs}")
-    root = Path(args.root)
+    args.validate()
+    base.ppo.validate()
+    root = Path(base.runs_dir)
     status: dict[str, dict[str, str]] = {}
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants
             for seed in range(args.first_seed, args.first_seed + args.seeds)}

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from parkour import cpu_dispatch_inline
 from parkour import runs as run_files
 
 INTERRUPTED = 130
@@ -69,6 +70,7 @@ def _job(cfg: Any, cores: tuple[int, ...], train_one: TrainOne) -> None:
     os.setpgrp()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, cores)
+    cpu_dispatch_inline()
     name = cfg.resolved_run_name()
     say = lambda m: print(f"[{name}] {m}", flush=True)
     say(f"cores {list(cores)}")

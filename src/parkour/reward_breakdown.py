@@ -69,20 +69,28 @@ class RewardsConfig:
     """Output folder (default RUN/rewards, or runs/rewards without a run)."""
 
     def validate(self) -> None:
-        if self.envs < 1 or self.steps < 1:
-            raise ValueError(f"envs and steps must be >= 1, got {self.envs}, {self.steps}")
+        """Every flag checked before any work; one ValueError naming the flag."""
+        for flag, n in (("--envs", self.envs), ("--steps", self.steps)):
+            if n < 1:
+                raise ValueError(f"{flag} must be >= 1, got {n}")
+        for flag, n in (("--level", self.level), ("--seed", self.seed)):
+            if n < 0:
+                raise ValueError(f"{flag} must be >= 0, got {n}")
         if not self.penalty_scales or not all(0.0 <= s <= 1.0 for s in self.penalty_scales):
-            raise ValueError(f"penalty_scales must be values in [0, 1], got "
-                             f"{list(self.penalty_scales)}")
-        if self.dr_scale is not None and not 0.0 <= self.dr_scale <= 1.0:
-            raise ValueError(f"dr_scale must lie in [0, 1], got {self.dr_scale}")
+            raise ValueError(f"--penalty-scales must be values in [0, 1], got "
+                             f"{' '.join(map(str, self.penalty_scales))}")
+        if self.dr_scale is not None and not 0.0 <= self.dr_scale <= 1.0:  # refuses nan
+            raise ValueError(f"--dr-scale must lie in [0, 1], got {self.dr_scale}")
         if not self.policies:
-            raise ValueError("policies must name at least one of zero, random, trained")
+            raise ValueError("--policies must name at least one of zero, random, trained")
 
 
 def breakdown_env_config(cfg: EnvConfig, level: int, dr_scale: float | None) -> EnvConfig:
     """``cfg`` pinned to ``level`` with penalty scale 1 (the rollout every scale derives from)
     and, optionally, a forced DR scale."""
+    top = cfg.curriculum.top_level
+    if not 0 <= level <= top:
+        raise ValueError(f"--level must lie in [0, {top}] (the run's top level), got {level}")
     return dataclasses.replace(cfg, fixed_level=level, penalty_scale=1.0, dr_scale=dr_scale)
 
 

@@ -44,6 +44,7 @@ import numpy as np
 from flax import struct
 from mujoco import rollout as mj_rollout
 
+from parkour import cpu_dispatch_inline
 from parkour.physics_config import TerrainConfig
 from parkour.robot import go2
 from parkour.sim import (
@@ -57,6 +58,8 @@ from parkour.sim import (
     default_params,
     joint_target,
 )
+
+cpu_dispatch_inline()  # the physics callback below hung under async dispatch (parkour docs)
 
 _POS, _NEG = "_pos", "_neg"  # suffixes of the two actuators of a joint
 

@@ -69,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     user_errors = _user_errors()
+    from parkour import cpu_dispatch_inline
+
+    cpu_dispatch_inline()  # before any JAX work (see parkour.CPU_ASYNC_DISPATCH_FLAG)
     try:
         return _run(cmd, rest)
     except user_errors as err:

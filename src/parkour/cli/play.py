@@ -37,6 +37,10 @@ class PlayArgs:
     """Replace an existing output file (default: refuse)."""
 
 
+MAX_FRAME_PIXELS = 4096
+"""Largest frame side ``parkour play`` renders (an offscreen buffer beyond it fails in GL)."""
+
+
 def play_main(argv: list[str]) -> int:
     """Render a rollout of a trained policy (plain MuJoCo) to a GIF or MP4."""
     problem = _mujoco_import_problem()
@@ -52,10 +56,18 @@ def play_main(argv: list[str]) -> int:
     problems = []
     if cfg.orientation not in ORIENTATIONS:
         problems.append(f"--orientation must be one of {ORIENTATIONS}, got {cfg.orientation!r}")
-    if not (cfg.seconds > 0 and cfg.fps > 0 and cfg.box_height > 0):
-        problems.append("--seconds, --fps and --box-height must be > 0")
-    if cfg.width < 16 or cfg.height < 16:
-        problems.append("--width and --height must be >= 16")
+    for flag, x in (("--seconds", cfg.seconds), ("--fps", cfg.fps),
+                    ("--box-height", cfg.box_height), ("--distance", cfg.camera.distance)):
+        if not (math.isfinite(x) and x > 0):
+            problems.append(f"{flag} must be a finite number > 0, got {x}")
+    for flag, x in (("--azimuth", cfg.camera.azimuth), ("--elevation", cfg.camera.elevation)):
+        if not math.isfinite(x):
+            problems.append(f"{flag} must be a finite angle (deg), got {x}")
+    for flag, n in (("--width", cfg.width), ("--height", cfg.height)):
+        if not 16 <= n <= MAX_FRAME_PIXELS:
+            problems.append(f"{flag} must lie in [16, {MAX_FRAME_PIXELS}] pixels, got {n}")
+    if cfg.seed < 0:
+        problems.append(f"--seed must be >= 0, got {cfg.seed}")
     if cfg.v_target is not None and not (math.isfinite(cfg.v_target) and cfg.v_target >= 0):
         problems.append("--v-target must be >= 0")
     run = Path(a.run)

@@ -299,6 +299,14 @@ class EnvConfig:
     The base-height reward and the observations always use the terrain under the centre."""
     start_height: float = 0.32
     """Initial trunk height above the floor (m)."""
+    max_trunk_speed: float = 20.0
+    """A trunk speed |v| above this (m/s) is non-physical (the Go2 runs at ~4 m/s; a 10x
+    Table V push adds ~12 m/s): the step is handled as non-finite physics (state kept, episode
+    ended and reset, counted in ``env/nan_resets``), so a finite blow-up never reaches the
+    observation normalizer or the gradient."""
+    max_joint_speed: float = 200.0
+    """Likewise for any joint speed |qd_j| (rad/s): ~7x the Go2's 30.1 rad/s hip / thigh limit
+    (20.07 rad/s calf)."""
     fixed_level: int | None = None
     """Pin every env to this curriculum level (evaluation); None = the curriculum decides."""
     dr_scale: float | None = None
@@ -314,7 +322,8 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         checks.require_finite(self)
-        checks.positive(self, "episode_length_s", "fall_tilt", "start_height")
+        checks.positive(self, "episode_length_s", "fall_tilt", "start_height", "max_trunk_speed",
+                        "max_joint_speed")
         if not 0.0 < self.reset_fraction <= 1.0:
             raise ValueError(f"reset_fraction must lie in (0, 1], got {self.reset_fraction}")
         if not 1 <= self.episode_steps <= checks.INT32_MAX:

@@ -431,9 +431,14 @@ class BoxClimbEnv:
         new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)
         data = data.replace(qvel=data.qvel.at[:3].set(new_v))
         qpos, qvel = data.qpos, data.qvel
-        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel))
-        # Replace non-finite physics by the previous state's values so every later number is
-        # finite; the env is then ended and reset (counted in metrics["env/nan_resets"]).
+        # physical: |v_trunk| <= max_trunk_speed and max_j |qd_j| <= max_joint_speed (False
+        # for NaN): a finite blow-up is handled as non-finite physics
+        physical = ((jnp.linalg.norm(qvel[:3]) <= cfg.max_trunk_speed)
+                    & (jnp.max(jnp.abs(qvel[6:])) <= cfg.max_joint_speed))
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)) & physical
+        # Replace non-finite (or non-physical) physics by the previous state's values so every
+        # later number is finite and plausible; the env is then ended and reset (counted in
+        # metrics["env/nan_resets"]).
         qpos = jnp.where(finite, qpos, state.data.qpos)
         qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
         tau = jnp.where(finite, tau, 0.0)
