@@ -282,3 +282,27 @@ def test_ablate_writes_only_under_its_runs_dir(tmp_path, monkeypatch, capsys) ->
     with pytest.raises(SystemExit) as stop:
         ablate_main(["--root", str(root), *tiny])
     assert stop.value.code == 2 and "--root" in capsys.readouterr().err
+
+
+def test_waypoint_reach_uses_waypoints_per_finished_episode() -> None:
+    """Rows log per-step means (waypoints x done, done): per episode = their window sums'
+    ratio. Window 2: (0 + 1) / (1 + 1) = 0.5, (1 + 3) / (1 + 2) = 1.33 at 300 -> 300."""
+    from parkour.ablation_results import waypoint_reach
+
+    rows = [{"env_steps": 100 * (i + 1), "episode/waypoints": w, "episode/done": d}
+            for i, (w, d) in enumerate([(0.0, 1.0), (1.0, 1.0), (3.0, 2.0), (0.0, 0.0)])]
+    assert waypoint_reach(rows, goal=1.0, window=2) == 300
+    assert waypoint_reach(rows, goal=1.0, window=1) == 200  # 1 / 1 at the second row
+    assert waypoint_reach(rows, goal=2.0, window=1) is None  # 3 / 2 = 1.5 at best
+    assert waypoint_reach(rows[3:], goal=1.0, window=1) is None  # no episode ended: NaN
+
+
+def test_reached_dr_scale_is_the_mean_of_the_last_rows(tmp_path) -> None:
+    from parkour.experiments import reached_dr_scale
+
+    rows = [{"iteration": i, "env_steps": i, "env/dr_scale": v}
+            for i, v in enumerate([0.1, 0.2, 0.3, 0.5], 1)]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert reached_dr_scale(tmp_path, 2) == 0.4
+    assert reached_dr_scale(tmp_path, 10) == 0.275
+    assert reached_dr_scale(tmp_path / "none", 2) is None

@@ -130,6 +130,40 @@ def test_fig5_success_and_fig6_values(ablation) -> None:
     plt.close(fig)
 
 
+def test_pooled_rates_pool_trials_with_a_wilson_band() -> None:
+    """Seed 0 2/2, seed 1 1/4 -> 3 / 6 = 0.5 (the mean of the rates
+    would be 0.625); Wilson 95 % of 3 / 6 by hand: centre (0.5 + z^2 / 12) / (1 + z^2 / 6) =
+    0.5, half-width z sqrt(0.25 / 6 + z^2 / 144) / (1 + z^2 / 6) = 0.3124."""
+    from parkour.figures import pooled_rates
+
+    a = [{"success_rate": 1.0, "trials": 2}, {"success_rate": 0.0, "trials": 2}]
+    b = [{"success_rate": 0.25, "trials": 4}, {"success_rate": 0.0, "trials": 4}]
+    rate, lo, hi, n = pooled_rates([a, b])
+    np.testing.assert_allclose(rate, [0.5, 0.0])
+    np.testing.assert_array_equal(n, [6, 6])
+    np.testing.assert_allclose([lo[0], hi[0]], [0.5 - 0.31237, 0.5 + 0.31237], atol=2e-5)
+    assert lo[1] == 0.0 and 0.35 < hi[1] < 0.42  # 0 / 6: [0, z^2 / (n + z^2)] = [0, 0.390]
+
+
+def test_fig5_success_at_the_reached_dr_scale(ablation) -> None:
+    """dr_rp's line comes from eval/dr-reached/; none (full DR by its variant) falls back to
+    its protocol file; a dr_rp run without the reached file draws nothing."""
+    g = height_trials([0.1, 0.4], 2, 0.5, (0.4, 1.0), 0)
+    write_sweep(ablation / "dr_rp-s0" / "eval" / "dr-reached", "height_sweep",
+                sweep_rows(_rec([1, 0, 0, 0]), g, [0.1, 0.4], "height_m", 0.02,
+                           {"v_target": 0.5}), HEIGHT_COLUMNS, {})
+    fig = fig5_success(discover_runs(ablation), reached=True)
+    none, dr_rp = fig.axes[0].get_lines()
+    np.testing.assert_allclose(none.get_ydata(), [75, 0])  # as at full DR
+    np.testing.assert_allclose(dr_rp.get_ydata(), [50, 0])
+    assert "DR scale reached" in fig.axes[0].get_title()
+    plt.close(fig)
+    (ablation / "dr_rp-s0" / "eval" / "dr-reached" / "height_sweep.json").unlink()
+    fig = fig5_success(discover_runs(ablation), reached=True)
+    assert len(fig.axes[0].get_lines()) == 1
+    plt.close(fig)
+
+
 def test_fig4_terrain_geometry_and_labels() -> None:
     s = scene(0.5)
     assert s.height == pytest.approx(0.235)  # 0.02 + 0.5 * 0.43
@@ -152,8 +186,9 @@ def test_fig4_terrain_geometry_and_labels() -> None:
 
 
 def test_plot_figures_writes_pngs_and_cli(ablation, tmp_path_factory, capsys) -> None:
-    paths = plot_figures(ablation)
-    assert sorted(p.name for p in paths) == sorted(FILES.values())
+    paths = plot_figures(ablation)  # no eval/dr-reached/ files: no reached-DR figure
+    assert sorted(p.name for p in paths) == sorted(set(FILES.values())
+                                                    - {FILES["fig5_success_reached"]})
     assert all(p.stat().st_size > 10_000 for p in paths)
     out = tmp_path_factory.mktemp("figs")
     assert plot_figures_main([str(ablation / "none-s0"), "--out", str(out)]) == 0

@@ -8,6 +8,8 @@ Results per variant (mean and spread over seeds):
 * final mean beta: the mean of ``curriculum/beta`` (the per-step mean over all envs) over the
   last ``last_rows`` rows of ``metrics.jsonl`` (paper: none 0.71, dr 0.86, rp 0.69, dr_rp 0.93);
 * env steps at which ``curriculum/beta`` first reaches each threshold ("not reached" otherwise);
+* env steps at which the waypoints per finished episode (trailing mean over
+  :data:`WAYPOINT_WINDOW` iterations) first reach :data:`WAYPOINT_GOAL`: when a variant walks;
 * mean success rate over the height grid (both orientations);
 * relative improvement of dr_rp over none: beta_dr_rp / beta_none - 1 (paper: +31 %).
 """
@@ -24,11 +26,16 @@ from typing import Any
 import numpy as np
 
 from parkour import runs as run_files
+from parkour.stats import rate_per_episode
 from parkour.task.config import VARIANTS
 
 PAPER_FINAL_BETA = {"none": 0.71, "dr": 0.86, "rp": 0.69, "dr_rp": 0.93}
 """Final mean curriculum coefficients of Fig. 5 left (section V)."""
 BETA_KEY = "curriculum/beta"
+WAYPOINT_GOAL = 1.0
+"""Waypoints per finished episode that count as 'walks' in the table."""
+WAYPOINT_WINDOW = 10
+"""Iterations of the trailing window of the waypoints-per-episode series."""
 RUN_RE = re.compile(r"^(?P<variant>[a-z_]+)-s(?P<seed>\d+)$")
 
 
@@ -71,6 +78,14 @@ def first_reach(steps: np.ndarray, beta: np.ndarray, threshold: float) -> float 
     return float(steps[hit[0]]) if hit.size else None
 
 
+def waypoint_reach(rows: Sequence[dict[str, Any]], goal: float = WAYPOINT_GOAL,
+                   window: int = WAYPOINT_WINDOW) -> float | None:
+    """Env steps of the first row whose trailing waypoints per finished episode,
+    sum(episode/waypoints) / sum(episode/done) over ``window`` rows, reach ``goal``."""
+    steps, rate = rate_per_episode(rows, "episode/waypoints", window, per="episode/done")
+    return first_reach(steps, np.nan_to_num(rate, nan=-1.0), goal)
+
+
 def spread(values: Sequence[float]) -> dict[str, float | int] | None:
     """Mean, std (population, 0 for one value), min and max; None for no values."""
     if not values:
@@ -101,6 +116,7 @@ def variant_summary(
             "env_steps": int(steps[-1]) if steps.size else 0,
             "final_beta": final_beta(rows, last_rows),
             "reach_steps": {str(t): first_reach(steps, beta, t) for t in thresholds},
+            "waypoint_steps": waypoint_reach(rows),
             "mean_success": mean_success(sweep) if sweep else None,
         }
     finals = [s["final_beta"] for s in per_seed.values() if s["final_beta"] is not None]
@@ -109,8 +125,11 @@ def variant_summary(
         hits = [s["reach_steps"][str(t)] for s in per_seed.values()]
         got = [h for h in hits if h is not None]
         reach[str(t)] = {"reached": len(got), "of": len(hits), "steps": spread(got)}
+    walk = [s["waypoint_steps"] for s in per_seed.values()]
+    got = [h for h in walk if h is not None]
     succ = [s["mean_success"] for s in per_seed.values() if s["mean_success"] is not None]
     return {"seeds": per_seed, "final_beta": spread(finals), "reach": reach,
+            "walk": {"reached": len(got), "of": len(walk), "steps": spread(got)},
             "mean_success": spread(succ)}
 
 
@@ -174,17 +193,20 @@ def results_markdown(res: dict[str, Any]) -> str:
     """The results table (markdown) of :func:`collect_results`."""
     th = res["thresholds"]
     head = (["variant", "seeds", "env steps", "final mean β", "paper β"]
+            + [f"steps to {WAYPOINT_GOAL:g} waypoint / episode"]
             + [f"steps to β ≥ {t:g}" for t in th] + ["mean success (height sweep)"])
     lines = ["# Curriculum ablation", "",
              f"Final mean β = mean of `{BETA_KEY}` over the last {res['last_rows']} logged "
              "iterations; mean ± std [min, max] over seeds. Steps: first iteration whose mean β "
-             "reaches the threshold. Success: mean over the box-height grid, both "
+             "reaches the threshold; waypoints per finished episode over a trailing "
+             f"{WAYPOINT_WINDOW}-iteration window. Success: mean over the box-height grid, both "
              "orientations (see eval/height_sweep.json of each run).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for v, s in res["variants"].items():
         steps = [x["env_steps"] for x in s["seeds"].values()]
         row = [v, str(len(s["seeds"])), _fmt_steps(max(steps)) if steps else "0",
                _fmt_spread(s["final_beta"]), f"{PAPER_FINAL_BETA.get(v, float('nan')):.2f}"]
+        row.append(_fmt_reach(s["walk"]) if "walk" in s else "n/a")
         row += [_fmt_reach(s["reach"][str(t)]) for t in th]
         row.append(_fmt_spread(s["mean_success"], 2))
         lines.append("| " + " | ".join(row) + " |")

@@ -54,6 +54,11 @@ class AblateArgs:
     """Box heights on the evaluation grid (0.02-0.45 m)."""
     eval_velocity: bool = True
     """Also run the target-velocity sweep (Fig. 6)."""
+    eval_reached_dr: bool = True
+    """Also evaluate the height sweep at the DR scale each run reached (the mean
+    ``env/dr_scale`` of its last ``--last-rows`` rows) into ``RUN/eval/dr-reached/``, for the
+    variants whose DR follows the curriculum (dr, dr_rp; for none / rp it is the full range,
+    the protocol's evaluation)."""
     eval_batch_size: int = 1000
     """Envs per compiled evaluation batch."""
     eval_seed: int = 0
@@ -203,6 +208,39 @@ def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None]) -> str
     return "evaluated"
 
 
+def reached_dr_scale(run_dir: Path, last_rows: int) -> float | None:
+    """Mean ``env/dr_scale`` over the last ``last_rows`` metrics rows (3 decimals); None
+    without rows."""
+    vals = [float(r["env/dr_scale"]) for r in run_files.read_metrics_or_empty(run_dir)
+            if r.get("env/dr_scale") is not None][-max(1, last_rows):]
+    return round(sum(vals) / len(vals), 3) if vals else None
+
+
+def eval_reached_run(run_dir: Path, variant: str, args: AblateArgs,
+                     log: Callable[[str], None]) -> str:
+    """The height sweep at the DR scale the run reached (:func:`reached_dr_scale`) into
+    ``RUN/eval/dr-reached/`` unless current; 'n/a' for a variant at full DR."""
+    from parkour.evaluate import EvalConfig, evaluate, height_grid
+
+    scale = reached_dr_scale(run_dir, args.last_rows)
+    if not get_variant(variant).scales_dr or scale is None:
+        return "n/a"
+    out = run_files.sweep_file(run_dir, run_files.HEIGHT_SWEEP, run_files.REACHED_DR_DIR)
+    cfg = EvalConfig(run=str(run_dir), trials=args.eval_trials, heights=args.eval_heights,
+                     sweeps="height", batch_size=args.eval_batch_size, seed=args.eval_seed,
+                     dr_scale=scale, out=str(out.parent))
+    want = {"trials": cfg.trials, "seed": cfg.seed, "policy": "trained", "dr_scale": scale,
+            "env_steps_trained": run_files.trained_env_steps(run_dir),
+            "heights_m": height_grid(cfg.heights)}
+    if _eval_current(out, want):
+        log(f"skipped eval of {run_dir} at DR scale {scale:g}: current")
+        return "skipped"
+    log(f"evaluating {run_dir} at its reached DR scale {scale:g} ({cfg.trials} trials per "
+        "grid point)")
+    evaluate(cfg, log=log)
+    return "evaluated"
+
+
 def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Train, evaluate and summarise every variant / seed under ``base.runs_dir`` (the
     ablation's root: nothing is written outside it); returns the results dict with a
@@ -223,6 +261,9 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
             status[name] = {"train": train_run(cfg, not args.no_progress, log)}
         if not args.no_eval:
             status[name]["eval"] = eval_run(root / name, args, log)
+            if args.eval_reached_dr:
+                status[name]["eval_reached_dr"] = eval_reached_run(
+                    root / name, cfg.env.curriculum.variant, args, log)
     res = collect_results(root, args.variants, args.thresholds, args.last_rows)
     md, _ = write_results(root, res)
     log(md.read_text())

@@ -4,8 +4,10 @@
   the robot's start and the three waypoints (drawn from the env's own box and command code).
 * Fig. 5 left: mean curriculum coefficient beta vs training env steps, one line per variant
   (mean over seeds, band = min / max over seeds).
-* Fig. 5 right: success rate vs box height per variant (``eval/height_sweep.json``; band =
-  min / max over seeds, or the Wilson 95 % interval for one seed).
+* Fig. 5 right: success rate vs box height per variant (``eval/height_sweep.json``: the
+  trials of all seeds pooled, band = the Wilson 95 % interval of the pooled rate), and the same
+  at the DR scale each run reached (``eval/dr-reached/``, ``parkour ablate``; the full-DR file
+  for the variants at full DR).
 * Fig. 6: success rate vs target speed per variant / run (``eval/velocity_sweep.json``).
 
 Every ``fig*`` function returns a matplotlib ``Figure`` (one line per variant); ``plot_figures``
@@ -40,6 +42,7 @@ FILES = {
     "fig4": "fig4_terrain.png",
     "fig5_curriculum": "fig5_curriculum.png",
     "fig5_success": "fig5_success_vs_height.png",
+    "fig5_success_reached": "fig5_success_vs_height_dr_reached.png",
     "fig6_velocity": "fig6_success_vs_velocity.png",
 }
 
@@ -86,8 +89,17 @@ def discover_runs(path: str | Path) -> Runs:
     return dict(sorted(runs.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])))
 
 
-def _sweep_rows(run: Path, stem: str, orientation: str) -> list[dict]:
-    path = run_files.sweep_file(run, stem)
+def _sweep_rows(run: Path, stem: str, orientation: str, sub: str | None = None) -> list[dict]:
+    """The sweep's rows of one orientation; with ``sub`` the file in ``RUN/eval/<sub>/``, or
+    the protocol's file when the run's variant keeps the full DR range (the same condition)."""
+    from parkour.task.config import get_variant
+
+    path = run_files.sweep_file(run, stem, sub)
+    if sub is not None and not path.is_file():
+        parsed = parse_run_name(run.name)
+        variant = parsed[0] if parsed else _run_variant(run)
+        if variant in VARIANTS and not get_variant(variant).scales_dr:
+            path = run_files.sweep_file(run, stem)
     if not path.is_file():
         return []
     rows = json.loads(path.read_text())["rows"]
@@ -133,41 +145,51 @@ def fig5_curriculum(runs: Runs) -> Figure:
 # ------------------------------------------------------------------------------------------------
 # Figure 5 right and Figure 6: success rates
 # ------------------------------------------------------------------------------------------------
+def pooled_rates(tables: Sequence[Sequence[dict]]) -> tuple[np.ndarray, np.ndarray,
+                                                              np.ndarray, np.ndarray]:
+    """(rate, Wilson low, Wilson high, trials) per grid point of several runs' sweep rows on one
+    grid, their trials pooled: k = sum_i round(rate_i n_i), n = sum_i n_i (seeds as one
+    population: the band is the trial noise, not the spread between seeds)."""
+    from parkour.stats import wilson_interval
+
+    k = np.sum([[round(r["success_rate"] * r["trials"]) for r in t] for t in tables], axis=0)
+    n = np.sum([[r["trials"] for r in t] for t in tables], axis=0)
+    ci = np.asarray([wilson_interval(int(a), int(b)) for a, b in zip(k, n, strict=True)])
+    return k / n, ci[:, 0], ci[:, 1], n
+
+
 def _success_figure(runs: Runs, stem: str, x_col: str, xlabel: str, title: str,
-                    orientation: str) -> Figure:
+                    orientation: str, sub: str | None = None) -> Figure:
     fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
     for i, (name, dirs) in enumerate(runs.items()):
-        tables = [t for t in (_sweep_rows(d, stem, orientation) for d in dirs) if t]
+        tables = [t for t in (_sweep_rows(d, stem, orientation, sub) for d in dirs) if t]
         if not tables:
             continue
         x = np.asarray([r[x_col] for r in tables[0]], float)
         tables = [t for t in tables if [r[x_col] for r in t] == list(x)]  # same grid only
-        rates = np.stack([[r["success_rate"] for r in t] for t in tables]) * 100
-        if len(rates) == 1:
-            lo = np.asarray([r["ci_low"] for r in tables[0]]) * 100
-            hi = np.asarray([r["ci_high"] for r in tables[0]]) * 100
-        else:
-            lo, hi = rates.min(0), rates.max(0)
+        rate, lo, hi, n = pooled_rates(tables)
         c = _color(name, i)
-        trials = tables[0][0]["trials"]
-        ax.plot(x, rates.mean(0), "o-", color=c, lw=1.8, ms=4,
-                label=f"{_label(name)} (n={len(rates)}, {trials} trials/pt)")
-        ax.fill_between(x, lo, hi, color=c, alpha=0.15, lw=0)
+        ax.plot(x, 100 * rate, "o-", color=c, lw=1.8, ms=4,
+                label=f"{_label(name)} (n={len(tables)}, {int(n[0])} trials/pt)")
+        ax.fill_between(x, 100 * lo, 100 * hi, color=c, alpha=0.15, lw=0)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(-2, 102)
-    band = "Wilson 95 % CI for one seed, else min-max over seeds"
+    band = "Wilson 95 % CI of the trials pooled over seeds"
     ax.set_title(f"{title} ({orientation} orientations)\nband: {band}", fontsize=10)
     ax.grid(alpha=0.3)
     if ax.get_lines():
-        ax.legend(loc="lower left", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     return fig
 
 
-def fig5_success(runs: Runs, orientation: str = "all") -> Figure:
-    """Success rate (%) vs box height (m), one line per variant (``eval/height_sweep.json``)."""
-    return _success_figure(runs, run_files.HEIGHT_SWEEP, "height_m", "box height (m)",
-                           "Success vs box height", orientation)
+def fig5_success(runs: Runs, orientation: str = "all", reached: bool = False) -> Figure:
+    """Success rate (%) vs box height (m), one line per variant (``eval/height_sweep.json``,
+    full DR; ``reached``: at the DR scale each run reached, ``eval/dr-reached/``)."""
+    sub = run_files.REACHED_DR_DIR if reached else None
+    title = "Success vs box height, " + ("DR scale reached" if reached else "full DR")
+    return _success_figure(runs, run_files.HEIGHT_SWEEP, "height_m", "box height (m)", title,
+                           orientation, sub)
 
 
 def fig6_velocity(runs: Runs, orientation: str = "all") -> Figure:
@@ -298,8 +320,8 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _has(runs: Runs, stem: str) -> bool:
-    return any(run_files.sweep_file(d, stem).is_file() for ds in runs.values() for d in ds)
+def _has(runs: Runs, stem: str, sub: str | None = None) -> bool:
+    return any(run_files.sweep_file(d, stem, sub).is_file() for ds in runs.values() for d in ds)
 
 
 def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list[Path]:
@@ -315,6 +337,9 @@ def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list
     written.append(_save(fig5_curriculum(runs), out / FILES["fig5_curriculum"]))
     if _has(runs, run_files.HEIGHT_SWEEP):
         written.append(_save(fig5_success(runs), out / FILES["fig5_success"]))
+    if _has(runs, run_files.HEIGHT_SWEEP, run_files.REACHED_DR_DIR):
+        written.append(_save(fig5_success(runs, reached=True),
+                             out / FILES["fig5_success_reached"]))
     if _has(runs, run_files.VELOCITY_SWEEP):
         written.append(_save(fig6_velocity(runs), out / FILES["fig6_velocity"]))
     return written

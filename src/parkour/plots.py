@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from parkour.runs import CURVES_FILE, read_metrics  # noqa: E402
+from parkour.stats import rate_per_episode, smooth  # noqa: E402
 
 COMPARE_CURVES: tuple[tuple[str, str], ...] = (
     ("train/episode_return", "episode return"),
@@ -21,15 +22,6 @@ COMPARE_CURVES: tuple[tuple[str, str], ...] = (
     ("losses/approx_kl", "approx KL of the update"),
     ("reward/tracking", "tracking reward per step"),
 )
-
-
-def smooth(y: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
-    """Trailing mean: out[i] = mean(y[max(0, i - window + 1) .. i])."""
-    v = np.asarray(y, np.float64)
-    c = np.concatenate([[0.0], np.cumsum(v)])  # c[j] = sum(v[:j])
-    i = np.arange(1, len(v) + 1)
-    k = np.minimum(i, window)
-    return (c[i] - c[i - k]) / k
 
 
 def plot_compare(
@@ -80,21 +72,6 @@ def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
-
-
-def rate_per_episode(rows: Sequence[dict], event: str, window: int,
-                     per: str = "episode/done_count") -> tuple[np.ndarray, np.ndarray]:
-    """(env steps, events per finished episode) over a trailing window of ``window``
-    iterations: sum(event counts) / sum(episode counts) (the ``<name>_count`` columns the
-    trainer logs); rows without both columns are skipped, windows without an episode are NaN."""
-    pts = [(r["env_steps"], r[event], r[per]) for r in rows
-           if r.get(event) is not None and r.get(per) is not None]
-    if not pts:
-        return np.zeros(0), np.zeros(0)
-    x, ev, n = (np.asarray(v, np.float64) for v in zip(*pts, strict=True))
-    ev_s, n_s = smooth(ev, window), smooth(n, window)  # same divisor: their ratio is the rate
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return x, np.where(n_s > 0, ev_s / n_s, np.nan)
 
 
 def beta_histogram_over_time(rows: Sequence[dict]) -> tuple[np.ndarray, np.ndarray]:

@@ -53,6 +53,10 @@ TB_DIR = "tb"
 """TensorBoard event folder."""
 EVAL_DIR = "eval"
 """``parkour eval``'s default output folder inside a run."""
+REACHED_DR_DIR = "dr-reached"
+"""``parkour ablate``'s second evaluation inside ``RUN/eval``: at the DR scale the run reached
+(its last rows' mean ``env/dr_scale``), for the variants whose DR scale follows the
+curriculum."""
 HEIGHT_SWEEP = "height_sweep"
 """Stem of the height sweep's files (``.json`` / ``.csv``) in an eval folder."""
 VELOCITY_SWEEP = "velocity_sweep"
@@ -235,9 +239,11 @@ def has_config(run_dir: str | Path) -> bool:
     return (Path(run_dir) / CONFIG_FILE).is_file()
 
 
-def sweep_file(run_dir: str | Path, stem: str) -> Path:
-    """``RUN/eval/<stem>.json``: a sweep :func:`parkour.evaluate.evaluate` writes by default."""
-    return Path(run_dir) / EVAL_DIR / f"{stem}.json"
+def sweep_file(run_dir: str | Path, stem: str, sub: str | None = None) -> Path:
+    """``RUN/eval/<stem>.json``: a sweep :func:`parkour.evaluate.evaluate` writes by default
+    (``RUN/eval/<sub>/<stem>.json`` with ``sub``, e.g. :data:`REACHED_DR_DIR`)."""
+    folder = Path(run_dir) / EVAL_DIR
+    return (folder / sub if sub else folder) / f"{stem}.json"
 
 
 def run_dir_of(source: str | Path) -> Path:

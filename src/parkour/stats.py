@@ -1,6 +1,7 @@
 """Success statistics and sweep tables shared by ``parkour eval`` (MJX) and ``parkour sim2sim``
 (plain MuJoCo): the Wilson interval, one row of statistics from plain numpy arrays, the column
-definitions and the CSV / JSON writers. numpy only (no JAX), so either side can import it.
+definitions and the CSV / JSON writers; the trailing means of training metrics (per episode)
+that the plots and the ablation table share. numpy only (no JAX), so either side can import it.
 """
 
 from __future__ import annotations
@@ -134,3 +135,30 @@ def write_sweep(out_dir: Path, stem: str, rows: list[dict], columns: Mapping[str
     jpath.write_text(json.dumps(doc, indent=1, default=float) + "\n")
     write_csv(cpath, rows, list(columns))
     return jpath, cpath
+
+
+# ------------------------------------------------------------------------------------------------
+# Training metrics over a trailing window
+# ------------------------------------------------------------------------------------------------
+def smooth(y: Sequence[float] | np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean: out[i] = mean(y[max(0, i - window + 1) .. i])."""
+    v = np.asarray(y, np.float64)
+    c = np.concatenate([[0.0], np.cumsum(v)])  # c[j] = sum(v[:j])
+    i = np.arange(1, len(v) + 1)
+    k = np.minimum(i, window)
+    return (c[i] - c[i - k]) / k
+
+
+def rate_per_episode(rows: Sequence[dict], event: str, window: int,
+                     per: str = "episode/done_count") -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, events per finished episode) over a trailing window of ``window``
+    iterations: sum(event counts) / sum(episode counts) (the ``<name>_count`` columns the
+    trainer logs); rows without both columns are skipped, windows without an episode are NaN."""
+    pts = [(r["env_steps"], r[event], r[per]) for r in rows
+           if r.get(event) is not None and r.get(per) is not None]
+    if not pts:
+        return np.zeros(0), np.zeros(0)
+    x, ev, n = (np.asarray(v, np.float64) for v in zip(*pts, strict=True))
+    ev_s, n_s = smooth(ev, window), smooth(n, window)  # same divisor: their ratio is the rate
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return x, np.where(n_s > 0, ev_s / n_s, np.nan)
