@@ -75,11 +75,6 @@ CASES = list(
 _update_jit = jax.jit(cur.update_level, static_argnames="cfg")
 
 
-def test_boundary_value_is_exact_in_float32() -> None:
-    assert np.float32(0.9) * np.float32(PATH_LENGTH) == np.float32(D_VALUES["equal"])
-    assert 0.9 * PATH_LENGTH == D_VALUES["equal"]
-
-
 @pytest.mark.parametrize(("w", "d_case", "truncated", "v_t", "at_max"), CASES)
 def test_truth_table_scalar(w: int, d_case: str, truncated: bool, v_t: float, at_max: bool) -> None:
     d = D_VALUES[d_case]

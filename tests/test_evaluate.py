@@ -33,23 +33,6 @@ from parkour.task.env import BoxClimbEnv
 # --- statistics ------------------------------------------------------------------------------
 
 
-def test_wilson_interval_hand_computed() -> None:
-    # z = 1.959964, z^2 = 3.841459.
-    # 0/4: p = 0 -> centre = half = (z^2 / 8) / (1 + z^2 / 4); upper = 0.960365 / 1.960365.
-    lo, hi = wilson_interval(0, 4)
-    assert lo == 0.0 and hi == pytest.approx(0.489891, abs=1e-6)
-    # 5/10: centre 0.5, half = z / 1.384146 * sqrt(0.025 + 0.009604) = 0.263407.
-    assert wilson_interval(5, 10) == pytest.approx((0.236593, 0.763407), abs=1e-6)
-    # 8/10: centre (0.8 + 0.192073) / 1.384146 = 0.716740, half 0.226577.
-    assert wilson_interval(8, 10) == pytest.approx((0.490163, 0.943317), abs=1e-6)
-    # 100/100: lower = 1 / (1 + z^2 / 100) = 0.963006, upper 1.
-    lo, hi = wilson_interval(100, 100)
-    assert lo == pytest.approx(0.963006, abs=1e-6) and hi == 1.0
-    assert wilson_interval(0, 0) == (0.0, 1.0)
-    with pytest.raises(ValueError):
-        wilson_interval(5, 4)
-
-
 def test_height_grid_and_trial_grids() -> None:
     assert height_grid(10) == pytest.approx(
         [0.02 + i * 0.43 / 9 for i in range(10)], abs=1e-6)

@@ -109,9 +109,10 @@ class RewardConfig:
     Extreme Parkour and Playground multiply every term by dt). Off (the default): only the Table
     III rows (the penalties and the reached-goal reward) are x dt, as the paper's Table III
     caption says ("All penalties are multiplied by the simulation time step dt"), and the
-    tracking term counts min(<v, h_t>, v_t) per step. Measured (docs/results.md, dr_rp, same
-    seed and budget): per step, the policy reaches 1.95 waypoints per episode at 0.3M env steps
-    against 0.77 with the term x dt, whose 0.01 per step a walking gait's penalties cancel."""
+    tracking term counts min(<v, h_t>, v_t) per step. Measured (docs/results.md, "Learning
+    semantics study", dr_rp, same seed and budget): per step (`ptdt`) 2.01 waypoints and 57 %
+    successes per episode at 0.5M env steps against 0.97 and 13 % with the term x dt (`new`),
+    whose ~0.01 per step a walking gait's penalties cancel."""
 
     clip_negative: bool = True
     """Clip the step total at 0: r = max(sum of the x dt terms, 0). The convention of both code
