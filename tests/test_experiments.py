@@ -306,3 +306,39 @@ def test_reached_dr_scale_is_the_mean_of_the_last_rows(tmp_path) -> None:
     assert reached_dr_scale(tmp_path, 2) == 0.4
     assert reached_dr_scale(tmp_path, 10) == 0.275
     assert reached_dr_scale(tmp_path / "none", 2) is None
+
+
+@pytest.mark.slow
+def test_killed_two_job_ablation_resumes_with_the_same_command(tmp_path) -> None:
+    """``parkour ablate --jobs 2`` (a real process) gets SIGTERM once both runs have a
+    checkpoint: it exits 130 (interrupted) with both checkpoints saved and no policy.npz
+    missing its run; the same command then resumes both runs (not restarts) to the budget."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    root = tmp_path / "ablate"
+    steps = [a if a != "64" else "12800" for a in TINY]  # 200 iterations of 64 env steps
+    cmd = [sys.executable, "-m", "parkour.cli", "ablate", "--runs-dir", str(root), "--jobs",
+           "2", "--no-eval", "--no-figures", "--checkpoint-every", "5", *steps]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ckpts = [root / n / "checkpoints" for n in ("none-s0", "dr_rp-s0")]
+    deadline = time.monotonic() + 600
+    while not all(c.is_dir() and any(c.glob("step_*")) for c in ckpts):
+        assert p.poll() is None, p.communicate()[0][-3000:]
+        assert time.monotonic() < deadline, "no checkpoints after 600 s"
+        time.sleep(0.5)
+    os.kill(p.pid, signal.SIGTERM)
+    out, _ = p.communicate(timeout=300)
+    assert p.returncode == 130, out[-3000:]
+    assert out.count("interrupted: checkpoint saved") == 2, out[-3000:]
+    partial = [sum(1 for _ in open(root / n / "metrics.jsonl")) for n in ("none-s0", "dr_rp-s0")]
+    assert all(0 < k < 200 for k in partial), partial
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    assert again.stdout.count("resuming ") == 2 and "restarting" not in again.stdout
+    for n in ("none-s0", "dr_rp-s0"):
+        rows = [json.loads(line) for line in open(root / n / "metrics.jsonl")]
+        assert [r["iteration"] for r in rows] == list(range(1, 201))
+        assert (root / n / "policy.npz").is_file()
