@@ -20,15 +20,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench_timing import run_sps
+
 from parkour import KEEP_ASYNC_ENV
-
-
-def _sps(run_dir: Path, warmup: int) -> float:
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    vals = [r["perf/sps"] for r in rows[warmup:]]
-    if not vals:
-        raise RuntimeError(f"{run_dir}: fewer than {warmup + 1} metrics rows")
-    return sum(vals) / len(vals)
 
 
 def _train(preset: str, steps: int, runs: Path, name: str, core: int, keep_async: bool) -> float:
@@ -39,7 +33,7 @@ def _train(preset: str, steps: int, runs: Path, name: str, core: int, keep_async
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode:
         raise RuntimeError(f"training failed: {p.stderr[-2000:]}")
-    return _sps(runs / name, 5)
+    return run_sps(runs / name, 5)
 
 
 def main() -> None:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -44,3 +46,13 @@ def physics_only(env: Any) -> Callable:
         return st.replace(data=data)
 
     return jax.vmap(one)
+
+
+def run_sps(run_dir: Path, warmup: int) -> float:
+    """Mean ``perf/sps`` of a run's metrics rows after the first ``warmup`` (compilation
+    excluded), for the benchmarks that time whole ``parkour train`` processes."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    vals = [r["perf/sps"] for r in rows[warmup:]]
+    if not vals:
+        raise RuntimeError(f"{run_dir}: fewer than {warmup + 1} metrics rows")
+    return sum(vals) / len(vals)

@@ -21,19 +21,13 @@ import sys
 import tempfile
 from pathlib import Path
 
+from bench_timing import run_sps
+
 
 def _train_cmd(preset: str, steps: int, runs: Path, name: str) -> list[str]:
     return [sys.executable, "-m", "parkour.cli", "train", "--preset", preset, "--run-name", name,
             "--runs-dir", str(runs), "--total-env-steps", str(steps), "--no-plot",
             "--no-progress", "--overwrite"]
-
-
-def _sps(run_dir: Path, warmup: int) -> float:
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    vals = [r["perf/sps"] for r in rows[warmup:]]
-    if not vals:
-        raise RuntimeError(f"{run_dir}: fewer than {warmup + 1} metrics rows")
-    return sum(vals) / len(vals)
 
 
 def _run(cases: list[tuple[str, list[int] | None]], preset: str, steps: int, runs: Path,
@@ -49,7 +43,7 @@ def _run(cases: list[tuple[str, list[int] | None]], preset: str, steps: int, run
         _, err = p.communicate()
         if p.returncode:
             raise RuntimeError(f"training failed: {err.decode()[-2000:]}")
-    return [_sps(runs / name, warmup) for name, _ in cases]
+    return [run_sps(runs / name, warmup) for name, _ in cases]
 
 
 def main() -> None:
