@@ -20,6 +20,7 @@ from parkour.evaluate import (
     eval_env_config,
     height_grid,
     height_trials,
+    make_rollout,
     record_first,
     run_trials,
     sweep_rows,
@@ -208,3 +209,69 @@ def test_policy_program_key_covers_network_and_std_eps() -> None:
     assert base == policy_program_key(json.loads(json.dumps(spec)))
     assert base != policy_program_key({**spec, "normalizer_std_eps": 1e-5})
     assert base != policy_program_key({**spec, "network": {"hidden": [64, 64], "act": "elu"}})
+
+
+# --- the protocol end to end: a trial that succeeds, and the ways one fails ------------------
+class _Teleport:
+    """The evaluation env with the trunk placed, before every physics step, at the current
+    waypoint: upright 0.30 m above the terrain there (``mode='walk'``), 0.05 m inside the box
+    top (``'box'``: trunk-box contact) or lying on its side (``'fall'``), at rest. The real
+    env steps the real MuJoCo physics from there; only the robot's locomotion is scripted."""
+
+    def __init__(self, env: BoxClimbEnv, mode: str):
+        self.env, self.cfg, self.mode = env, env.cfg, mode
+
+    def reset_with(self, *args):
+        return self.env.reset_with(*args)
+
+    def step(self, s, action):
+        from parkour.terrain import height_at
+
+        w = s.commands.waypoints[jnp.minimum(s.commands.index, 2)]  # [2]
+        ground = height_at(w[None], s.box)[0]
+        z = {"walk": ground + 0.30, "box": s.box.height - 0.05, "fall": ground + 0.10}[self.mode]
+        quat = jnp.asarray([0.7071068, 0.7071068, 0.0, 0.0] if self.mode == "fall"
+                           else [1.0, 0.0, 0.0, 0.0])  # 90 deg roll / upright
+        q = s.data.qpos.at[0:2].set(w).at[2].set(z).at[3:7].set(quat)
+        data = s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel))
+        return self.env.step(s.replace(data=data), action)
+
+
+def test_protocol_end_to_end_success_box_contact_and_fall() -> None:
+    """Through the evaluation's own rollout, recorder and table (real env, real physics): a
+    robot at each waypoint in turn succeeds in 3 steps with 3 waypoints, in both orientations;
+    the same trial with the trunk in the box is a box-contact failure at step 1; lying on its
+    side, a fall at step 1. The protocol's time-out is 14 s = 700 steps."""
+    cfg = eval_env_config(EnvConfig(), dr_scale=0.0)
+    assert cfg.episode_length_s == 14.0 and cfg.episode_steps == 700
+    assert cfg.terminate_on_box_contact
+    env = BoxClimbEnv(cfg)
+    zero = baseline_policy("zero", env.action_size)
+    heights, grid = [0.10, 0.30], height_trials([0.10, 0.30], 2, 0.6, (0.4, 1.0), seed=0)
+    n = len(grid)  # 4: each height in both orientations
+    keys = jax.random.split(jax.random.PRNGKey(0), 2 * n)
+    args = (jnp.asarray(grid.height_m), jnp.asarray(grid.orientation),
+            jnp.asarray(grid.v_target))
+    out = {}
+    for mode in ("walk", "box", "fall"):
+        roll = make_rollout(_Teleport(env, mode), zero.act)
+        out[mode] = {k: np.asarray(v) for k, v in
+                     dataclasses.asdict(jax.device_get(roll(zero.params, keys[:n], keys[n:],
+                                                            *args))).items()}
+    walk, box, fall = out["walk"], out["box"], out["fall"]
+    np.testing.assert_array_equal(walk["success"], 1)
+    np.testing.assert_array_equal(walk["waypoints"], 3)
+    np.testing.assert_array_equal(walk["steps"], 3)
+    np.testing.assert_array_equal(walk["fell"] + walk["box_contact"] + walk["timeout"], 0)
+    np.testing.assert_array_equal(box["success"], 0)
+    np.testing.assert_array_equal(box["box_contact"], 1)
+    np.testing.assert_array_equal(box["steps"], 1)
+    np.testing.assert_array_equal(fall["success"], 0)
+    np.testing.assert_array_equal(fall["fell"], 1)
+    rows = sweep_rows(walk, grid, heights, "height_m", env.dt, {"v_target": 0.6})
+    by = {(r["height_m"], r["orientation"]): r for r in rows}
+    for h in heights:
+        assert by[(h, "all")]["success_rate"] == 1.0 and by[(h, "all")]["trials"] == 2
+        assert by[(h, "width")]["trials"] == 1 and by[(h, "length")]["trials"] == 1
+    rows = sweep_rows(box, grid, heights, "height_m", env.dt, {"v_target": 0.6})
+    assert all(r["success_rate"] == 0.0 for r in rows)
