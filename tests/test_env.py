@@ -458,3 +458,41 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
     # waypoint earns some tracking reward per step: 61 % of these raw totals are negative)
     assert (raw < 0.0).mean() > 0.5
     np.testing.assert_allclose(reward, np.maximum(raw, 0.0), atol=1e-7)
+
+
+def test_curriculum_in_the_running_env() -> None:
+    """Eq. 4 in the env itself (the robot scripted to each waypoint in turn, real physics):
+    an episode at its level's maximum height with v_t > 0 that reaches all 3 waypoints
+    promotes the env by one level; the same with v_t = 0, or on a random-height draw, leaves
+    the level as it was. The episode after the auto-reset, where it draws the maximum height,
+    has the box 0.02 + 0.43 beta of the new level."""
+    from test_evaluate import _Teleport
+
+    from parkour.task.curriculum import beta_of
+
+    env = BoxClimbEnv(EnvConfig())
+    cfg = env.cfg
+    n, level = 8, 50
+    h_max = 0.02 + 0.43 * level / 200
+    # envs 0-3: forced max height, v_t 0.6; 4-5: max height, v_t = 0; 6-7: sampled episodes
+    heights = jnp.asarray([h_max] * 6 + [-1.0] * 2)
+    v_t = jnp.asarray([0.6] * 4 + [0.0] * 2 + [-1.0] * 2)
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    s = jax.vmap(lambda k, h, v: env.reset_with(k, level, h, -1, v))(keys, heights, v_t)
+    at_max = np.asarray(s.box.at_max_height)
+    gated = np.asarray(s.commands.v_target) > 0
+    step = jax.jit(jax.vmap(_Teleport(env, "walk").step))
+    for _ in range(3):
+        s = step(s, jnp.zeros((n, 12)))
+    np.testing.assert_array_equal(np.asarray(s.done), 1)
+    np.testing.assert_array_equal(np.asarray(s.carry.last_success), 1)
+    expect = np.where(at_max & gated, level + 1, level)
+    np.testing.assert_array_equal(np.asarray(s.carry.level), expect)
+    assert list(expect[:6]) == [level + 1] * 4 + [level] * 2
+    # the new episodes (auto-reset): at the max-height draw, 0.02 + 0.43 beta(new level)
+    beta = np.asarray(beta_of(s.carry.level, cfg.curriculum))
+    new_max = np.asarray(s.box.at_max_height)
+    assert new_max.any()
+    np.testing.assert_allclose(np.asarray(s.box.height)[new_max],
+                               (0.02 + 0.43 * beta)[new_max], atol=1e-6)
+    assert (np.asarray(s.box.height)[~new_max] <= (0.02 + 0.43 * beta)[~new_max] + 1e-6).all()
