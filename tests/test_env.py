@@ -496,3 +496,23 @@ def test_curriculum_in_the_running_env() -> None:
     np.testing.assert_allclose(np.asarray(s.box.height)[new_max],
                                (0.02 + 0.43 * beta)[new_max], atol=1e-6)
     assert (np.asarray(s.box.height)[~new_max] <= (0.02 + 0.43 * beta)[~new_max] + 1e-6).all()
+
+
+def test_time_out_without_progress_demotes_in_the_running_env() -> None:
+    """Eq. 5 in the env: held at its start for a whole (shortened, 5-step) episode, the robot
+    times out with w = 0 < 3 and d = 0 < 0.9 D: demoted by one level when the episode was
+    gated (max height, v_t > 0), unchanged with v_t = 0."""
+    from test_evaluate import _Teleport
+
+    env = BoxClimbEnv(EnvConfig(episode_length_s=0.1))
+    n, level = 4, 50
+    v_t = jnp.asarray([0.6, 0.6, 0.0, 0.0])
+    keys = jax.random.split(jax.random.PRNGKey(4), n)
+    s = jax.vmap(lambda k, v: env.reset_with(k, level, 0.1, -1, v))(keys, v_t)
+    step = jax.jit(jax.vmap(_Teleport(env, "stay").step))
+    for _ in range(env.cfg.episode_steps):
+        s = step(s, jnp.zeros((n, 12)))
+    np.testing.assert_array_equal(np.asarray(s.done), 1)
+    np.testing.assert_array_equal(np.asarray(s.truncation), 1)  # a time-out, not a fall
+    np.testing.assert_array_equal(np.asarray(s.carry.last_waypoints), 0)
+    np.testing.assert_array_equal(np.asarray(s.carry.level), [level - 1] * 2 + [level] * 2)

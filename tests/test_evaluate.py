@@ -215,7 +215,8 @@ def test_policy_program_key_covers_network_and_std_eps() -> None:
 class _Teleport:
     """The evaluation env with the trunk placed, before every physics step, at the current
     waypoint: upright 0.30 m above the terrain there (``mode='walk'``), 0.05 m inside the box
-    top (``'box'``: trunk-box contact) or lying on its side (``'fall'``), at rest. The real
+    top (``'box'``: trunk-box contact) or lying on its side (``'fall'``), at rest; ``'stay'``
+    holds it upright at its start (no progress: a time-out). The real
     env steps the real MuJoCo physics from there; only the robot's locomotion is scripted."""
 
     def __init__(self, env: BoxClimbEnv, mode: str):
@@ -227,9 +228,11 @@ class _Teleport:
     def step(self, s, action):
         from parkour.terrain import height_at
 
-        w = s.commands.waypoints[jnp.minimum(s.commands.index, 2)]  # [2]
+        w = (s.commands.start if self.mode == "stay"
+             else s.commands.waypoints[jnp.minimum(s.commands.index, 2)])  # [2]
         ground = height_at(w[None], s.box)[0]
-        z = {"walk": ground + 0.30, "box": s.box.height - 0.05, "fall": ground + 0.10}[self.mode]
+        z = {"walk": ground + 0.30, "stay": ground + 0.30, "box": s.box.height - 0.05,
+             "fall": ground + 0.10}[self.mode]
         quat = jnp.asarray([0.7071068, 0.7071068, 0.0, 0.0] if self.mode == "fall"
                            else [1.0, 0.0, 0.0, 0.0])  # 90 deg roll / upright
         q = s.data.qpos.at[0:2].set(w).at[2].set(z).at[3:7].set(quat)
