@@ -136,8 +136,8 @@ def test_pooled_rates_pool_trials_with_a_wilson_band() -> None:
     0.5, half-width z sqrt(0.25 / 6 + z^2 / 144) / (1 + z^2 / 6) = 0.3124."""
     from parkour.figures import pooled_rates
 
-    a = [{"success_rate": 1.0, "trials": 2}, {"success_rate": 0.0, "trials": 2}]
-    b = [{"success_rate": 0.25, "trials": 4}, {"success_rate": 0.0, "trials": 4}]
+    a = [{"successes": 2, "trials": 2}, {"successes": 0, "trials": 2}]
+    b = [{"successes": 1, "trials": 4}, {"successes": 0, "trials": 4}]
     rate, lo, hi, n = pooled_rates([a, b])
     np.testing.assert_allclose(rate, [0.5, 0.0])
     np.testing.assert_array_equal(n, [6, 6])

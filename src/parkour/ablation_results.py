@@ -101,6 +101,13 @@ def mean_success(sweep: dict[str, Any]) -> float | None:
     return float(np.mean(rates)) if rates else None
 
 
+def reach_summary(hits: Sequence[float | None]) -> dict[str, Any]:
+    """How many seeds reached a mark (``hits``: env steps, None if never) and the spread of
+    their env steps."""
+    got = [h for h in hits if h is not None]
+    return {"reached": len(got), "of": len(hits), "steps": spread(got)}
+
+
 def variant_summary(
     runs: dict[int, Path], thresholds: Sequence[float], last_rows: int
 ) -> dict[str, Any]:
@@ -120,16 +127,11 @@ def variant_summary(
             "mean_success": mean_success(sweep) if sweep else None,
         }
     finals = [s["final_beta"] for s in per_seed.values() if s["final_beta"] is not None]
-    reach = {}
-    for t in thresholds:
-        hits = [s["reach_steps"][str(t)] for s in per_seed.values()]
-        got = [h for h in hits if h is not None]
-        reach[str(t)] = {"reached": len(got), "of": len(hits), "steps": spread(got)}
-    walk = [s["waypoint_steps"] for s in per_seed.values()]
-    got = [h for h in walk if h is not None]
+    reach = {str(t): reach_summary([s["reach_steps"][str(t)] for s in per_seed.values()])
+             for t in thresholds}
     succ = [s["mean_success"] for s in per_seed.values() if s["mean_success"] is not None]
     return {"seeds": per_seed, "final_beta": spread(finals), "reach": reach,
-            "walk": {"reached": len(got), "of": len(walk), "steps": spread(got)},
+            "walk": reach_summary([s["waypoint_steps"] for s in per_seed.values()]),
             "mean_success": spread(succ)}
 
 
@@ -206,7 +208,7 @@ def results_markdown(res: dict[str, Any]) -> str:
         steps = [x["env_steps"] for x in s["seeds"].values()]
         row = [v, str(len(s["seeds"])), _fmt_steps(max(steps)) if steps else "0",
                _fmt_spread(s["final_beta"]), f"{PAPER_FINAL_BETA.get(v, float('nan')):.2f}"]
-        row.append(_fmt_reach(s["walk"]) if "walk" in s else "n/a")
+        row.append(_fmt_reach(s["walk"]))
         row += [_fmt_reach(s["reach"][str(t)]) for t in th]
         row.append(_fmt_spread(s["mean_success"], 2))
         lines.append("| " + " | ".join(row) + " |")

@@ -187,23 +187,32 @@ def _eval_current(path: Path, want: dict[str, Any]) -> bool:
     return all(proto.get(k) == v for k, v in want.items())
 
 
-def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None]) -> str:
-    """Evaluate one run unless its files are current; returns 'skipped' or 'evaluated'."""
+def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None],
+             dr_scale: float | None = None) -> str:
+    """Evaluate one run unless its files are current; returns 'skipped' or 'evaluated'.
+    Without ``dr_scale``: the protocol's sweeps (full DR) into ``RUN/eval/``; with it: the
+    height sweep alone at that DR scale into ``RUN/eval/dr-reached/``."""
     from parkour.evaluate import EvalConfig, evaluate, height_grid
 
-    cfg = EvalConfig(run=str(run_dir), trials=args.eval_trials, heights=args.eval_heights,
-                     sweeps="both" if args.eval_velocity else "height",
-                     batch_size=args.eval_batch_size, seed=args.eval_seed)
-    want = {"trials": cfg.trials, "seed": cfg.seed, "policy": "trained",
-            "env_steps_trained": run_files.trained_env_steps(run_dir)}
-    files = [run_files.sweep_file(run_dir, run_files.HEIGHT_SWEEP)]
-    if args.eval_velocity:
+    sub = None if dr_scale is None else run_files.REACHED_DR_DIR
+    velocity = args.eval_velocity and dr_scale is None
+    files = [run_files.sweep_file(run_dir, run_files.HEIGHT_SWEEP, sub)]
+    if velocity:
         files.append(run_files.sweep_file(run_dir, run_files.VELOCITY_SWEEP))
+    cfg = EvalConfig(run=str(run_dir), trials=args.eval_trials, heights=args.eval_heights,
+                     sweeps="both" if velocity else "height", batch_size=args.eval_batch_size,
+                     seed=args.eval_seed, dr_scale=dr_scale,
+                     out=None if sub is None else str(files[0].parent))
+    want = {"trials": cfg.trials, "seed": cfg.seed, "policy": "trained",
+            "dr_scale": 1.0 if dr_scale is None else dr_scale,
+            "env_steps_trained": run_files.trained_env_steps(run_dir)}
+    at = "" if dr_scale is None else f" at DR scale {dr_scale:g}"
     heights_ok = _eval_current(files[0], {"heights_m": height_grid(cfg.heights)})
     if heights_ok and all(_eval_current(f, want) for f in files):
-        log(f"skipped eval of {run_dir}: current")
+        log(f"skipped eval of {run_dir}{at}: current")
         return "skipped"
-    log(f"evaluating {run_dir} ({cfg.trials} trials per grid point)")
+    reached = "" if dr_scale is None else f" at its reached DR scale {dr_scale:g}"
+    log(f"evaluating {run_dir}{reached} ({cfg.trials} trials per grid point)")
     evaluate(cfg, log=log)
     return "evaluated"
 
@@ -218,27 +227,12 @@ def reached_dr_scale(run_dir: Path, last_rows: int) -> float | None:
 
 def eval_reached_run(run_dir: Path, variant: str, args: AblateArgs,
                      log: Callable[[str], None]) -> str:
-    """The height sweep at the DR scale the run reached (:func:`reached_dr_scale`) into
-    ``RUN/eval/dr-reached/`` unless current; 'n/a' for a variant at full DR."""
-    from parkour.evaluate import EvalConfig, evaluate, height_grid
-
+    """:func:`eval_run` at the DR scale the run reached (:func:`reached_dr_scale`); 'n/a' for
+    a variant at full DR."""
     scale = reached_dr_scale(run_dir, args.last_rows)
     if not get_variant(variant).scales_dr or scale is None:
         return "n/a"
-    out = run_files.sweep_file(run_dir, run_files.HEIGHT_SWEEP, run_files.REACHED_DR_DIR)
-    cfg = EvalConfig(run=str(run_dir), trials=args.eval_trials, heights=args.eval_heights,
-                     sweeps="height", batch_size=args.eval_batch_size, seed=args.eval_seed,
-                     dr_scale=scale, out=str(out.parent))
-    want = {"trials": cfg.trials, "seed": cfg.seed, "policy": "trained", "dr_scale": scale,
-            "env_steps_trained": run_files.trained_env_steps(run_dir),
-            "heights_m": height_grid(cfg.heights)}
-    if _eval_current(out, want):
-        log(f"skipped eval of {run_dir} at DR scale {scale:g}: current")
-        return "skipped"
-    log(f"evaluating {run_dir} at its reached DR scale {scale:g} ({cfg.trials} trials per "
-        "grid point)")
-    evaluate(cfg, log=log)
-    return "evaluated"
+    return eval_run(run_dir, args, log, dr_scale=scale)
 
 
 def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> dict[str, Any]:

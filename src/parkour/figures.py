@@ -34,7 +34,7 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 from parkour import runs as run_files  # noqa: E402
 from parkour.ablation_results import beta_series, parse_run_name  # noqa: E402
 from parkour.runs import read_metrics  # noqa: E402
-from parkour.task.config import VARIANTS  # noqa: E402
+from parkour.task.config import VARIANTS, get_variant  # noqa: E402
 
 LABELS = {"none": "None", "dr": "DR", "rp": "RP", "dr_rp": "DR+RP"}
 COLORS = {"none": "tab:gray", "dr": "tab:blue", "rp": "tab:orange", "dr_rp": "tab:green"}
@@ -92,8 +92,6 @@ def discover_runs(path: str | Path) -> Runs:
 def _sweep_rows(run: Path, stem: str, orientation: str, sub: str | None = None) -> list[dict]:
     """The sweep's rows of one orientation; with ``sub`` the file in ``RUN/eval/<sub>/``, or
     the protocol's file when the run's variant keeps the full DR range (the same condition)."""
-    from parkour.task.config import get_variant
-
     path = run_files.sweep_file(run, stem, sub)
     if sub is not None and not path.is_file():
         parsed = parse_run_name(run.name)
@@ -148,11 +146,12 @@ def fig5_curriculum(runs: Runs) -> Figure:
 def pooled_rates(tables: Sequence[Sequence[dict]]) -> tuple[np.ndarray, np.ndarray,
                                                               np.ndarray, np.ndarray]:
     """(rate, Wilson low, Wilson high, trials) per grid point of several runs' sweep rows on one
-    grid, their trials pooled: k = sum_i round(rate_i n_i), n = sum_i n_i (seeds as one
-    population: the band is the trial noise, not the spread between seeds)."""
+    grid, their trials pooled: k = sum_i k_i, n = sum_i n_i (the rows' ``successes`` and
+    ``trials``; seeds as one population: the band is the trial noise, not the spread between
+    seeds)."""
     from parkour.stats import wilson_interval
 
-    k = np.sum([[round(r["success_rate"] * r["trials"]) for r in t] for t in tables], axis=0)
+    k = np.sum([[r["successes"] for r in t] for t in tables], axis=0)
     n = np.sum([[r["trials"] for r in t] for t in tables], axis=0)
     ci = np.asarray([wilson_interval(int(a), int(b)) for a, b in zip(k, n, strict=True)])
     return k / n, ci[:, 0], ci[:, 1], n
