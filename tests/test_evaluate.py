@@ -208,6 +208,7 @@ def test_policy_program_key_covers_network_and_std_eps() -> None:
     base = policy_program_key(spec)
     assert base == policy_program_key(json.loads(json.dumps(spec)))
     assert base != policy_program_key({**spec, "normalizer_std_eps": 1e-5})
+    assert base != policy_program_key({**spec, "obs_clip": 5.0})
     assert base != policy_program_key({**spec, "network": {"hidden": [64, 64], "act": "elu"}})
 
 

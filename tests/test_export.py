@@ -32,7 +32,7 @@ TOL = 1e-5  # max |onnxruntime - JAX| on float32 actions in [-1, 1]
 
 
 def make_go2_run(run_dir: Path, seed: int = 0, head_gain: float = 60.0,
-                 action_bound: float = 1.0) -> Path:
+                 action_bound: float = 1.0, obs_clip: float | None = 100.0) -> Path:
     """A Go2-shaped (45 + 784 -> 12) Table I policy without training, written like train.py.
 
     The actor head kernel is multiplied by ``head_gain`` so the actions spread over (-c, c)
@@ -56,6 +56,7 @@ def make_go2_run(run_dir: Path, seed: int = 0, head_gain: float = 60.0,
         "obs_layout": {k: list(v) for k, v in GO2_LAYOUT.items()},
         "action_size": 12,
         "normalizer_std_eps": 1e-2,
+        "obs_clip": obs_clip,
     }
     run_dir.mkdir(parents=True, exist_ok=True)
     ckpt.save_policy(run_dir, params, {"actor": stats(45), "critic": stats(53)}, spec)
@@ -138,6 +139,30 @@ def test_onnx_of_a_bounded_policy_matches_jax_and_sets_the_deploy_clip(tmp_path)
     assert ControlParams.from_sidecar(meta).action_bound == 4.0
 
 
+def test_a_blown_up_observation_acts_as_one_at_the_bound(toy_run, tmp_path):
+    """The trained policy (JAX and ONNX) sees a 1e7 proprio entry as the entry at mean + 100
+    (std + eps), the bound of PPOConfig.obs_clip; a policy without the key runs unbounded."""
+    apply_fn, params, norm = load_policy(toy_run, deterministic=True)
+    std = np.sqrt(np.asarray(norm.var)) + 1e-2
+    x = np.random.default_rng(5).normal(0, 1, (4, 13)).astype(np.float32)
+    at_bound, blown = x.copy(), x.copy()
+    at_bound[:, 1] = norm.mean[1] + 100.0 * std[1]
+    blown[:, 1] = 1e7
+    ref = np.asarray(apply_fn(params, norm, at_bound))
+    np.testing.assert_allclose(np.asarray(apply_fn(params, norm, blown)), ref, atol=1e-6)
+    res = export_policy(toy_run, tmp_path / "x")
+    np.testing.assert_allclose(load_onnx_policy(res.onnx_path)(blown), ref, atol=TOL)
+    assert json.loads(sidecar_path(res.onnx_path).read_text())["observation"]["obs_clip"] == 100
+    old = tmp_path / "old"  # a policy trained before the bound: no obs_clip key
+    shutil.copytree(toy_run, old, ignore=shutil.ignore_patterns("checkpoints", "export", "x"))
+    spec_file = old / ckpt.POLICY_SPEC_FILE
+    spec = json.loads(spec_file.read_text())
+    spec.pop("obs_clip")
+    spec_file.write_text(json.dumps(spec))
+    f_old, p_old, n_old = load_policy(old, deterministic=True)
+    assert np.max(np.abs(np.asarray(f_old(p_old, n_old, blown)) - ref)) > 1e-3
+
+
 def test_onnx_matches_independent_numpy_forward(toy_run):
     """The trained toy actor against the Table I formula written out in numpy from policy.npz."""
     res = export_policy(toy_run, toy_run / "export")
@@ -150,7 +175,9 @@ def test_onnx_matches_independent_numpy_forward(toy_run):
     x = rng.normal(0, 1, (64, 13)).astype(np.float32)
     elu = lambda v: np.where(v > 0, v, np.expm1(np.minimum(v, 0)))
     dense = lambda v, layer: v @ layer["kernel"] + layer["bias"]
-    prop = (x[:, :p] - st["mean"]) / (np.sqrt(st["var"]) + 1e-2)
+    x[:8, 0] = 1e7 * np.sign(x[:8, 0])  # a finite blow-up: clipped to +-100 after normalizing
+    assert spec["obs_clip"] == 100.0  # the trainer's bound (PPOConfig.obs_clip), in policy.json
+    prop = np.clip((x[:, :p] - st["mean"]) / (np.sqrt(st["var"]) + 1e-2), -100.0, 100.0)
     z = elu(dense(x[:, p:], a["encoder"]["Dense_0"]))
     z = dense(z, a["encoder"]["Dense_1"])
     h = dense(np.concatenate([prop, z], 1), a["dense_0"])

@@ -151,3 +151,14 @@ def test_normalize_proprio_only():
     np.testing.assert_allclose(np.asarray(out), [1.0, 2.0, 7.0, -7.0])
     out_eps = normalize(stats, obs, std_eps=0.5)  # (3-1)/(2+0.5) = 0.8; 1/(0.5+0.5) = 1
     np.testing.assert_allclose(np.asarray(out_eps), [0.8, 1.0, 7.0, -7.0])
+
+
+def test_normalize_bounds_the_normalized_proprio_and_leaves_the_height_map():
+    stats = init_stats(2).replace(mean=jnp.array([1.0, -1.0]), var=jnp.array([4.0, 0.25]))
+    obs = jnp.array([1e7, -3.0, 5e6, -5e6])  # a finite blow-up in proprio 0 and the map
+    out = normalize(stats, obs, std_eps=0.0, clip=100.0)
+    # (1e7 - 1) / 2 -> bound 100;  (-3 + 1) / 0.5 = -4 inside it;  height untouched
+    np.testing.assert_allclose(np.asarray(out), [100.0, -4.0, 5e6, -5e6])
+    low = normalize(stats, -obs, std_eps=0.0, clip=3.0)  # (-1e7-1)/2 -> -3; (3+1)/0.5 = 8 -> 3
+    np.testing.assert_allclose(np.asarray(low), [-3.0, 3.0, -5e6, 5e6])
+    np.testing.assert_allclose(np.asarray(normalize(stats, obs, 0.0))[:2], [(1e7 - 1) / 2, -4.0])

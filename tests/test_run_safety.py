@@ -249,7 +249,7 @@ BAD_FLAGS = [
     ["--env.episode-length-s", "inf"], ["--ppo.unroll-length", "0"], ["--ppo.seed", "-1"],
     ["--env.rewards.torque", "-1"], ["--env.noise.outlier-prob", "2"],
     ["--env.dr-scale", "1.5"], ["--ppo.lr-schedule", "cosine"], ["--variant", "everything"],
-    ["--env.fall-reference", "moon"],
+    ["--env.fall-reference", "moon"], ["--ppo.obs-clip", "0"], ["--ppo.obs-clip", "nan"],
 ]
 
 

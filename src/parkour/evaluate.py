@@ -42,6 +42,7 @@ from flax import struct
 from parkour import runs
 from parkour.config import load_env_config
 from parkour.physics_config import Backend
+from parkour.spec import spec_obs_clip
 from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
     HEIGHT_COLUMNS,
@@ -230,11 +231,12 @@ def trained_policy(source: str | Path, deterministic: bool = True) -> Policy:
                   ("trained", deterministic, shapes, *policy_program_key(load_policy_spec(source))))
 
 
-def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, str, int]:
+def policy_program_key(spec: dict[str, Any]) -> tuple[str, float, float | None, str, int]:
     """What of a policy spec fixes the compiled ``apply_fn`` besides the parameter shapes: the
-    network config, the normalizer's std epsilon, the observation layout and the action size."""
+    network config, the normalizer's std epsilon and bound, the observation layout and the
+    action size."""
     dump = lambda x: json.dumps(x, sort_keys=True, default=str)
-    return (dump(spec.get("network")), float(spec["normalizer_std_eps"]),
+    return (dump(spec.get("network")), float(spec["normalizer_std_eps"]), spec_obs_clip(spec),
             dump(spec.get("obs_layout")), int(spec.get("action_size", -1)))
 
 

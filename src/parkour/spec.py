@@ -104,6 +104,17 @@ def observation_layout(proprio_dim: int, height_dim: int) -> list[dict[str, Any]
     return blocks
 
 
+OBS_CLIP_KEY = "obs_clip"
+"""Policy-spec key of the bound on the normalized proprio (``PPOConfig.obs_clip``)."""
+
+
+def spec_obs_clip(spec: Mapping[str, Any]) -> float | None:
+    """The bound a policy spec records: normalized proprio in [-clip, clip] (None: unbounded).
+    A policy trained before the bound existed has no key: it was trained, and runs, unbounded."""
+    clip = spec.get(OBS_CLIP_KEY)
+    return None if clip is None else float(clip)
+
+
 def map_grid(size: int, spacing: float) -> np.ndarray:
     """Height-map grid offsets [size^2, 2] float32 in the yaw frame, centred at 0.
 

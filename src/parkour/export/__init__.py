@@ -4,6 +4,7 @@ The exported graph is the deterministic policy of ``parkour.ppo.policy.load_poli
 
     x = obs [B, P + H]                                            (raw, unnormalized)
     proprio = (x[:, :P] - mean) / (sqrt(var) + std_eps)           (observation normalization)
+    proprio = clip(proprio, -obs_clip, obs_clip)                  (when the policy has a bound)
     height  = x[:, P:]                                            (passed through)
     latent  = Dense(ELU(Dense(ELU(Dense(height)))))               (the actor's height encoder)
     z = concat(proprio, latent) -> Dense LayerNorm ELU -> Dense ELU -> Dense ELU -> Dense(2A)

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from parkour.export.schema import ExportError
+from parkour.spec import spec_obs_clip
 
 
 @dataclass(frozen=True)
@@ -28,6 +29,7 @@ class ActorArrays:
     height_dim: int
     action_size: int
     action_bound: float = 1.0  # actions = c tanh(mean / c) (NetworkConfig.action_bound)
+    obs_clip: float | None = None  # normalized proprio bounded to +-obs_clip (PPOConfig.obs_clip)
 
     @property
     def obs_dim(self) -> int:
@@ -65,6 +67,7 @@ def actor_arrays(
         height_dim=height,
         action_size=int(spec["action_size"]),
         action_bound=float(net.get("action_bound", 1.0)),
+        obs_clip=spec_obs_clip(spec),
     )
 
 

@@ -47,6 +47,10 @@ def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor") -> Any:  # onn
     std = (np.sqrt(a.var) + np.float32(a.std_eps)).astype(np.float32)
     centred = node("Sub", [proprio, const("norm/mean", a.mean)], "norm/centred")
     x = node("Div", [centred, const("norm/std", std)], "norm/proprio")
+    if a.obs_clip is not None:  # clip(x_hat, -c, c)
+        c = np.float32(a.obs_clip)
+        x = node("Clip", [x, const("norm/clip_lo", np.asarray(-c)),
+                          const("norm/clip_hi", np.asarray(c))], "norm/clipped")
     if h > 0:
         z = slice_cols(INPUT_NAME, p, p + h, "height")
         for i, layer in enumerate(a.encoder):

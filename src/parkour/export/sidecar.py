@@ -95,9 +95,11 @@ def make_sidecar(
         "proprio_dim": arrays.proprio_dim,
         "height_dim": arrays.height_dim,
         "blocks": observation_layout(arrays.proprio_dim, arrays.height_dim),
-        "normalization": "folded into the graph: (x - mean) / (sqrt(var) + std_eps) on the "
-        "proprio blocks; the height map is not normalized",
+        "normalization": "folded into the graph: clip((x - mean) / (sqrt(var) + std_eps), "
+        "-obs_clip, obs_clip) on the proprio blocks (obs_clip null: no clip); the height map "
+        "is not normalized",
         "std_eps": arrays.std_eps,
+        "obs_clip": arrays.obs_clip,
     }
     if go2_like:
         obs["qd_max"] = [float(v) for v in go2.VELOCITY_LIMITS]

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -128,6 +129,11 @@ class PPOConfig:
     """Running (Welford) normalization of the proprio part of the observations."""
     normalizer_std_eps: float = 1e-2
     """Normalized proprio = (x - mean) / (std + normalizer_std_eps)."""
+    obs_clip: float | None = 100.0
+    """Bound on the normalized proprio the networks see: clip(x_hat, -obs_clip, obs_clip)
+    (None: unbounded). 100 standard deviations never binds on a physical state (training is
+    bit-identical with and without it, docs/choices.md); it keeps a finite blow-up that gets
+    past the env's non-physical-state guard from reaching the networks at ~1e7."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
     """Actor/critic sizes."""
     checkpoint_every: int = 100
@@ -212,6 +218,9 @@ class PPOConfig:
             raise ValueError("vf_coef and entropy_cost must be >= 0")
         if self.normalizer_std_eps < 0:
             raise ValueError(f"normalizer_std_eps must be >= 0, got {self.normalizer_std_eps}")
+        if self.obs_clip is not None and not (math.isfinite(self.obs_clip) and self.obs_clip > 0):
+            raise ValueError(f"obs_clip must be a finite number > 0 (or None), got "
+                             f"{self.obs_clip}")
         if self.checkpoint_every < 0 or self.keep_checkpoints < 0 or self.eval_every < 0:
             raise ValueError("checkpoint_every, keep_checkpoints and eval_every must be >= 0")
         if self.batch_size % self.num_minibatches:

@@ -115,9 +115,11 @@ class PPONetworks:
         v = cast(jax.Array, self.critic.apply({"params": critic_params}, normalized_obs))
         return v[..., 0]
 
-    def make_inference_fn(self, *, deterministic: bool = True, std_eps: float = 1e-2) -> Callable:
+    def make_inference_fn(self, *, deterministic: bool = True, std_eps: float = 1e-2,
+                          obs_clip: float | None = None) -> Callable:
         """See :func:`make_inference_fn`."""
-        return make_inference_fn(self, deterministic=deterministic, std_eps=std_eps)
+        return make_inference_fn(self, deterministic=deterministic, std_eps=std_eps,
+                                 obs_clip=obs_clip)
 
 
 def make_networks(
@@ -171,7 +173,8 @@ def _policy_bias_init(action_size: int, config: NetworkConfig) -> Callable:
 
 
 def make_inference_fn(
-    networks: PPONetworks, *, deterministic: bool = True, std_eps: float = 1e-2
+    networks: PPONetworks, *, deterministic: bool = True, std_eps: float = 1e-2,
+    obs_clip: float | None = None,
 ) -> Callable:
     """Return ``policy(params, normalizer, actor_obs, key=None) -> action``.
 
@@ -186,7 +189,7 @@ def make_inference_fn(
     def policy(
         params: Params, normalizer: RunningStats, actor_obs: jax.Array, key: jax.Array | None = None
     ) -> jax.Array:
-        mu, sigma = networks.policy(params, normalize(normalizer, actor_obs, std_eps))
+        mu, sigma = networks.policy(params, normalize(normalizer, actor_obs, std_eps, obs_clip))
         if deterministic:
             return dist.mode(mu, bound)
         if key is None:

@@ -11,9 +11,10 @@ Merge of the running stats (n_a, mean_a, var_a) with a batch (n_b, mean_b, var_b
     mean   = mean_a + w * delta
     var    = (1 - w) * var_a + w * var_b + w * (1 - w) * delta^2
 
-(the population variance; identical to M2 / n of Welford's algorithm). Normalized value:
+(the population variance; identical to M2 / n of Welford's algorithm). Normalized value, bounded
+(``PPOConfig.obs_clip``; None: unbounded):
 
-    x_hat = (x - mean) / (sqrt(var) + std_eps)
+    x_hat = clip((x - mean) / (sqrt(var) + std_eps), -obs_clip, obs_clip)
 """
 
 from __future__ import annotations
@@ -77,8 +78,12 @@ def update_stats(
     return RunningStats(mean=mean, var=var, count=n)
 
 
-def normalize(stats: RunningStats, obs: jax.Array, std_eps: float) -> jax.Array:
-    """Normalize the first P entries of ``obs`` [..., P + H]; the rest passes through."""
+def normalize(stats: RunningStats, obs: jax.Array, std_eps: float,
+              clip: float | None = None) -> jax.Array:
+    """Normalize the first P entries of ``obs`` [..., P + H], each bounded to +-``clip``
+    (None: unbounded); the rest (the height map) passes through."""
     p = stats.mean.shape[-1]
     proprio = (obs[..., :p] - stats.mean) / (jnp.sqrt(stats.var) + std_eps)  # [..., P]
+    if clip is not None:
+        proprio = jnp.clip(proprio, -clip, clip)
     return jnp.concatenate([proprio, obs[..., p:]], axis=-1)  # [..., P + H]

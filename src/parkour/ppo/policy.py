@@ -16,6 +16,7 @@ from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import NetworkConfig
 from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
 from parkour.ppo.normalizer import RunningStats
+from parkour.spec import OBS_CLIP_KEY, spec_obs_clip
 
 
 def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
@@ -25,6 +26,11 @@ def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
     layout = runs.get_key(spec, path, "obs_layout", kind=dict)
     action_size = runs.get_key(spec, path, "action_size", kind=int)
     runs.get_key(spec, path, "normalizer_std_eps", kind=(int, float))
+    clip = spec.get(OBS_CLIP_KEY)
+    if clip is not None and (isinstance(clip, bool) or not isinstance(clip, (int, float))
+                             or not clip > 0):
+        raise runs.RunFileError(path, f"{OBS_CLIP_KEY} must be a number > 0 or null, got "
+                                      f"{clip!r}")
     sizes = {}
     for name in ("actor", "critic"):
         v = runs.get_key(layout, path, name, kind=list)
@@ -122,6 +128,7 @@ def load_policy(
                                                                             "count")})
     actor_params = jax.tree.map(jnp.asarray, params["actor"])
     apply_fn = make_inference_fn(
-        networks, deterministic=deterministic, std_eps=float(spec["normalizer_std_eps"])
+        networks, deterministic=deterministic, std_eps=float(spec["normalizer_std_eps"]),
+        obs_clip=spec_obs_clip(spec),
     )
     return apply_fn, actor_params, actor_norm

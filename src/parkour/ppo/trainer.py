@@ -70,6 +70,7 @@ from parkour.ppo.protocol import (
     SummaryEnv,
     check_obs_layout,
 )
+from parkour.spec import OBS_CLIP_KEY
 
 AXIS = "data"
 
@@ -226,7 +227,7 @@ class Trainer:
     # --- per-device pieces (run inside shard_map) ----------------------------------------------
     def _normalize(self, normalizer: dict[str, RunningStats], name: str,
                    obs: jax.Array) -> jax.Array:
-        return normalize(normalizer[name], obs, self.std_eps)
+        return normalize(normalizer[name], obs, self.std_eps, self.cfg.obs_clip)
 
     def _batch_step(self, env_state: Any, action: jax.Array) -> Any:
         """One step of the local env batch: ``env.step_batch`` if the env has it, else vmap."""
@@ -550,6 +551,7 @@ class Trainer:
             "obs_layout": {k: list(v) for k, v in self.networks.obs_layout.items()},
             "action_size": self.networks.action_size,
             "normalizer_std_eps": self.std_eps,
+            OBS_CLIP_KEY: self.cfg.obs_clip,
         }
 
 
