@@ -78,6 +78,59 @@ def test_penalties_hand_computed_and_scaled() -> None:
     assert set(terms) == set(tc.TERMS) and len(tc.TERMS) == 18  # eq. 3 + 17 Table III rows
 
 
+def test_the_remaining_raw_terms_by_hand() -> None:
+    """Orientation, joint velocity, joint acceleration, feet clearance, below ground and the
+    goal indicator on hand-built states (the other eleven are in the test above)."""
+    c = tc.RewardConfig()
+    lim = jnp.tile(jnp.array([30.1, 30.1, 15.7]), 4)
+    # tilt: g_body = (0.3, -0.4, -0.866): g_x^2 + g_y^2 = 0.09 + 0.16 = 0.25 (sin^2 30 deg)
+    x = _inputs(gravity_body=jnp.array([0.3, -0.4, -0.8660254]))
+    assert float(rw.orientation(x, c)) == pytest.approx(0.25, rel=1e-6)
+    # qd / qd_max: -15.05 / 30.1 = -0.5 -> 0.25, 15.7 / 15.7 = 1 -> 1; sum 1.25
+    x = _inputs(qd=jnp.zeros(12).at[0].set(-15.05).at[2].set(15.7), vel_limit=lim)
+    assert float(rw.joint_velocity(x, c)) == pytest.approx(1.25, rel=1e-6)
+    # ((qd - qd_prev) / dt)^2 at dt 0.04: (0.2 / 0.04)^2 + (-0.4 / 0.04)^2 = 25 + 100
+    x = _inputs(qd=jnp.zeros(12).at[0].set(0.2).at[5].set(-0.1),
+                qd_prev=jnp.zeros(12).at[5].set(0.3), dt=0.04)
+    assert float(rw.joint_acceleration(x, c)) == pytest.approx(125.0, rel=1e-5)
+    # swing feet only: FL stands (0 whatever its speed); FR (0.08 - 0.02)^2 * 1.0 = 0.0036;
+    # RL at 0.2 m is above the 0.08 target: 0; RR 0.08^2 * 0.5 = 0.0032
+    x = _inputs(contacts=jnp.array([1.0, 0.0, 0.0, 0.0]),
+                foot_clearance=jnp.array([0.0, 0.02, 0.2, 0.0]),
+                foot_speed_xy=jnp.array([5.0, 1.0, 2.0, 0.5]))
+    assert float(rw.feet_clearance(x, c)) == pytest.approx(0.0068, rel=1e-5)
+    # depths beyond the 5 mm margin: 0.015 -> 0.01, 0.105 -> 0.1; 4 mm is inside it
+    x = _inputs(penetration=jnp.array([0.0, 0.004, 0.015, 0.105, 0.0, 0.0]))
+    assert float(rw.below_ground(x, c)) == pytest.approx(0.11, rel=1e-5)
+    assert float(rw.goal_reached(_inputs(goal_reached=jnp.asarray(1.0)), c)) == 1.0
+
+
+def test_every_table_iii_row_is_its_coefficient_times_dt() -> None:
+    """weighted_k = -c_k * dt * s * raw_k for all 16 penalties and +c_goal * dt * raw for the goal,
+    at a dt other than the default (0.04) and s = 0.3, on a state where every raw term is > 0."""
+    x = _inputs(
+        lin_vel_world=jnp.array([0.2, 0.1, 0.5]), ang_vel_body=jnp.array([0.1, 0.2, 0.3]),
+        gravity_body=jnp.array([0.3, -0.4, -0.8660254]), forward_xy=jnp.array([0.6, 0.8]),
+        q=jnp.zeros(12).at[0].set(0.97), qd=jnp.full(12, 3.0), qd_prev=jnp.full(12, 2.0),
+        torque=jnp.full(12, 5.0), action=jnp.full(12, 0.5), air_time=jnp.full(4, 0.7),
+        contacts=jnp.array([1.0, 0.0, 0.0, 0.0]), foot_clearance=jnp.full(4, 0.03),
+        foot_speed_xy=jnp.full(4, 1.0), base_height=jnp.asarray(0.2),
+        penetration=jnp.full(6, 0.01), body_box_contact=jnp.asarray(1.0),
+        goal_reached=jnp.asarray(1.0), dt=0.04,
+    )
+    c = tc.RewardConfig()
+    _, terms = rw.compute_rewards(x, c, jnp.asarray(0.3))
+    for name in tc.TERMS:
+        raw = float(getattr(rw, name)(x, c))
+        assert raw > 0, name
+        if name in tc.PENALTIES:
+            want = -getattr(c, name) * 0.04 * 0.3 * raw
+        else:  # tracking (per step, not x dt) and the goal (x dt): never x the penalty scale
+            want = getattr(c, name) * (0.04 if name == "goal_reached" else 1.0) * raw
+        assert float(terms[name]) == pytest.approx(want, rel=1e-5), name
+    assert len(tc.PENALTIES) == 16
+
+
 def test_waypoints_advance_and_progress() -> None:
     box = make_box(jnp.asarray(0.2), jnp.asarray(1.4), jnp.asarray(0.8), jnp.asarray(ORIENT_WIDTH))
     cfg = tc.CommandConfig(start_lateral=0.0, waypoint_lateral=0.0)

@@ -10,7 +10,7 @@ import pytest
 
 from parkour.ppo import distribution as dist
 from parkour.ppo.loop import train
-from parkour.ppo.losses import adapt_learning_rate, gae
+from parkour.ppo.losses import adapt_learning_rate, gae, next_values
 from parkour.ppo.progress import WARN_EVERY, UpdateHealth
 from parkour.ppo.trainer import AXIS, make_trainer
 from parkour.toy_envs import PointMassEnv, toy_ppo_config
@@ -161,8 +161,7 @@ def test_final_values_only_where_done_give_bitwise_the_same_gae() -> None:
     trunc = jnp.stack(truncs)
     n_done = np.asarray(done).sum(-1)
     assert (n_done == 0).any() and (n_done > 0).any()  # both kinds of steps occur
-    following = jnp.concatenate([values[1:], value(s.obs["critic"])[None]])
-    ours = jnp.where(done > 0, final, following)
+    ours = next_values(values, final, done, value(s.obs["critic"]))  # the trainer's GAE input
     np.testing.assert_array_equal(np.asarray(ours), np.asarray(jnp.stack(every)))
     a = gae(jnp.ones_like(values), values, ours, done, trunc, 0.99, 0.8)
     b = gae(jnp.ones_like(values), values, jnp.stack(every), done, trunc, 0.99, 0.8)
@@ -188,8 +187,7 @@ def test_timeout_bootstraps_from_the_final_value() -> None:
     values = jnp.array([[1.0], [2.0], [3.0]])
     final = jnp.array([[0.0], [0.0], [4.0]])
     done = jnp.array([[0.0], [0.0], [1.0]])
-    following = jnp.concatenate([values[1:], jnp.array([[9.0]])])
-    next_value = jnp.where(done > 0, final, following)
+    next_value = next_values(values, final, done, jnp.array([9.0]))
     np.testing.assert_array_equal(np.asarray(next_value)[:, 0], [2.0, 3.0, 4.0])
     adv, _ = gae(jnp.zeros((3, 1)), values, next_value, done, done, 0.5, 1.0)
     # delta_2 = 0 + 0.5 * 4 - 3 = -1; delta_1 = 0.5 * 3 - 2 = -0.5; delta_0 = 0.5 * 2 - 1 = 0

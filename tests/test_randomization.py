@@ -272,10 +272,6 @@ def test_full_scale_ranges(dr_full: DRSample, name: str) -> None:
     assert_uniform(getattr(dr_full, name), lo, hi)
 
 
-def test_zero_width_stiffness(dr_full: DRSample) -> None:
-    np.testing.assert_array_equal(dr_full.joint_stiffness, 0.0)
-
-
 @pytest.mark.parametrize("s", [0.5, 1.0])
 def test_factor_parameters(dr_half: DRSample, dr_full: DRSample, s: float) -> None:
     d = dr_half if s == 0.5 else dr_full
@@ -538,6 +534,7 @@ def test_value_type_validation() -> None:
         ({"solref_timeconst": Factor(1.0)}, ValueError),
         ({"min_tangential_friction_factor": 0.0}, ValueError),
         ({"min_impratio": 0.0}, ValueError),
+        ({"joint_stiffness": Range(0.0, 5.0)}, ValueError),  # Table V: 0-0 (no joint springs)
         ({"motor_strength": Factor(0.5)}, TypeError),
         ({"lidar_radius": Range(0.0, 1.0)}, TypeError),
         ({"delay_probability": True}, TypeError),

@@ -38,6 +38,21 @@ import jax
 import jax.numpy as jnp
 
 
+def next_values(
+    values: jax.Array,  # [T, B]  V(obs_t)
+    final_values: jax.Array,  # [T, B]  V(final_obs_t) where done_t, else anything
+    dones: jax.Array,  # [T, B]
+    last_value: jax.Array,  # [B]  V(obs_T) of the state the rollout reached
+) -> jax.Array:
+    """V(final_obs_t) [T, B] for GAE: where an episode ended at t, the value of its final
+    state; elsewhere final_obs_t = obs_{t+1}, whose value the next step already has:
+
+        next_t = done_t ? V(final_obs_t) : V(obs_{t+1})     (V(obs_T) = last_value)
+    """
+    following = jnp.concatenate([values[1:], last_value[None]])  # [T, B]
+    return jnp.where(dones > 0, final_values, following)
+
+
 def gae(
     rewards: jax.Array,  # [T, B]
     values: jax.Array,  # [T, B]  V(obs_t)

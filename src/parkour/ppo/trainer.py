@@ -59,7 +59,13 @@ from jax.sharding import PartitionSpec as P
 
 from parkour.ppo import distribution as dist
 from parkour.ppo.config import PPOConfig
-from parkour.ppo.losses import adapt_learning_rate, gae, normalize_advantages, ppo_loss_terms
+from parkour.ppo.losses import (
+    adapt_learning_rate,
+    gae,
+    next_values,
+    normalize_advantages,
+    ppo_loss_terms,
+)
 from parkour.ppo.networks import PPONetworks, make_networks
 from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
 from parkour.ppo.protocol import (
@@ -416,13 +422,10 @@ class Trainer:
         env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
             ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
         )
-        # V(final_obs_t): computed where the episode ended, else V(obs_{t+1}) (the same state)
-        following = jnp.concatenate([traj.value[1:], last_value[None]])  # [T, B_l]
-        next_value = jnp.where(traj.done > 0, traj.final_value, following)
         advantages, returns = gae(
             traj.reward,
             traj.value,
-            next_value,
+            next_values(traj.value, traj.final_value, traj.done, last_value),
             traj.done,
             traj.truncation,
             cfg.gamma,
