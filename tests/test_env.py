@@ -551,21 +551,69 @@ def test_curriculum_in_the_running_env() -> None:
     assert (np.asarray(s.box.height)[~new_max] <= (0.02 + 0.43 * beta)[~new_max] + 1e-6).all()
 
 
-def test_time_out_without_progress_demotes_in_the_running_env() -> None:
-    """Eq. 5 in the env: held at its start for a whole (shortened, 5-step) episode, the robot
-    times out with w = 0 < 3 and d = 0 < 0.9 D: demoted by one level when the episode was
-    gated (max height, v_t > 0), unchanged with v_t = 0."""
+@pytest.fixture(scope="module")
+def short_stay():
+    """5-step episodes with the robot held at its start (8 envs, one compiled step)."""
     from test_evaluate import _Teleport
 
     env = BoxClimbEnv(EnvConfig(episode_length_s=0.1))
-    n, level = 4, 50
-    v_t = jnp.asarray([0.6, 0.6, 0.0, 0.0])
+    return env, jax.jit(jax.vmap(_Teleport(env, "stay").step))
+
+
+def test_time_out_without_progress_demotes_in_the_running_env(short_stay) -> None:
+    """Eq. 5 in the env: held at its start for a whole (shortened, 5-step) episode, the robot
+    times out with w = 0 < 3 and d = 0 < 0.9 D: demoted by one level when the episode was
+    gated (max height, v_t > 0), unchanged with v_t = 0."""
+    env, step = short_stay
+    n, level = 8, 50
+    v_t = jnp.asarray([0.6] * 4 + [0.0] * 4)
     keys = jax.random.split(jax.random.PRNGKey(4), n)
     s = jax.vmap(lambda k, v: env.reset_with(k, level, 0.1, -1, v))(keys, v_t)
-    step = jax.jit(jax.vmap(_Teleport(env, "stay").step))
     for _ in range(env.cfg.episode_steps):
         s = step(s, jnp.zeros((n, 12)))
     np.testing.assert_array_equal(np.asarray(s.done), 1)
     np.testing.assert_array_equal(np.asarray(s.truncation), 1)  # a time-out, not a fall
     np.testing.assert_array_equal(np.asarray(s.carry.last_waypoints), 0)
-    np.testing.assert_array_equal(np.asarray(s.carry.level), [level - 1] * 2 + [level] * 2)
+    np.testing.assert_array_equal(np.asarray(s.carry.level), [level - 1] * 4 + [level] * 4)
+
+
+def test_staggered_first_episodes_are_uniform_over_the_14_s_limit(env) -> None:
+    """BoxClimbEnv.stagger draws the first episode's time-out from 1 .. 700 steps uniformly
+    (70,000 draws on one reset state: both ends seen, P(an end missed) ~ e^-100; chi-square
+    over 700 bins at p > 1e-4); everything else of the state is untouched."""
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    n, steps = 70_000, env.cfg.episode_steps
+    assert steps == 700
+    staggered = jax.jit(jax.vmap(env.stagger, (None, 0)))(s, jax.random.split(
+        jax.random.PRNGKey(1), n))
+    limits = np.asarray(staggered.episode.time_limit)
+    assert limits.min() == 1 and limits.max() == steps
+    counts = np.bincount(limits, minlength=steps + 1)[1:]
+    from scipy import stats
+
+    assert stats.chisquare(counts).pvalue > 1e-4
+    one = jax.tree.map(lambda x: x[0], staggered)
+    same = lambda a, b: np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    jax.tree.map(same, one.replace(episode=one.episode.replace(time_limit=s.episode.time_limit)),
+                 s)
+
+
+def test_a_staggered_episode_times_out_at_its_own_limit_then_runs_full_length(short_stay) -> None:
+    """In the running env (5-step episodes, the robot held at its start): each env's first
+    episode ends as a time-out (truncation) exactly at its staggered limit; the episode after
+    the auto-reset has the full limit again."""
+    env, step = short_stay
+    n = 8
+    s = jax.vmap(lambda k: env.reset_with(k, 10, 0.1, -1, 0.6))(jax.random.split(
+        jax.random.PRNGKey(6), n))
+    s = jax.vmap(env.stagger)(s, jax.random.split(jax.random.PRNGKey(7), n))
+    limits = np.asarray(s.episode.time_limit)
+    assert len(set(limits.tolist())) >= 3 and limits.min() >= 1 and limits.max() <= 5
+    first_done = np.zeros(n, int)
+    for t in range(1, 6):
+        s = step(s, jnp.zeros((n, 12)))
+        done, trunc = np.asarray(s.done), np.asarray(s.truncation)
+        np.testing.assert_array_equal(done, trunc)  # every end is a time-out
+        first_done[(done > 0) & (first_done == 0)] = t
+    np.testing.assert_array_equal(first_done, limits)
+    np.testing.assert_array_equal(np.asarray(s.episode.time_limit), env.cfg.episode_steps)
