@@ -16,7 +16,7 @@ from parkour.physics_config import SimConfig, TerrainConfig
 from parkour.robot import go2
 from parkour.sim import PDParams, Sim, build_spec, pd_torque
 from parkour.sim_mujoco import MujocoSim
-from parkour.task.config import EnvConfig
+from parkour.task.config import TERMS, EnvConfig
 from parkour.task.env import BoxClimbEnv
 from parkour.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 
@@ -323,3 +323,43 @@ def test_mujoco_backend_turns_cpu_async_dispatch_off(first_import, ready):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-1000:]
     assert out.stdout.strip().splitlines()[-1] == ready
+
+
+def _env_episode(backend: str, n: int = 2, steps: int = 25) -> dict[str, np.ndarray]:
+    """``n`` box-task envs reset with the same keys (level 100, a 0.1 m box, v_t 0.6) and
+    stepped ``steps`` times with a 1.5 Hz joint sweep, in one compiled program."""
+    env = BoxClimbEnv(EnvConfig(sim=SimConfig(backend=backend)))  # type: ignore[arg-type]
+    t = jnp.arange(steps) * env.dt
+    acts = 0.4 * jnp.sin(2 * jnp.pi * 1.5 * t[:, None] + jnp.linspace(0, 6.0, 12))  # [T, 12]
+
+    def run(keys: jax.Array) -> tuple:
+        s = jax.vmap(lambda k: env.reset_with(k, 100, 0.1, 0, 0.6))(keys)
+
+        def body(s, a):
+            s = jax.vmap(env.step)(s, jnp.broadcast_to(a, (n, 12)))
+            raw = sum(s.metrics[f"reward/{k}"] for k in TERMS)  # [n] before the clip
+            return s, (s.data.qpos[:, :3], s.obs["actor"], raw, s.done)
+
+        return jax.lax.scan(body, s, acts)[1]
+
+    out = jax.jit(run)(jax.random.split(jax.random.PRNGKey(21), n))
+    return dict(zip(("trunk", "obs", "reward", "done"), (np.asarray(x) for x in out),
+                    strict=True))
+
+
+def test_the_box_task_env_on_mjx_follows_mujoco_c() -> None:
+    """The paper preset's GPU path in the default suite: BoxClimbEnv on MJX (``backend='jax'``)
+    against the MuJoCo C backend from the same reset (same keys: the same DR draw, box and
+    commands at level 100), 0.5 s of the same joint sweep. Measured maxima: trunk position
+    ... m, actor observation ... (proprio) and ... m (height map), reward ...; no episode
+    ends on either."""
+    m, c = _env_episode("jax"), _env_episode("mujoco")
+    trunk = np.abs(m["trunk"] - c["trunk"]).max()
+    obs = np.abs(m["obs"] - c["obs"])  # [T, n, 45 + 784]
+    reward = np.abs(m["reward"] - c["reward"]).max()
+    print(f"\ntrunk {trunk:.2e} m, proprio {obs[..., :45].max():.2e}, map "
+          f"{obs[..., 45:].max():.2e} m, reward {reward:.2e}")
+    assert not m["done"].any() and not c["done"].any()
+    assert trunk < 5e-3
+    assert obs[..., :45].max() < 0.5 and obs[..., 45:].max() < 0.02
+    assert reward < 0.05

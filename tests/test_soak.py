@@ -94,8 +94,8 @@ def test_killed_soak_run_with_10x_pushes_resumes_bitwise(tmp_path) -> None:
         for k in pa.files:
             np.testing.assert_array_equal(pa[k], pb[k], err_msg=k)
     resets = sum(r.get("env/nan_resets", 0.0) for r in rows_a)
-    last = rows_a[-10:]
-    falls = sum(r["episode/fall"] for r in last) / max(1.0, sum(r["episode/done"] for r in last))
+    last = rows_a[-10:]  # per-step means: their ratio is the share of episodes ending in a fall
+    falls = sum(r["episode/fall"] for r in last) / max(1e-9, sum(r["episode/done"] for r in last))
     print(f"soak: {wall:.0f} s wall, {len(rows_a)} iterations equal bit for bit, "
           f"{len(pa.files)} policy arrays equal; env/nan_resets summed {resets:g}; "
-          f"falls per episode over the last 10 iterations {falls:.2f}", flush=True)
+          f"share of episodes ending in a fall over the last 10 iterations {falls:.2f}", flush=True)
