@@ -109,3 +109,46 @@ def test_table_v_domain_randomization() -> None:
     init = {"init_joint_pos_offset": 0.01, "init_joint_vel": 0.5, "init_lin_vel": 0.5,
             "init_ang_vel": 0.5, "init_roll": 0.15, "init_pitch": 0.15, "init_yaw": 3.14}
     assert {k: _range(getattr(d, k)) for k in init} == {k: (-v, v) for k, v in init.items()}
+
+
+# --- --semantics paper: every addition the paper does not state, off ------------------------
+
+ADDITIONS = {  # config path -> (the project's default, the paper-literal value)
+    "env.rewards.clip_negative": (True, False),
+    "env.fall_reference": ("footprint", "terrain"),
+    "env.terminate_on_box_contact": (False, True),
+    "env.commands.stand_prob": (0.05, 0.0),
+    "ppo.stagger_start": (True, False),
+    "ppo.obs_clip": (100.0, None),
+    "semantics": ("project", "paper"),
+}
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+@pytest.mark.parametrize("name", ["paper", "cpu", "climb"])
+def test_paper_semantics_turn_off_exactly_the_listed_additions(name) -> None:
+    """``--semantics paper`` on any preset changes the listed switches, each to the paper's
+    reading, and nothing else; the documented list in docs/choices.md names each one."""
+    from pathlib import Path
+
+    from parkour.config import base_config, to_dict
+
+    project, rest = base_config(["--preset", name, "--seeds", "2"])
+    literal, rest2 = base_config(["--semantics", "paper", "--preset", name, "--seeds", "2"])
+    assert rest == rest2 == ["--seeds", "2"]
+    a, b = _flat(to_dict(project)), _flat(to_dict(literal))
+    changed = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
+    assert changed == ADDITIONS
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "choices.md").read_text()
+    section = doc[doc.index("## Paper semantics"):]
+    for path in ADDITIONS:
+        if path != "semantics":
+            assert f"`{path.split('.', 1)[1]}`" in section, path
+    with pytest.raises(ValueError, match="unknown semantics 'literal'; valid: project, paper"):
+        base_config(["--semantics", "literal"])

@@ -11,7 +11,8 @@ factory functions:
   enough to climb the curriculum (docs/results.md).
 
 Every field can be overridden on the command line (``parkour train --preset cpu
---ppo.learning-rate 1e-4 --env.curriculum.variant rp``).
+--ppo.learning-rate 1e-4 --env.curriculum.variant rp``). ``--semantics paper`` turns off, on top
+of any preset, every task and trainer rule the paper does not state (:func:`paper_semantics`).
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ on both cores, 1,532 pinned to one; ``benchmarks/jobs_pinning.py``)."""
 
 Preset = Literal["cpu", "climb", "paper"]
 PRESETS: tuple[str, ...] = ("cpu", "climb", "paper")
+SEMANTICS: tuple[str, ...] = ("project", "paper")
+"""``project``: the paper plus the project's documented task rules (docs/choices.md);
+``paper``: the paper's text alone (:func:`paper_semantics`)."""
 
 
 @dataclass(frozen=True)
@@ -82,10 +86,18 @@ class TrainConfig:
     """Parent folder of run directories."""
     plot: bool = True
     """Write ``curves.png`` into the run directory at the end."""
+    semantics: Literal["project", "paper"] = "project"
+    """Task semantics (set with ``--semantics``, applied before the other flags): ``project``,
+    the paper plus the project's documented rules; ``paper``, every rule the paper does not
+    state turned off (reward clip, footprint fall rule, non-terminal box contact, staggered
+    starts, stand-still episodes, observation bound; docs/choices.md)."""
 
     def __post_init__(self) -> None:
         if self.run_name is not None:
             check_run_name(self.run_name)
+        if self.semantics not in SEMANTICS:
+            raise ValueError(f"unknown semantics {self.semantics!r}; valid: "
+                             f"{', '.join(SEMANTICS)}")
 
     def resolved_run_name(self) -> str:
         return self.run_name or f"{self.preset}-{self.env.curriculum.variant}-s{self.ppo.seed}"
@@ -107,6 +119,39 @@ def preset(name: str) -> TrainConfig:
                                   total_env_steps=CLIMB_ENV_STEPS, checkpoint_every=50)
         return TrainConfig(env=EnvConfig(), ppo=ppo, preset="climb")
     raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
+
+
+def paper_semantics(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with every addition the paper does not state turned off, each through its own
+    switch (docs/choices.md, "Paper semantics"):
+
+    - ``env.rewards.clip_negative`` False: the step reward may be negative (no clip at 0);
+    - ``env.fall_reference`` "terrain": trunk height over the terrain under its centre, not the
+      lowest terrain under its footprint;
+    - ``env.terminate_on_box_contact`` True: a trunk / lidar contact with the box ends a training
+      episode, as it fails an evaluation trial;
+    - ``env.commands.stand_prob`` 0: no v_t = 0 episodes (the paper's curriculum gate implies
+      some, but states no share);
+    - ``ppo.stagger_start`` False: every first episode runs the full 14 s;
+    - ``ppo.obs_clip`` None: the normalized observations are unbounded.
+    """
+    env = cfg.env
+    env = dataclasses.replace(
+        env,
+        rewards=dataclasses.replace(env.rewards, clip_negative=False),
+        fall_reference="terrain",
+        terminate_on_box_contact=True,
+        commands=dataclasses.replace(env.commands, stand_prob=0.0),
+    )
+    ppo = dataclasses.replace(cfg.ppo, stagger_start=False, obs_clip=None)
+    return dataclasses.replace(cfg, env=env, ppo=ppo, semantics="paper")
+
+
+def with_semantics(cfg: TrainConfig, semantics: str) -> TrainConfig:
+    """``cfg`` under the named semantics (:data:`SEMANTICS`); a ValueError names the valid ones."""
+    if semantics not in SEMANTICS:
+        raise ValueError(f"unknown semantics {semantics!r}; valid: {', '.join(SEMANTICS)}")
+    return paper_semantics(cfg) if semantics == "paper" else cfg
 
 
 def to_dict(cfg: Any) -> Any:
@@ -143,22 +188,36 @@ def expand_shorthands(argv: Sequence[str]) -> list[str]:
     return out
 
 
-def split_preset(argv: Sequence[str]) -> tuple[str, list[str]]:
-    """Pull ``--preset NAME`` out of argv (default cpu): it picks the defaults the rest
-    override."""
-    name, rest, i = "cpu", [], 0
+def split_flag(argv: Sequence[str], flag: str, default: str) -> tuple[str, list[str]]:
+    """Pull ``FLAG VALUE`` (or ``FLAG=VALUE``) out of argv: (its value or ``default``, the rest)."""
+    value, rest, i = default, [], 0
     argv = list(argv)
     while i < len(argv):
         a = argv[i]
-        if a == "--preset" and i + 1 < len(argv):
-            name, i = argv[i + 1], i + 2
+        if a == flag and i + 1 < len(argv):
+            value, i = argv[i + 1], i + 2
             continue
-        if a.startswith("--preset="):
-            name = a.split("=", 1)[1]
+        if a.startswith(flag + "="):
+            value = a.split("=", 1)[1]
         else:
             rest.append(a)
         i += 1
-    return name, rest
+    return value, rest
+
+
+def split_preset(argv: Sequence[str]) -> tuple[str, list[str]]:
+    """Pull ``--preset NAME`` out of argv (default cpu): it picks the defaults the rest
+    override."""
+    return split_flag(argv, "--preset", "cpu")
+
+
+def base_config(argv: Sequence[str]) -> tuple[TrainConfig, list[str]]:
+    """The defaults that argv's ``--preset`` and ``--semantics`` pick (in that order: the
+    semantics apply to the preset), and the rest of argv, which overrides them. A ValueError
+    names an unknown preset or semantics."""
+    name, rest = split_preset(argv)
+    semantics, rest = split_flag(rest, "--semantics", "project")
+    return with_semantics(preset(name), semantics), rest
 
 
 def load_env_config(run_dir: str | Path) -> EnvConfig:

@@ -17,14 +17,14 @@ DEFAULT_ROOT = "runs/ablate"
 
 def ablate_main(argv: list[str]) -> int:
     """Train and evaluate the curriculum variants over seeds; results table and figures."""
-    from parkour.config import PRESETS, TrainConfig, expand_shorthands, preset, split_preset
+    from parkour.config import TrainConfig, base_config, expand_shorthands
 
-    name, rest = split_preset(argv)
-    if name not in PRESETS:
-        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
-              file=sys.stderr)
+    try:
+        base, rest = base_config(argv)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
-    base = dataclasses.replace(preset(name), runs_dir=DEFAULT_ROOT)
+    base = dataclasses.replace(base, runs_dir=DEFAULT_ROOT)
     args, cfg = parse_cli(
         tuple[
             Annotated[AblateArgs, tyro.conf.arg(name="")],
@@ -34,8 +34,9 @@ def ablate_main(argv: list[str]) -> int:
         args=expand_shorthands(rest),
         prog="parkour ablate",
         description="Train the curriculum variants (none, dr, rp, dr_rp) over seeds from one "
-        "preset (--preset cpu|climb|paper) plus overrides (--total-env-steps, --num-envs, "
-        "--unroll-length, --episode-length-s or any --env.* / --ppo.* field), evaluate them and "
+        "preset (--preset cpu|climb|paper, --semantics project|paper) plus overrides "
+        "(--total-env-steps, --num-envs, --unroll-length, --episode-length-s or any --env.* / "
+        "--ppo.* field), evaluate them and "
         f"write RUNS_DIR/results.md, results.json and figures/ (--runs-dir, default "
         f"{DEFAULT_ROOT}: nothing is written outside it). Finished work is skipped.",
     )

@@ -13,18 +13,12 @@ from parkour.cliargs import parse as parse_cli
 
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
-    from parkour.config import (
-        PRESETS,
-        TrainConfig,
-        expand_shorthands,
-        preset,
-        split_preset,
-    )
+    from parkour.config import PRESETS, TrainConfig, base_config, expand_shorthands
 
-    name, rest = split_preset(argv)
-    if name not in PRESETS:
-        print(f"error: unknown preset {name!r}; valid presets: {', '.join(PRESETS)}",
-              file=sys.stderr)
+    try:
+        base, rest = base_config(argv)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
 
     @dataclasses.dataclass(frozen=True)
@@ -42,11 +36,12 @@ def train_main(argv: list[str]) -> int:
             Annotated[TrainConfig, tyro.conf.arg(name="")],
             Annotated[Flags, tyro.conf.arg(name="")],
         ],
-        default=(preset(name), Flags()),
+        default=(base, Flags()),
         args=args,
         prog="parkour train",
         description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
-        f"({', '.join(PRESETS)}); every field below can be overridden.",
+        f"({', '.join(PRESETS)}), --semantics paper turns off every rule the paper does not "
+        "state; every field below can be overridden.",
     )
     from parkour.runs import CURVES_FILE
     from parkour.training import run_dir_for, train_from_config
