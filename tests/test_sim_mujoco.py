@@ -33,12 +33,16 @@ def _box_params(sim, height: float):
     return base.replace(geom_size=size, geom_pos=pos.at[sim.ids.box_geom, 0].set(0.8))
 
 
-def _rollout(sim, params, qpos0, actions):
-    """Trunk xyz [T, 3], joint angles [T, 12], readouts of 2 envs under open-loop actions."""
+def _rollout(sim, params, qpos0, actions, qvel0=None):
+    """Trunk xyz [T, 3], joint angles [T, 12], torques, readouts of each env under open-loop
+    actions from (qpos0, qvel0) (qvel0 zero by default). Every caller passes the same shapes
+    (3 envs, 50 steps), so the program compiles once per backend (the persistent cache)."""
     pd = PDParams.nominal()
+    if qvel0 is None:
+        qvel0 = jnp.zeros((qpos0.shape[0], sim.mj_model.nv))
 
-    def one(p, q0, acts):
-        d = sim.init_data(p, q0, jnp.zeros(sim.mj_model.nv))
+    def one(p, q0, qd0, acts):
+        d = sim.init_data(p, q0, qd0)
 
         def body(d, a):
             d, tau, r = sim.step(p, d, a, pd)
@@ -46,7 +50,7 @@ def _rollout(sim, params, qpos0, actions):
 
         return jax.lax.scan(body, d, acts)[1]
 
-    return jax.jit(jax.vmap(one))(params, qpos0, actions)
+    return jax.jit(jax.vmap(one))(params, qpos0, qvel0, actions)
 
 
 def test_trajectories_agree_with_mjx_on_flat_ground_and_a_box_edge() -> None:
@@ -81,6 +85,30 @@ def test_trajectories_agree_with_mjx_on_flat_ground_and_a_box_edge() -> None:
     assert (trunk < [2e-4, 0.02, 0.01]).all(), trunk
     assert (joints < [1e-3, 0.15, 0.1]).all(), joints
     assert ((feet_m == feet_c).mean(axis=(1, 2)) >= [1.0, 0.85, 0.9]).all()
+
+def test_the_sampled_impratio_acts_on_both_backends() -> None:
+    """Table V's improvement ratio changes a sliding contact on both backends alike: the Go2
+    dropped from 0.3 m at 2 m/s onto flat ground (2.5 m before the box), PD holding q_nom, has
+    slid 0.427 m after 0.6 s at impratio 1 and 0.401 m at 10 (the nominal; 0.403 m at 20, the
+    top of Table V's range, where the effect has saturated). MJX follows MuJoCo C to 1e-6 m at
+    impratio 1 and 1.2 mm at 10 / 20, a twentieth of the effect."""
+    slid = {}
+    for name, sim in (("c", MujocoSim(C)), ("mjx", Sim())):
+        base = sim.default_params()
+        params = jax.tree.map(lambda *x: jnp.stack(x), *[
+            base.replace(impratio=jnp.float32(v)) for v in (1.0, 10.0, 20.0)])
+        q0 = jnp.asarray(sim.mj_model.qpos0, jnp.float32).at[7:].set(go2.Q_NOM)
+        q0 = q0.at[0].set(-2.5).at[2].set(0.3)
+        qd0 = jnp.zeros(sim.mj_model.nv).at[0].set(2.0)
+        xyz = _rollout(sim, params, jnp.stack([q0] * 3), jnp.zeros((3, 50, 12)),
+                       jnp.stack([qd0] * 3))[0]
+        slid[name] = np.asarray(xyz[:, 29, 0]) + 2.5  # [3] m along x after 0.6 s
+    print("slid after 0.6 s (impratio 1, 10, 20):", slid)
+    c, m = slid["c"], slid["mjx"]
+    assert c[0] - c[1] > 0.015 and c[0] - c[2] > 0.015  # more impratio, less sliding
+    assert m[0] - m[1] > 0.015 and m[0] - m[2] > 0.015
+    assert np.abs(c - m).max() < 2e-3
+
 
 def test_pd_actuators_equal_eq1_with_the_table_v_hooks() -> None:
     """One substep (ctrl_dt = sim_dt): the jointactuatorfrc sensor is the torque applied at the
