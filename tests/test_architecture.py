@@ -12,8 +12,8 @@ SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
 
 CONFIGS = {"physics_config", "task.config", "task.dr_config"}
 """Every config dataclass of the task and its physics (JAX- and MuJoCo-free)."""
-FOUNDATION = {"parkour", "checks", "cliargs", "runs", "spec", "stats", "versions", "robot",
-              "robot.go2", *CONFIGS}
+FOUNDATION = {"parkour", "checks", "cliargs", "distributed", "runs", "spec", "stats", "versions",
+              "robot", "robot.go2", *CONFIGS}
 """JAX-free: importable by every layer and by the real-robot deployment."""
 CORE = {"terrain", "sim", "sim_mujoco", "backends", "toy_envs", "task", "task.commands",
         "task.observations", "task.rewards", "task.terminations", "task.curriculum",

@@ -1,7 +1,8 @@
 """Every command refuses a bad flag value before any work: exit code 2, one ``error:`` line that
 names the flag, no traceback, nothing written anywhere (the working directory, the runs dir and
-the run read stay as they were). ``parkour train``'s own table is in test_run_safety.py; this
-one covers the other commands, ablate's options and the per-run overrides it forwards."""
+the run read stay as they were). ``parkour train``'s config table is in test_run_safety.py; this
+one covers the other commands, ablate's options and the per-run overrides it forwards, and
+train's multi-process flags."""
 
 from pathlib import Path
 
@@ -65,6 +66,17 @@ CASES = [
     ("sim2sim", ["POLICY", "--episode-s", "0"], "--episode-s"),
     ("export", ["RUN", "--check-batch", "0"], "--check-batch"),
     ("plot", ["RUN", "--window", "0"], "--window"),
+    ("train", ["--num-processes", "2"], "--coordinator-address"),
+    ("train", ["--coordinator-address", "nohost"], "--coordinator-address"),
+    ("train", ["--coordinator-address", "h:70000", "--num-processes", "2"],
+     "--coordinator-address"),
+    ("train", ["--coordinator-address", "h:1", "--num-processes", "2", "--process-id", "2"],
+     "--process-id"),
+    ("train", ["--coordinator-address", "h:1", "--num-processes", "0"], "--num-processes"),
+    ("train", ["--coordinator-address", "h:1", "--dist-timeout-s", "0"], "--dist-timeout-s"),
+    # nobody serves port 9 (discard) on this host: refused, one line after the 1 s wait
+    ("train", ["--coordinator-address", "127.0.0.1:9", "--num-processes", "2", "--process-id",
+               "1", "--dist-timeout-s", "1"], "--coordinator-address"),
 ]
 
 
@@ -83,7 +95,7 @@ def test_bad_flag_is_one_line_and_writes_nothing(command, flags, named, box_run,
     monkeypatch.chdir(cwd)
     runs = tmp_path / "runs"
     argv = [str(box_run) if a == "RUN" else str(POLICY) if a == "POLICY" else a for a in flags]
-    if command == "ablate":
+    if command in ("ablate", "train"):
         argv += ["--runs-dir", str(runs)]
     elif command == "play":
         argv += ["--out", str(runs / "out.gif")]

@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from parkour import distributed
 from parkour.config import TrainConfig, to_dict
 from parkour.plots import plot_curves
 from parkour.ppo.loop import TrainResult, train
@@ -50,6 +51,6 @@ def train_from_config(
         extra_config={"train": to_dict(cfg) | {"ppo": None}}, progress=progress,
         show=progress_text(cfg),
     )
-    if cfg.plot:
+    if cfg.plot and distributed.is_main():
         plot_curves(run_dir)
     return result

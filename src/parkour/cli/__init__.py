@@ -13,12 +13,13 @@ import sys
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions the CLI answers with one ``error:`` line and exit code 2."""
+    from parkour.distributed import DistributedError
     from parkour.ppo.checkpoint import CheckpointError
     from parkour.runs import RunLockedError
     from parkour.versions import VersionMismatch
 
     return (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, CheckpointError,
-            RunLockedError, FloatingPointError, VersionMismatch)
+            RunLockedError, FloatingPointError, VersionMismatch, DistributedError)
 
 
 # command -> (module, function, one-line summary); modules load only when their command runs

@@ -29,6 +29,15 @@ def train_main(argv: list[str]) -> int:
         """Delete an existing run directory of the same name first."""
         no_progress: bool = False
         """Hide the progress bar."""
+        coordinator_address: str | None = None
+        """Several processes (docs/distributed.md): HOST:PORT of process 0's coordinator, the
+        same in every process (``auto``: detect the cluster, e.g. under srun)."""
+        num_processes: int = 1
+        """Several processes: how many take part."""
+        process_id: int = 0
+        """Several processes: this one's index (0 writes the run directory)."""
+        dist_timeout_s: int = 120
+        """Several processes: seconds to wait for all to join, or for a silent peer."""
 
     args = expand_shorthands(rest)
     cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
@@ -43,12 +52,20 @@ def train_main(argv: list[str]) -> int:
         f"({', '.join(PRESETS)}), --semantics paper turns off every rule the paper does not "
         "state; every field below can be overridden.",
     )
+    from parkour import distributed
+
+    dist = distributed.DistributedConfig(flags.coordinator_address, flags.num_processes,
+                                         flags.process_id, flags.dist_timeout_s).validate()
+    distributed.initialize(dist)  # before any JAX computation
     from parkour.runs import CURVES_FILE
     from parkour.training import run_dir_for, train_from_config
 
-    result = train_from_config(
+    result = distributed.run_or_exit(lambda: train_from_config(
         cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
-    )
+    ))
+    if not distributed.is_main():
+        print(f"process {flags.process_id}: done ({result.env_steps} env steps)")
+        return 0
     if cfg.plot:
         print(f"curves: {run_dir_for(cfg) / CURVES_FILE}")
     print(f"run directory: {result.run_dir} ({result.env_steps} env steps, policy "

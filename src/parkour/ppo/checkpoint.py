@@ -25,9 +25,11 @@ Earlier layouts: when a checkpoint's tree is not the target's, a ``migrate`` fun
 read as nested dicts by name, onto the current layout; every array must then match the target's
 shape and dtype, else the restore fails as before.
 
-Multi-host note: orbax saves are collective (every process must call ``save_checkpoint``); this
-module's rename/meta step assumes a filesystem shared by all processes and is only exercised
-single-process here.
+Several processes (:mod:`parkour.distributed`): saves and restores are collective, every
+process calls them with the same state; orbax writes each process's shards into one temporary
+folder (a fixed name, ``.tmp-step_*-multi``, so that all processes name the same one), then
+process 0 alone writes ``meta.json``, renames and rotates, between barriers. This assumes a
+filesystem all processes see (one host, NFS, a cluster file system).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
 
+from parkour import distributed
 from parkour.runs import POLICY_FILE, POLICY_SPEC_FILE, RunFileError, read_json
 
 META_FILE = "meta.json"
@@ -139,23 +142,34 @@ def save_checkpoint(
     ``keep > 0`` deletes all but the ``keep`` newest complete checkpoints afterwards.
     """
     root = Path(root).absolute()  # orbax (tensorstore) needs absolute paths
-    root.mkdir(parents=True, exist_ok=True)
     final = checkpoint_path(root, iteration)
-    tmp = root / f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
+    multi, main = distributed.process_count() > 1, distributed.is_main()
+    tmp = root / (f".tmp-{final.name}-multi" if multi
+                  else f".tmp-{final.name}-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+    if main:
+        root.mkdir(parents=True, exist_ok=True)
+        if multi and tmp.exists():  # what a crashed multi-process save of this step left
+            shutil.rmtree(tmp)
+        tmp.mkdir()
+    distributed.barrier("parkour: checkpoint folder")
     try:
         checkpointer = ocp.Checkpointer(ocp.StandardCheckpointHandler())
         checkpointer.save(tmp / STATE_DIR, _to_savable(state))
-        _fsync_write(tmp / META_FILE, json.dumps({**meta, "iteration": int(iteration)}, indent=1))
-        if final.exists():  # a stale, incomplete directory of the same name
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        distributed.barrier("parkour: checkpoint arrays written")
+        if main:
+            _fsync_write(tmp / META_FILE,
+                         json.dumps({**meta, "iteration": int(iteration)}, indent=1))
+            if final.exists():  # a stale, incomplete directory of the same name
+                shutil.rmtree(final)
+            os.replace(tmp, final)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if main:
+            shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if keep > 0:
+    if keep > 0 and main:
         for _, old in list_checkpoints(root)[:-keep]:
             _delete(old)
+    distributed.barrier("parkour: checkpoint saved")
     return final
 
 

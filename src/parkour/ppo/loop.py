@@ -1,11 +1,18 @@
 """The PPO host loop: ``train`` runs the jitted train step of :mod:`parkour.ppo.trainer` and
 does the I/O around it: the run directory (config, metrics.jsonl, TensorBoard, checkpoints,
-the final policy), resume, the non-finite guard, Ctrl-C / SIGTERM, progress and warnings."""
+the final policy), resume, the non-finite guard, Ctrl-C / SIGTERM, progress and warnings.
+
+With several processes (:mod:`parkour.distributed`) every process runs this loop on the same
+replicated state; process 0 alone writes the run directory and holds its lock, all of them take
+part in checkpoint saves / restores, and a stop signal to any process stops all of them at the
+same iteration boundary."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -18,7 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from parkour import runs
+from parkour import distributed, runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
 from parkour.ppo.progress import ProgressBar, UpdateHealth
@@ -141,9 +148,16 @@ def train(
     """
     run_dir = Path(run_dir)
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
-    _prepare_run_dir(run_dir, resume, overwrite)
-    with runs.RunLock(run_dir):  # one writer per run, held until this call returns or raises
-        _claim_run_dir(run_dir, resume, overwrite)
+    main = distributed.is_main()
+    distributed.agree("config", json.dumps([cfg.to_dict(), str(run_dir), resume, overwrite,
+                                            extra_config], sort_keys=True, default=str))
+    if main:
+        _prepare_run_dir(run_dir, resume, overwrite)
+    # one writer per run (process 0), held until this call returns or raises
+    with runs.RunLock(run_dir) if main else contextlib.nullcontext():
+        if main:
+            _claim_run_dir(run_dir, resume, overwrite)
+        distributed.barrier("parkour: run dir claimed")
         return _train_claimed(trainer, cfg, run_dir, resume, extra_config, progress, eval_fn,
                               show)
 
@@ -186,7 +200,8 @@ def _train_claimed(
         for line in skipped:
             print(f"{line}; resuming from {latest.name}", file=sys.stderr)
         start = int(meta["iteration"])
-        _truncate_metrics(metrics_path, start)
+        if distributed.is_main():
+            _truncate_metrics(metrics_path, start)
         if extra_config is None:
             extra_config = saved.get("extra")
     config_doc = {
@@ -201,14 +216,19 @@ def _train_claimed(
         "policy_spec": trainer.policy_spec(),
         "extra": extra_config,
     }
-    (run_dir / runs.CONFIG_FILE).write_text(json.dumps(config_doc, indent=1, default=str) + "\n")
+    main = distributed.is_main()
+    if main:
+        (run_dir / runs.CONFIG_FILE).write_text(
+            json.dumps(config_doc, indent=1, default=str) + "\n")
 
     from tensorboardX import SummaryWriter
 
     batch = cfg.batch_size
     total_iters = cfg.num_iterations
-    writer = SummaryWriter(str(run_dir / runs.TB_DIR), purge_step=start * batch if resume else None)
-    bar = ProgressBar(progress, total_iters * batch, start * batch, show)
+    writer: Any = (SummaryWriter(str(run_dir / runs.TB_DIR),
+                                 purge_step=start * batch if resume else None)
+                   if main else _NoWriter())
+    bar = ProgressBar(progress and main, total_iters * batch, start * batch, show)
     history: list[dict[str, Any]] = []
     meta_base = {"policy_spec": trainer.policy_spec()}
     health = UpdateHealth(cfg)
@@ -233,7 +253,7 @@ def _train_claimed(
             program(min(per, total_iters - start))  # compile before the clock starts
         interrupts.check()
         t_start = time.perf_counter()
-        with open(metrics_path, "a") as mfile:
+        with open(metrics_path if main else os.devnull, "a") as mfile:
             it = start
             while it < total_iters:
                 k = min(per, total_iters - it)
@@ -294,12 +314,7 @@ def _train_claimed(
 
     if ckpt.latest_checkpoint(ckpt_root) is None:  # e.g. resumed an already finished run
         save(int(state.iteration))
-    policy_path = ckpt.save_policy(
-        run_dir,
-        jax.device_get(state.params),
-        jax.device_get(state.normalizer),
-        trainer.policy_spec(),
-    )
+    policy_path = _save_policy(run_dir, state, trainer.policy_spec())
     done_iters = int(state.iteration)
     return TrainResult(
         run_dir=run_dir,
@@ -309,6 +324,29 @@ def _train_claimed(
         iterations=done_iters,
         env_steps=done_iters * batch,
     )
+
+
+def _save_policy(run_dir: Path, state: TrainState, policy_spec: dict[str, Any]) -> Path:
+    """``policy.npz`` of ``state`` (replicated params: every process holds them; process 0
+    writes)."""
+    if distributed.is_main():
+        ckpt.save_policy(run_dir, jax.device_get(state.params), jax.device_get(state.normalizer),
+                         policy_spec)
+    distributed.barrier("parkour: policy saved")
+    return run_dir / ckpt.POLICY_FILE
+
+
+class _NoWriter:
+    """TensorBoard stand-in for the processes that do not write the run (all but process 0)."""
+
+    def add_scalar(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def flush(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def _save_last_good(
@@ -327,9 +365,7 @@ def _save_last_good(
     if latest is None or int(ckpt.read_meta(latest)["iteration"]) < good:
         save(good)
         latest = ckpt.latest_checkpoint(ckpt_root)
-    ckpt.save_policy(
-        run_dir, jax.device_get(state.params), jax.device_get(state.normalizer), policy_spec
-    )
+    _save_policy(run_dir, state, policy_spec)
     return (f"{head}; the last good state (iteration {good}) is saved as {latest} and "
             f"{ckpt.POLICY_FILE}; continue with --resume")
 
@@ -356,8 +392,9 @@ class _DeferredInterrupts:
         self._log(f"signal {signum}: stopping after this iteration (send it again to stop now)")
 
     def check(self) -> None:
-        """Raise KeyboardInterrupt when a signal came since training started."""
-        if self.signum is not None:
+        """Raise KeyboardInterrupt when a signal came since training started, to this process
+        or (several processes) to any of them: all stop at the same iteration boundary."""
+        if distributed.any_process(self.signum is not None):
             raise KeyboardInterrupt(f"signal {self.signum}")
 
     def restore(self) -> None:
@@ -385,9 +422,7 @@ def _save_interrupted(
     latest = ckpt.latest_checkpoint(ckpt_root)
     if latest is None or int(ckpt.read_meta(latest)["iteration"]) < it:
         save(it)
-    ckpt.save_policy(
-        run_dir, jax.device_get(state.params), jax.device_get(state.normalizer), policy_spec
-    )
+    _save_policy(run_dir, state, policy_spec)
     print(
         f"training interrupted at iteration {it}: checkpoint and {ckpt.POLICY_FILE} saved in "
         f"{run_dir}; continue with --resume",

@@ -32,12 +32,11 @@ Data parallelism (``jax.shard_map`` over a 1-D ``Mesh`` named ``"data"``):
     reduction order); only the minibatch shuffles and entropy-estimate noise use per-device
     keys (``fold_in(key, axis_index)``).
 
-    Multi-host: call ``jax.distributed.initialize()`` in every process before anything else,
-    build the mesh over ``jax.devices()`` (all hosts) instead of ``jax.local_devices()``, let
-    each process reset only its own ``num_envs / process_count`` envs and assemble the global
-    env state with ``jax.make_array_from_process_local_data``; checkpoint saves are then
-    collective (every process calls them). Only the single-process path is implemented and
-    tested here (``make_trainer(devices=...)`` accepts any device list).
+    Several processes (:mod:`parkour.distributed`, joined before any JAX computation): the mesh
+    spans ``jax.devices()``, the devices of every process, and the same jitted programs run in
+    each (SPMD): every process computes the shards of the env state that live on its devices,
+    the collectives above run over all devices, the replicated values are the same everywhere.
+    ``make_trainer(devices=...)`` accepts any device list.
 """
 
 
@@ -569,8 +568,9 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
 
 
 def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
-    """Validate ``cfg`` for ``devices`` (default: all local devices) and build the Trainer."""
-    devices = list(jax.local_devices() if devices is None else devices)
+    """Validate ``cfg`` for ``devices`` (default: all devices, of every process when several
+    run: :mod:`parkour.distributed`) and build the Trainer."""
+    devices = list(jax.devices() if devices is None else devices)
     cfg.validate(len(devices))
     layout = check_obs_layout(env.obs_layout)
     networks = make_networks(layout, int(env.action_size), cfg.network)

@@ -1,0 +1,230 @@
+"""More than one process: JAX's distributed runtime (``jax.distributed``) for training on N hosts
+x M devices with the same command (docs/distributed.md).
+
+Every process runs the same program. :func:`initialize` joins the processes before any JAX
+computation; from then on ``jax.devices()`` lists the devices of all processes, the trainer's
+mesh spans them and its collectives (gradient, advantage and normalizer reductions) run over
+all of them (on CPUs over gloo, on GPUs over NCCL). Process 0 (:func:`is_main`) alone writes
+the run directory (config, metrics, TensorBoard, policy, the run lock); every process takes part
+in the checkpoint saves and restores, as orbax requires.
+
+Bounded waits: a process that cannot reach the coordinator, or whose peers do not all join,
+stops after ``timeout_s`` with one line naming the address; once running, a dead peer is
+noticed by the runtime's heartbeat within ``timeout_s`` and the survivors exit non-zero
+(JAX's coordination service terminates them with a message naming the missing task).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+T = TypeVar("T")
+
+AUTO = "auto"
+"""``--coordinator-address auto``: let JAX detect the cluster (SLURM, Open MPI, Kubernetes...)."""
+
+
+class DistributedError(RuntimeError):
+    """This process could not join the run (one line, naming the coordinator)."""
+
+
+@dataclass(frozen=True)
+class DistributedConfig:
+    """How this process joins a multi-process run (all defaults: a single process)."""
+
+    coordinator_address: str | None = None
+    """HOST:PORT where process 0 serves the coordinator (every process names the same one);
+    ``auto``: JAX's cluster detection (e.g. under ``srun``); None: one process, no runtime."""
+    num_processes: int = 1
+    """How many processes take part (ignored with ``auto``)."""
+    process_id: int = 0
+    """This process's index, 0 .. num_processes - 1 (ignored with ``auto``); 0 writes the run."""
+    timeout_s: int = 120
+    """Seconds to wait for all processes to join, and for a silent peer before giving up."""
+
+    def validate(self) -> DistributedConfig:
+        """Raise ValueError (naming the flag) for a bad combination; returns self."""
+        if isinstance(self.timeout_s, bool) or not (
+                isinstance(self.timeout_s, int) and self.timeout_s >= 1):
+            raise ValueError(f"--dist-timeout-s must be an integer >= 1, got {self.timeout_s}")
+        if self.coordinator_address is None:
+            if self.num_processes != 1 or self.process_id != 0:
+                raise ValueError("--num-processes / --process-id need --coordinator-address "
+                                 "HOST:PORT (or auto)")
+            return self
+        if self.coordinator_address == AUTO:
+            return self
+        host, sep, port = self.coordinator_address.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise ValueError(f"--coordinator-address must be HOST:PORT with a port in 1..65535 "
+                             f"(or auto), got {self.coordinator_address!r}")
+        if not self.num_processes >= 1:
+            raise ValueError(f"--num-processes must be >= 1, got {self.num_processes}")
+        if not 0 <= self.process_id < self.num_processes:
+            raise ValueError(f"--process-id must be in 0..{self.num_processes - 1} "
+                             f"(--num-processes {self.num_processes}), got {self.process_id}")
+        return self
+
+    @property
+    def enabled(self) -> bool:
+        return self.coordinator_address is not None
+
+
+def initialize(cfg: DistributedConfig) -> None:
+    """Join the run (a no-op for a single process). Call before any JAX computation. A
+    coordinator that cannot be reached, or peers that do not join, within ``timeout_s`` is a
+    :class:`DistributedError` with one line naming the address."""
+    cfg.validate()
+    if not cfg.enabled:
+        return
+    import sys
+
+    import jax
+
+    if cfg.coordinator_address != AUTO:
+        # JAX's client aborts the whole process (no Python exception) when it cannot connect:
+        # check the address first, so that the common mistakes get one clear line
+        host, _, port = cfg.coordinator_address.rpartition(":")
+        if cfg.process_id == 0:
+            _check_bindable(host, int(port), cfg.coordinator_address)
+        else:
+            _wait_for_coordinator(host, int(port), cfg.timeout_s, cfg.coordinator_address)
+        print(f"joining the distributed run at {cfg.coordinator_address} as process "
+              f"{cfg.process_id} of {cfg.num_processes} (waiting up to {cfg.timeout_s} s for "
+              "all to join)", file=sys.stderr, flush=True)
+
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives
+    kwargs = {} if cfg.coordinator_address == AUTO else {
+        "coordinator_address": cfg.coordinator_address, "num_processes": cfg.num_processes,
+        "process_id": cfg.process_id}
+    try:
+        jax.distributed.initialize(**kwargs, initialization_timeout=cfg.timeout_s,
+                                   heartbeat_timeout_seconds=cfg.timeout_s)
+    except Exception as err:  # the runtime raises several types, with long messages
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
+        raise DistributedError(
+            f"could not join the distributed run at {cfg.coordinator_address} as process "
+            f"{cfg.process_id} of {cfg.num_processes} within {cfg.timeout_s} s ({first}); "
+            "start every process with the same --coordinator-address and --num-processes"
+        ) from None
+
+
+def _check_bindable(host: str, port: int, address: str) -> None:
+    """Process 0 serves the coordinator on ``port``: a port another program holds is an error."""
+    import socket
+
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("", port))
+        except OSError as err:
+            raise DistributedError(f"process 0 cannot serve the coordinator on port {port} of "
+                                   f"--coordinator-address {address}: {err.strerror}; pick a "
+                                   "free port") from None
+
+
+def _wait_for_coordinator(host: str, port: int, timeout_s: int, address: str) -> None:
+    """Processes 1.. wait (up to ``timeout_s``) until process 0's coordinator accepts."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=1.0):
+                return
+        except OSError as err:
+            if time.monotonic() > deadline:
+                raise DistributedError(
+                    f"no coordinator answered at --coordinator-address {address} within "
+                    f"{timeout_s} s ({err.strerror or err}); start process 0 with the same "
+                    "address, and check host name, port and firewall") from None
+            time.sleep(0.2)
+
+
+def process_count() -> int:
+    import jax
+
+    return int(jax.process_count())
+
+
+def is_main() -> bool:
+    """True in process 0 (and in a single-process run): the one that writes the run dir."""
+    return process_index() == 0
+
+
+def barrier(name: str) -> None:
+    """Wait until every process got here (a no-op for a single process)."""
+    if process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
+
+
+def agree(name: str, text: str) -> None:
+    """Raise ValueError in every process unless all of them pass the same ``text`` (e.g. the
+    resolved config): a mismatch would train on diverging replicas or hang in a collective."""
+    if process_count() == 1:
+        return
+    import hashlib
+
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    digest = np.frombuffer(hashlib.sha256(text.encode()).digest()[:8], np.uint32)  # [2]
+    every = np.asarray(multihost_utils.process_allgather(digest))  # [P, 2]
+    if not (every == every[0]).all():
+        bad = sorted({int(i) for i in np.nonzero((every != every[0]).any(axis=1))[0]})
+        raise ValueError(f"the {name} of process(es) {bad} differs from process 0's; start "
+                         "every process with the same command")
+
+
+def any_process(flag: bool) -> bool:
+    """``flag`` of this process OR'ed over all processes (a collective: every process calls it
+    at the same point)."""
+    if process_count() == 1:
+        return bool(flag)
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    return bool(np.asarray(multihost_utils.process_allgather(np.asarray([flag], np.int32))).any())
+
+
+def run_or_exit(fn: Callable[[], T]) -> T:
+    """``fn()``; with several processes, an exception (a peer that died shows up here as a
+    failed collective within ``timeout_s``) prints one ``error:`` line and ends this process at
+    once with exit code 1 (2 for a user error, 130 for Ctrl-C / SIGTERM), skipping the runtime's
+    shutdown barrier, which would wait for the dead peer and then abort with a stack dump. The
+    newest complete checkpoint is on disk: the same command with ``--resume`` continues."""
+    if process_count() == 1:
+        return fn()
+    import os
+    import sys
+
+    try:
+        return fn()
+    except BaseException as err:  # noqa: BLE001  (every exit path ends the process here)
+        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
+        code = 130 if isinstance(err, KeyboardInterrupt) else 2 if isinstance(
+            err, (ValueError, FileNotFoundError, FileExistsError)) and not _collective(err) else 1
+        hint = ("a peer process stopped or cannot be reached; " if _collective(err) else "")
+        tail = "" if code == 2 else (f" ({hint}the run keeps its newest checkpoint: the same "
+                                     "command with --resume continues it)")
+        print(f"error: process {process_index()} of {process_count()}: {first}{tail}",
+              file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(code)
+
+
+def _collective(err: BaseException) -> bool:
+    """Whether ``err`` is the runtime's report of a failed collective / lost peer."""
+    text = str(err)
+    return any(s in text for s in ("Gloo", "heartbeat", "Barrier", "coordination", "NCCL"))
+
+
+def process_index() -> int:
+    import jax
+
+    return int(jax.process_index())

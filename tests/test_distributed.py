@@ -1,0 +1,143 @@
+"""Training over JAX's distributed runtime (parkour.distributed), with real processes on
+127.0.0.1 and JAX's CPU collectives (gloo): 2 processes x 1 device train the same numbers as
+1 process x 2 devices; flags are checked before anything starts."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+WORKER = str(Path(__file__).with_name("dist_worker.py"))
+TIMING_KEYS = ("time_s", "perf/")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _env(devices: int) -> dict[str, str]:
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    flags = env.get("XLA_FLAGS", "")
+    env["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={devices}".strip()
+    return env
+
+
+def _rows(run: Path) -> list[dict]:
+    rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if not k.startswith(TIMING_KEYS)} for r in rows]
+
+
+def _two_processes(run: Path, iterations: int, *extra: str,
+                   timeout: float = 600) -> list[subprocess.CompletedProcess]:
+    port = _free_port()
+    procs = [subprocess.Popen([sys.executable, WORKER, str(run), str(iterations),
+                               f"127.0.0.1:{port}", "2", str(i), *extra], env=_env(1),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    out = []
+    for p in procs:
+        stdout, stderr = p.communicate(timeout=timeout)
+        out.append(subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr))
+    return out
+
+
+def test_two_processes_train_what_one_process_with_two_devices_trains(tmp_path) -> None:
+    """2 iterations of the toy task: params, normalizer and metrics rows of 2 processes x 1
+    CPU device equal those of 1 process x 2 devices bit for bit (the same global mesh of two
+    devices, the same programs; the collectives sum two values either way). Process 0 alone
+    wrote the run: one metrics row per iteration, one checkpoint per iteration."""
+    single, multi = tmp_path / "single", tmp_path / "multi"
+    ref = subprocess.run([sys.executable, WORKER, str(single), "2"], env=_env(2),
+                         capture_output=True, text=True, timeout=600)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    procs = _two_processes(multi, 2)
+    for p in procs:
+        assert p.returncode == 0, p.stderr[-3000:]
+    assert [p.stdout.strip().splitlines()[-1] for p in procs] == [
+        "process 0 of 2: done", "process 1 of 2: done"]
+    assert _rows(multi) == _rows(single) and len(_rows(multi)) == 2
+    with np.load(single / "policy.npz") as a, np.load(multi / "policy.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    cfg = json.loads((multi / "config.json").read_text())
+    assert len(cfg["devices"]) == 2
+    assert sorted(p.name for p in (multi / "checkpoints").iterdir()) == [
+        "step_000000001", "step_000000002"]
+
+
+def test_processes_with_different_configs_stop_with_one_line_each(tmp_path) -> None:
+    """Process 1 started with another learning rate: both stop before training, each with one
+    error line naming the process whose config differs; nothing is trained or written."""
+    port = _free_port()
+    env = {**_env(1), "PARKOUR_DIST_MISMATCH": "1"}
+    procs = [subprocess.Popen([sys.executable, WORKER, str(tmp_path / "run"), "2",
+                               f"127.0.0.1:{port}", "2", str(i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    for i, p in enumerate(procs):
+        _, err = p.communicate(timeout=600)
+        lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+        assert p.returncode == 2 and len(lines) == 1, err[-2000:]
+        assert lines[0].startswith(f"error: process {i} of 2: the config of process(es) [1] "
+                                   "differs from process 0's"), lines
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow  # ~2.5 min on 2 cores: five processes compile the toy step
+def test_a_killed_peer_stops_the_other_and_the_run_resumes_bitwise(tmp_path) -> None:
+    """Process 1 is killed (SIGKILL) once 3 checkpoints exist: process 0 exits with code 1 and
+    one error line within seconds (its next collective fails; the runtime's heartbeat bounds it
+    at --dist-timeout-s otherwise); both started again with --resume finish the run, equal bit
+    for bit to 1 process x 2 devices run straight."""
+    import signal
+    import time
+
+    iterations = 120
+    run, ref = tmp_path / "run", tmp_path / "ref"
+    port = _free_port()
+    env = {**_env(1), "PARKOUR_DIST_TIMEOUT_S": "20"}
+    procs = [subprocess.Popen([sys.executable, WORKER, str(run), str(iterations),
+                               f"127.0.0.1:{port}", "2", str(i)], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    try:
+        t0 = time.monotonic()
+        while len(list((run / "checkpoints").glob("step_*"))) < 3:
+            assert procs[0].poll() is None, procs[0].communicate()[1][-2000:]
+            assert time.monotonic() - t0 < 400
+            time.sleep(0.1)
+        procs[1].send_signal(signal.SIGKILL)
+        t_kill = time.monotonic()
+        _, err = procs[0].communicate(timeout=60)
+        waited = time.monotonic() - t_kill
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
+    print(f"\nsurvivor exited {procs[0].returncode} after {waited:.1f} s: {lines}")
+    assert procs[0].returncode == 1 and waited < 20
+    assert len(lines) == 1 and lines[0].startswith("error: process 0 of 2: ")
+    assert "--resume" in lines[0]
+    done = len(_rows(run))
+    assert 3 <= done < iterations
+    for p in _two_processes(run, iterations, "--resume"):
+        assert p.returncode == 0, p.stderr[-3000:]
+    straight = subprocess.run([sys.executable, WORKER, str(ref), str(iterations)], env=_env(2),
+                              capture_output=True, text=True, timeout=600)
+    assert straight.returncode == 0, straight.stderr[-3000:]
+    assert _rows(run) == _rows(ref)
+    with np.load(ref / "policy.npz") as a, np.load(run / "policy.npz") as b:
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
