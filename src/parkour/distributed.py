@@ -77,31 +77,33 @@ def initialize(cfg: DistributedConfig) -> None:
     coordinator that cannot be reached, or peers that do not join, within ``timeout_s`` is a
     :class:`DistributedError` with one line naming the address."""
     cfg.validate()
-    if not cfg.enabled:
+    address = cfg.coordinator_address
+    if address is None:
         return
     import sys
 
     import jax
 
-    if cfg.coordinator_address != AUTO:
+    if address != AUTO:
         # JAX's client aborts the whole process (no Python exception) when it cannot connect:
         # check the address first, so that the common mistakes get one clear line
-        host, _, port = cfg.coordinator_address.rpartition(":")
+        host, _, port = address.rpartition(":")
         if cfg.process_id == 0:
-            _check_bindable(host, int(port), cfg.coordinator_address)
+            _check_bindable(host, int(port), address)
         else:
-            _wait_for_coordinator(host, int(port), cfg.timeout_s, cfg.coordinator_address)
+            _wait_for_coordinator(host, int(port), cfg.timeout_s, address)
         print(f"joining the distributed run at {cfg.coordinator_address} as process "
               f"{cfg.process_id} of {cfg.num_processes} (waiting up to {cfg.timeout_s} s for "
               "all to join)", file=sys.stderr, flush=True)
 
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives
-    kwargs = {} if cfg.coordinator_address == AUTO else {
-        "coordinator_address": cfg.coordinator_address, "num_processes": cfg.num_processes,
-        "process_id": cfg.process_id}
+    auto = cfg.coordinator_address == AUTO
     try:
-        jax.distributed.initialize(**kwargs, initialization_timeout=cfg.timeout_s,
-                                   heartbeat_timeout_seconds=cfg.timeout_s)
+        jax.distributed.initialize(
+            coordinator_address=None if auto else cfg.coordinator_address,
+            num_processes=None if auto else cfg.num_processes,
+            process_id=None if auto else cfg.process_id,
+            initialization_timeout=cfg.timeout_s, heartbeat_timeout_seconds=cfg.timeout_s)
     except Exception as err:  # the runtime raises several types, with long messages
         first = (str(err).strip().splitlines() or [type(err).__name__])[0][:200]
         raise DistributedError(

@@ -48,9 +48,9 @@ def build_onnx_graph(a: ActorArrays, name: str = "parkour_actor") -> Any:  # onn
     centred = node("Sub", [proprio, const("norm/mean", a.mean)], "norm/centred")
     x = node("Div", [centred, const("norm/std", std)], "norm/proprio")
     if a.obs_clip is not None:  # clip(x_hat, -c, c)
-        c = np.float32(a.obs_clip)
-        x = node("Clip", [x, const("norm/clip_lo", np.asarray(-c)),
-                          const("norm/clip_hi", np.asarray(c))], "norm/clipped")
+        lo, hi = (np.asarray(v, np.float32) for v in (-a.obs_clip, a.obs_clip))
+        x = node("Clip", [x, const("norm/clip_lo", lo), const("norm/clip_hi", hi)],
+                 "norm/clipped")
     if h > 0:
         z = slice_cols(INPUT_NAME, p, p + h, "height")
         for i, layer in enumerate(a.encoder):
