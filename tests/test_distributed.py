@@ -141,3 +141,32 @@ def test_a_killed_peer_stops_the_other_and_the_run_resumes_bitwise(tmp_path) -> 
     with np.load(ref / "policy.npz") as a, np.load(run / "policy.npz") as b:
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.mark.slow  # three processes compile the box task's train step (~3-5 min on 2 cores)
+@pytest.mark.parametrize("backend", ["mujoco", "jax"])
+def test_the_box_task_on_two_processes_equals_two_devices(backend, tmp_path) -> None:
+    """``parkour train`` itself on the box task, 2 iterations of 8 envs: 2 processes x 1 device
+    equal 1 process x 2 devices bit for bit, on the MuJoCo C backend (each process steps its own
+    model pool) and on MJX."""
+    args = [sys.executable, "-m", "parkour.cli", "train", "--preset", "cpu", "--num-envs", "8",
+            "--unroll-length", "8", "--num-minibatches", "2", "--num-updates-per-batch", "1",
+            "--total-env-steps", "128", "--episode-length-s", "1", "--no-plot", "--no-progress",
+            "--env.sim.backend", backend, "--runs-dir", str(tmp_path)]
+    ref = subprocess.run(args + ["--run-name", "one"], env=_env(2), capture_output=True,
+                         text=True, timeout=900)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    port = _free_port()
+    procs = [subprocess.Popen(args + ["--run-name", "two", "--coordinator-address",
+                                      f"127.0.0.1:{port}", "--num-processes", "2",
+                                      "--process-id", str(i)], env=_env(1),
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=900)
+        assert p.returncode == 0, err[-3000:]
+    assert _rows(tmp_path / "two") == _rows(tmp_path / "one")
+    with np.load(tmp_path / "one" / "policy.npz") as a, \
+            np.load(tmp_path / "two" / "policy.npz") as b:
+        for k in a.files:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -494,8 +494,7 @@ def test_reset_fraction_is_checked() -> None:
 def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4) -> None:
     """Level 200 (beta 1): penalty scale 1 under dr_rp. Holding q_nom (a = 0) earns almost no
     tracking reward and pays torque / heading / base-height penalties, so the raw step total is
-    mostly negative; with the clip (the default) every step reward is >= 0, and exactly
-    max(raw, 0)."""
+    mostly negative; with the clip (the default) every step reward the env returns is >= 0."""
     assert env.cfg.rewards.clip_negative
     keys = jax.random.split(jax.random.PRNGKey(11), 4)
     s = jax.jit(jax.vmap(env.reset))(keys, jnp.full(4, 200))
@@ -509,8 +508,7 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
     assert (reward >= 0.0).all()
     # the clip is what keeps most of them at 0 (the settling trunk's small velocity toward the
     # waypoint earns some tracking reward per step: 61 % of these raw totals are negative)
-    assert (raw < 0.0).mean() > 0.5
-    np.testing.assert_allclose(reward, np.maximum(raw, 0.0), atol=1e-7)
+    assert (raw < 0.0).mean() > 0.5  # (the clip's arithmetic: test_reward_semantics.py)
 
 
 def test_curriculum_in_the_running_env() -> None:
