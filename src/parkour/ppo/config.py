@@ -221,8 +221,6 @@ class PPOConfig:
         if self.obs_clip is not None and not (math.isfinite(self.obs_clip) and self.obs_clip > 0):
             raise ValueError(f"obs_clip must be a finite number > 0 (or None), got "
                              f"{self.obs_clip}")
-        if self.checkpoint_every < 0 or self.keep_checkpoints < 0 or self.eval_every < 0:
-            raise ValueError("checkpoint_every, keep_checkpoints and eval_every must be >= 0")
         if self.batch_size % self.num_minibatches:
             raise ValueError(
                 f"batch_size = num_envs * unroll_length = {self.num_envs} * "
@@ -296,6 +294,8 @@ def ppo_paper() -> PPOConfig:
 def ppo_cpu() -> PPOConfig:
     """A 2-core-CPU setting with the Table I network: 128 envs x 24 steps = 3,072 per batch,
     2 minibatches of 1,536, 4 epochs (8 Adam steps per iteration), 600 iterations (1.84M steps).
+    The ``cpu`` preset (``parkour.config.preset``) narrows it to 64 envs, 300k env steps and
+    the entropy bonus ``CPU_ENTROPY_COST``; the figures below are of this base.
 
     Measured on the shared 2-core dev machine (``benchmarks/train_throughput.py``, toy point
     mass with a 784-entry height map so the encoders have Table I inputs): 0.95-1.8 s per

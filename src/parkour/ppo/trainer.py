@@ -139,7 +139,6 @@ def _state_specs() -> TrainState:
 # MJX's solver loops (while_loop / cond with constant initial carries) do not type-check under
 # shard_map's varying-manual-axes (vma) tracking, so the sharded programs run with it off. Then
 # gradients w.r.t. replicated params are the local ones and are pmean-ed explicitly.
-# (Note to the PPO author: set by the lead while integrating BoxClimbEnv.)
 _CHECK_VMA = False
 
 
