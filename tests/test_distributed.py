@@ -143,16 +143,30 @@ def test_a_killed_peer_stops_the_other_and_the_run_resumes_bitwise(tmp_path) -> 
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-@pytest.mark.slow  # three processes compile the box task's train step (~3-5 min on 2 cores)
-@pytest.mark.parametrize("backend", ["mujoco", "jax"])
-def test_the_box_task_on_two_processes_equals_two_devices(backend, tmp_path) -> None:
-    """``parkour train`` itself on the box task, 2 iterations of 8 envs: 2 processes x 1 device
-    equal 1 process x 2 devices bit for bit, on the MuJoCo C backend (each process steps its own
-    model pool) and on MJX."""
-    args = [sys.executable, "-m", "parkour.cli", "train", "--preset", "cpu", "--num-envs", "8",
+def _box_task_args(backend: str, runs: Path) -> list[str]:
+    return [sys.executable, "-m", "parkour.cli", "train", "--preset", "cpu", "--num-envs", "8",
             "--unroll-length", "8", "--num-minibatches", "2", "--num-updates-per-batch", "1",
             "--total-env-steps", "128", "--episode-length-s", "1", "--no-plot", "--no-progress",
-            "--env.sim.backend", backend, "--runs-dir", str(tmp_path)]
+            "--env.sim.backend", backend, "--runs-dir", str(runs)]
+
+
+@pytest.mark.slow  # ~2 min on 2 cores
+def test_the_box_task_on_mjx_trains_on_two_devices(tmp_path) -> None:
+    """1 process x 2 devices on MJX, 2 iterations: the second call of the train step takes the
+    state the first returned (zero-size env-state leaves such as data.act [B, 0] used to come
+    back replicated and be refused: 'compiled for input shardings that disagree')."""
+    ref = subprocess.run(_box_task_args("jax", tmp_path) + ["--run-name", "one"], env=_env(2),
+                         capture_output=True, text=True, timeout=900)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    assert len(_rows(tmp_path / "one")) == 2
+
+
+@pytest.mark.slow  # three processes compile the box task's train step (~4 min on 2 cores)
+def test_the_box_task_on_two_processes_equals_two_devices(tmp_path) -> None:
+    """``parkour train`` itself on the box task (MuJoCo C backend: each process steps its own
+    model pool), 2 iterations of 8 envs: 2 processes x 1 device equal 1 process x 2 devices bit
+    for bit. (MJX on several processes is not supported yet: docs/distributed.md.)"""
+    args = _box_task_args("mujoco", tmp_path)
     ref = subprocess.run(args + ["--run-name", "one"], env=_env(2), capture_output=True,
                          text=True, timeout=900)
     assert ref.returncode == 0, ref.stderr[-3000:]

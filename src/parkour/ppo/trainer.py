@@ -523,7 +523,13 @@ class Trainer:
             out_specs=(_state_specs(), P()),
             check_vma=_CHECK_VMA,
         )
-        return jax.jit(sharded, donate_argnums=0)
+        # The output shardings stated for the jit too: left to XLA, a zero-size env-state leaf
+        # (MJX's data.act [B, 0], ...) comes back replicated on more than one device, and the
+        # next call, compiled for the sharded input, refuses it.
+        named = lambda spec: NamedSharding(self.mesh, spec)
+        out = (jax.tree.map(named, _state_specs(), is_leaf=lambda x: isinstance(x, P)),
+               named(P()))
+        return jax.jit(sharded, donate_argnums=0, out_shardings=out)
 
     def make_rollout_fn(self) -> Callable:
         """``rollout(state) -> (env_state, reward_mean)``: the rollout alone (policy sampling +
