@@ -1,4 +1,4 @@
-"""Soak (``-m slow``, ~25 min on 2 cores): a >= 20-minute training run on the box task with
+"""Soak (``-m slow``, ~30 min on 2 cores): a >= 20-minute training run on the box task with
 pushes at 10x Table V, killed with SIGKILL at a random moment and resumed with the same command,
 ends bitwise equal to the same run left alone.
 
