@@ -16,19 +16,16 @@ import argparse
 import json
 import os
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from bench_timing import run_sps
+from bench_timing import run_sps, train_cmd
 
 from parkour import KEEP_ASYNC_ENV
 
 
 def _train(preset: str, steps: int, runs: Path, name: str, core: int, keep_async: bool) -> float:
-    cmd = ["taskset", "-c", str(core), sys.executable, "-m", "parkour.cli", "train",
-           "--preset", preset, "--run-name", name, "--runs-dir", str(runs),
-           "--total-env-steps", str(steps), "--no-plot", "--no-progress", "--overwrite"]
+    cmd = ["taskset", "-c", str(core), *train_cmd(preset, steps, runs, name)]
     env = {**os.environ, KEEP_ASYNC_ENV: "1" if keep_async else "0"}
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if p.returncode:

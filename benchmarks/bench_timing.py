@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -56,3 +58,20 @@ def run_sps(run_dir: Path, warmup: int) -> float:
     if not vals:
         raise RuntimeError(f"{run_dir}: fewer than {warmup + 1} metrics rows")
     return sum(vals) / len(vals)
+
+
+def train_cmd(preset: str, steps: int, runs: Path, name: str) -> list[str]:
+    """``parkour train`` of ``steps`` env steps of ``preset`` into ``runs/name`` (overwritten),
+    without plot or progress bar: the run the process-level benchmarks time."""
+    return [sys.executable, "-m", "parkour.cli", "train", "--preset", preset, "--run-name", name,
+            "--runs-dir", str(runs), "--total-env-steps", str(steps), "--no-plot",
+            "--no-progress", "--overwrite"]
+
+
+def wait_all(procs: list[subprocess.Popen]) -> None:
+    """Wait for every training process; a RuntimeError with the tail of a failed one's stderr
+    (opened with ``stderr=subprocess.PIPE``)."""
+    for p in procs:
+        _, err = p.communicate()
+        if p.returncode:
+            raise RuntimeError(f"training failed: {err.decode()[-2000:]}")

@@ -19,30 +19,16 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from bench_timing import run_sps
-
-
-def _cmd(preset: str, steps: int, runs: Path, name: str) -> list[str]:
-    return [sys.executable, "-m", "parkour.cli", "train", "--preset", preset, "--run-name", name,
-            "--runs-dir", str(runs), "--total-env-steps", str(steps), "--no-plot",
-            "--no-progress", "--overwrite"]
+from bench_timing import run_sps, train_cmd, wait_all
 
 
 def _env(devices: int) -> dict[str, str]:
     flags = os.environ.get("XLA_FLAGS", "")
     return {**os.environ, "JAX_PLATFORMS": "cpu",
             "XLA_FLAGS": f"{flags} --xla_force_host_platform_device_count={devices}".strip()}
-
-
-def _wait(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        _, err = p.communicate()
-        if p.returncode:
-            raise RuntimeError(f"training failed: {err.decode()[-2000:]}")
 
 
 def main() -> None:
@@ -56,16 +42,15 @@ def main() -> None:
     steps = a.iterations * preset(a.preset).ppo.batch_size
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp)
-        _wait([subprocess.Popen(_cmd(a.preset, steps, runs, "one"), env=_env(2),
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)])
+        start = lambda name, devices, extra=(): subprocess.Popen(
+            train_cmd(a.preset, steps, runs, name) + list(extra), env=_env(devices),
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        wait_all([start("one", 2)])
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
         dist = ["--coordinator-address", f"127.0.0.1:{port}", "--num-processes", "2"]
-        _wait([subprocess.Popen(_cmd(a.preset, steps, runs, "two") + dist + ["--process-id",
-                                                                            str(i)],
-                                env=_env(1), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-               for i in range(2)])
+        wait_all([start("two", 1, [*dist, "--process-id", str(i)]) for i in range(2)])
         one, two = run_sps(runs / "one", a.warmup), run_sps(runs / "two", a.warmup)
     print(json.dumps({"bench": "distributed", "preset": a.preset, "iterations": a.iterations,
                       "one_process_two_devices_sps": round(one, 1),

@@ -17,17 +17,10 @@ import argparse
 import json
 import os
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-from bench_timing import run_sps
-
-
-def _train_cmd(preset: str, steps: int, runs: Path, name: str) -> list[str]:
-    return [sys.executable, "-m", "parkour.cli", "train", "--preset", preset, "--run-name", name,
-            "--runs-dir", str(runs), "--total-env-steps", str(steps), "--no-plot",
-            "--no-progress", "--overwrite"]
+from bench_timing import run_sps, train_cmd, wait_all
 
 
 def _run(cases: list[tuple[str, list[int] | None]], preset: str, steps: int, runs: Path,
@@ -35,14 +28,11 @@ def _run(cases: list[tuple[str, list[int] | None]], preset: str, steps: int, run
     """Start every (name, cores) case at once, wait for all, return their mean env-steps/s."""
     procs = []
     for name, cores in cases:
-        cmd = _train_cmd(preset, steps, runs, name)
+        cmd = train_cmd(preset, steps, runs, name)
         if cores is not None:
             cmd = ["taskset", "-c", ",".join(map(str, cores)), *cmd]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
-    for p in procs:
-        _, err = p.communicate()
-        if p.returncode:
-            raise RuntimeError(f"training failed: {err.decode()[-2000:]}")
+    wait_all(procs)
     return [run_sps(runs / name, warmup) for name, _ in cases]
 
 

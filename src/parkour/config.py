@@ -148,10 +148,11 @@ def paper_semantics(cfg: TrainConfig) -> TrainConfig:
 
 
 def with_semantics(cfg: TrainConfig, semantics: str) -> TrainConfig:
-    """``cfg`` under the named semantics (:data:`SEMANTICS`); a ValueError names the valid ones."""
-    if semantics not in SEMANTICS:
-        raise ValueError(f"unknown semantics {semantics!r}; valid: {', '.join(SEMANTICS)}")
-    return paper_semantics(cfg) if semantics == "paper" else cfg
+    """``cfg`` under the named semantics (:data:`SEMANTICS`); an unknown name is
+    TrainConfig's ValueError naming the valid ones."""
+    if semantics == "paper":
+        return paper_semantics(cfg)
+    return dataclasses.replace(cfg, semantics=semantics)  # type: ignore[arg-type]
 
 
 def to_dict(cfg: Any) -> Any:

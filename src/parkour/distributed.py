@@ -8,10 +8,12 @@ all of them (on CPUs over gloo, on GPUs over NCCL). Process 0 (:func:`is_main`) 
 the run directory (config, metrics, TensorBoard, policy, the run lock); every process takes part
 in the checkpoint saves and restores, as orbax requires.
 
-Bounded waits: a process that cannot reach the coordinator, or whose peers do not all join,
-stops after ``timeout_s`` with one line naming the address; once running, a dead peer is
-noticed by the runtime's heartbeat within ``timeout_s`` and the survivors exit non-zero
-(JAX's coordination service terminates them with a message naming the missing task).
+Bounded waits: a process that cannot reach the coordinator stops after ``timeout_s`` with one
+line naming the address (process 0 on a port in use: at once); peers that do not all join are
+given up by JAX's runtime after ``timeout_s`` (its own abort message, after our line saying
+whom we wait for). Once running, a dead peer shows up at the next collective, or through the
+runtime's heartbeat within ``timeout_s``, and :func:`run_or_exit` ends the survivors with one
+line and exit code 1.
 """
 
 from __future__ import annotations
@@ -209,9 +211,14 @@ def run_or_exit(fn: Callable[[], T]) -> T:
         return fn()
     except BaseException as err:  # noqa: BLE001  (every exit path ends the process here)
         first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
-        code = 130 if isinstance(err, KeyboardInterrupt) else 2 if isinstance(
-            err, (ValueError, FileNotFoundError, FileExistsError)) and not _collective(err) else 1
-        hint = ("a peer process stopped or cannot be reached; " if _collective(err) else "")
+        lost_peer = _collective(err)
+        if isinstance(err, KeyboardInterrupt):
+            code = 130
+        elif isinstance(err, (ValueError, FileNotFoundError, FileExistsError)) and not lost_peer:
+            code = 2  # a user error, the same in every process
+        else:
+            code = 1
+        hint = "a peer process stopped or cannot be reached; " if lost_peer else ""
         tail = "" if code == 2 else (f" ({hint}the run keeps its newest checkpoint: the same "
                                      "command with --resume continues it)")
         print(f"error: process {process_index()} of {process_count()}: {first}{tail}",

@@ -183,6 +183,7 @@ def _train_claimed(
     env = trainer.env
     ckpt_root = run_dir / runs.CHECKPOINT_DIR
     metrics_path = run_dir / runs.METRICS_FILE
+    main = distributed.is_main()  # process 0 writes the run dir
 
     state = trainer.init_state()
     start = 0
@@ -200,7 +201,7 @@ def _train_claimed(
         for line in skipped:
             print(f"{line}; resuming from {latest.name}", file=sys.stderr)
         start = int(meta["iteration"])
-        if distributed.is_main():
+        if main:
             _truncate_metrics(metrics_path, start)
         if extra_config is None:
             extra_config = saved.get("extra")
@@ -216,7 +217,6 @@ def _train_claimed(
         "policy_spec": trainer.policy_spec(),
         "extra": extra_config,
     }
-    main = distributed.is_main()
     if main:
         (run_dir / runs.CONFIG_FILE).write_text(
             json.dumps(config_doc, indent=1, default=str) + "\n")
