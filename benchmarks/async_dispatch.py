@@ -40,7 +40,7 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=2)
     ap.add_argument("--core", type=int, default=sorted(os.sched_getaffinity(0))[-1])
     a = ap.parse_args()
-    from parkour.config import preset
+    from parkour.training.config import preset
 
     steps = a.iterations * preset(a.preset).ppo.batch_size
     inline, default = [], []

@@ -32,8 +32,8 @@ BACKENDS = ("jax", "mujoco")
 
 
 def _env(backend: str, threads: int):
-    from parkour.config import preset
     from parkour.task.env import BoxClimbEnv
+    from parkour.training.config import preset
 
     cfg = preset("cpu").env
     return BoxClimbEnv(dataclasses.replace(
@@ -53,7 +53,7 @@ def env_cases(backend: str, n: int, steps: int, repeats: int, threads: int) -> d
 def train_case(backend: str, num_envs: int | None, iterations: int, threads: int) -> dict:
     from train_throughput import measure
 
-    from parkour.config import preset
+    from parkour.training.config import preset
 
     ppo = preset("cpu").ppo
     if num_envs is not None:

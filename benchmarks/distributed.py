@@ -37,7 +37,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=40)
     ap.add_argument("--warmup", type=int, default=5)
     a = ap.parse_args()
-    from parkour.config import preset
+    from parkour.training.config import preset
 
     steps = a.iterations * preset(a.preset).ppo.batch_size
     with tempfile.TemporaryDirectory() as tmp:

@@ -83,9 +83,10 @@ def _dist_version(name: str) -> str | None:
 
 
 def warp_status() -> tuple[bool, str]:
-    """(usable, reason) of MJX's warp implementation (``parkour.sim.warp_available``: warp-lang,
+    """(usable, reason) of MJX's warp implementation (``parkour.physics.mjx.warp_available``:
+    warp-lang,
     the optional GPU extra, and the MuJoCo Warp that mujoco-mjx ships)."""
-    from parkour.sim import WARP_IMPORT_MESSAGE, warp_available
+    from parkour.physics.mjx import WARP_IMPORT_MESSAGE, warp_available
 
     if warp_available():
         return True, "ok"
@@ -189,8 +190,8 @@ def bad_dtypes(tree: Any) -> list[str]:
 # ------------------------------------------------------------------------------------------------
 def make_env(backend: str, leg_collision: str | None = None) -> Any:
     """The paper preset's env on ``backend`` (leg capsules as the preset, or ``leg_collision``)."""
-    from parkour.config import preset
     from parkour.task.env import BoxClimbEnv
+    from parkour.training.config import preset
 
     env_cfg = preset("paper").env
     sim = dataclasses.replace(env_cfg.sim, backend=backend)
@@ -267,7 +268,7 @@ def bench_env(
 # ------------------------------------------------------------------------------------------------
 def paper_ppo(args: argparse.Namespace) -> Any:
     """The paper preset's PPOConfig, with the size overrides of the command line."""
-    from parkour.config import preset
+    from parkour.training.config import preset
 
     ppo = preset("paper").ppo
     overrides = {
@@ -411,10 +412,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         # a CPU). Read when the backend starts, i.e. at the first jax.devices() below.
         os.environ["XLA_FLAGS"] = SMOKE_XLA_FLAGS
     json_stream = sys.stdout
-    # Libraries print to stdout; keep stdout JSON-only. parkour.sim imports MJX and keeps its
+    # Libraries print to stdout; keep stdout JSON-only. parkour.physics.mjx imports MJX and keeps
+    # its
     # "Failed to import warp" lines for the warp case's skip reason.
     with contextlib.redirect_stdout(sys.stderr):
-        import parkour.sim  # noqa: F401
+        import parkour.physics.mjx  # noqa: F401
 
         log(f"jax.devices(): {jax.devices()}")
         log(f"jax {jax.__version__}, backend {jax.default_backend()}, {os.cpu_count()} CPUs")

@@ -40,10 +40,10 @@ import mujoco
 import numpy as np
 from bench_timing import time_calls
 
-from parkour import physics_config as pc
-from parkour import terrain as tr
-from parkour.physics_config import SimConfig
-from parkour.sim import PDParams, PhysicsParams, Sim  # imports mjx quietly
+from parkour.physics import config as pc
+from parkour.physics import terrain as tr
+from parkour.physics.config import SimConfig
+from parkour.physics.mjx import PDParams, PhysicsParams, Sim  # imports mjx quietly
 
 ACTION_SCALE = 0.3  # random actions U(-1, 1) * 0.3, on top of the PD law's own action scale
 START_X = -2.0  # m, in front of the box at the arena centre

@@ -37,7 +37,7 @@ from parkour.ppo import param_count, ppo_cpu, ppo_paper
 from parkour.ppo.config import PPOConfig
 from parkour.ppo.trainer import make_trainer
 
-DEFAULT_ENV = "parkour.toy_envs:PointMassEnv"
+DEFAULT_ENV = "parkour.task.toy:PointMassEnv"
 DEFAULT_ENV_KWARGS = '{"height_grid": 28, "grid_spacing": 0.05}'
 
 

@@ -17,7 +17,7 @@ if cache:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
-from parkour.distributed import DistributedConfig, initialize  # noqa: E402
+from parkour.common.distributed import DistributedConfig, initialize  # noqa: E402
 
 
 def main(argv: list[str]) -> int:
@@ -27,9 +27,9 @@ def main(argv: list[str]) -> int:
     if len(args) > 2:
         timeout = int(os.environ.get("PARKOUR_DIST_TIMEOUT_S", "60"))
         initialize(DistributedConfig(args[2], int(args[3]), int(args[4]), timeout_s=timeout))
-    from parkour.distributed import run_or_exit
+    from parkour.common.distributed import run_or_exit
     from parkour.ppo import train
-    from parkour.toy_envs import PointMassEnv, toy_ppo_config
+    from parkour.task.toy import PointMassEnv, toy_ppo_config
 
     cfg = toy_ppo_config(total_env_steps=iterations * 64 * 16, checkpoint_every=1,
                          keep_checkpoints=0)

@@ -1,7 +1,7 @@
 """The import rules of docs/architecture.md, read from the source (AST, no import): a lower
 layer never imports a higher one, the learner never imports the task, the JAX-free foundation
 imports only itself, nothing imports the CLI, no import circle, and no run-file name outside
-parkour.runs."""
+parkour.common.runs."""
 
 import ast
 from pathlib import Path
@@ -9,22 +9,6 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
-
-CONFIGS = {"physics_config", "task.config", "task.dr_config"}
-"""Every config dataclass of the task and its physics (JAX- and MuJoCo-free)."""
-FOUNDATION = {"parkour", "checks", "cliargs", "distributed", "runs", "spec", "stats", "versions",
-              "robot", "robot.go2", *CONFIGS}
-"""JAX-free: importable by every layer and by the real-robot deployment."""
-CORE = {"terrain", "sim", "sim_mujoco", "backends", "toy_envs", "task", "task.commands",
-        "task.observations", "task.rewards", "task.terminations", "task.curriculum",
-        "task.randomization", "task.dr_apply", "task.metrics", "task.env"}
-"""The task on MJX or MuJoCo C (pure functions over pytrees)."""
-LEARNER = "ppo"
-"""PPO: knows the Env protocol only, never the task."""
-ENTRY = {"cli"}
-LAYER = {**{m: 0 for m in FOUNDATION}, **{m: 1 for m in CORE}}
-"""Layer per module: 0 foundation, 1 core and learner, 2 applications (everything else), 3 CLI."""
-
 
 def _modules() -> dict[str, Path]:
     out = {}
@@ -58,18 +42,54 @@ def _deps(path: Path) -> set[str]:
 
 GRAPH = {m: _deps(p) - {m} for m, p in MODULES.items()}
 
+FOUNDATION = {"common", "robot"}
+"""Layer 0, JAX-free: importable by every layer and by the real-robot runtime."""
+CORE = {"physics", "task", "ppo"}
+"""Layer 1: the physics, the task on it (pure functions over pytrees) and the learner."""
+LEARNER = "ppo"
+"""PPO: knows the Env protocol only, never the task or the physics."""
+APPLICATIONS = {"training", "evaluation", "ablation", "figures", "export", "play", "sim2sim",
+                "deploy"}
+"""Layer 2: what users run, built on the core."""
+ENTRY = {"cli"}
+"""Layer 3: the ``parkour`` command; nothing imports it."""
+ROBOT_RUNTIME = "deploy"
+"""Runs on the robot's computer without JAX or MuJoCo: imports only layer 0."""
+CONFIGS = {m for m in MODULES
+           if m.split(".")[0] in CORE - {LEARNER} and m.split(".")[-1].endswith("config")}
+"""Every config dataclass of the task and its physics (JAX- and MuJoCo-free: layer 0)."""
+
+
+def package(m: str) -> str:
+    return m.split(".")[0]
+
 
 def layer(m: str) -> int:
-    if m in ENTRY or m.split(".")[0] in ENTRY:
-        return 3
-    if m == LEARNER or m.startswith(LEARNER + "."):
+    """0 foundation (and the core's configs), 1 core, 2 applications, 3 the CLI."""
+    if m == "parkour" or m in CONFIGS or package(m) in FOUNDATION:
+        return 0
+    if package(m) in CORE:
         return 1
-    return LAYER.get(m, 2)
+    if package(m) in APPLICATIONS:
+        return 2
+    if package(m) in ENTRY:
+        return 3
+    raise AssertionError(f"parkour.{m} lies in no known layer's package")
 
 
 def test_the_graph_is_read():
-    assert "task.env" in GRAPH["evaluate"] and "runs" in GRAPH["ppo.loop"]
-    assert all(m in MODULES for m in FOUNDATION | CORE)
+    assert "task.env" in GRAPH["evaluation.evaluate"] and "common.runs" in GRAPH["ppo.loop"]
+    assert {"physics.config", "task.config", "task.dr_config"} <= CONFIGS
+
+
+def test_every_module_lies_in_a_layer_package():
+    """No module at the package root (besides ``parkour/__init__``) and no package the layer
+    sets do not name: a new module's folder says its layer."""
+    known = FOUNDATION | CORE | APPLICATIONS | ENTRY
+    stray = sorted(m for m in MODULES if m != "parkour" and (package(m) not in known
+                                                            or "." not in m and
+                                                            not (SRC / m).is_dir()))
+    assert not stray, f"modules outside the layer packages: {stray}"
 
 
 @pytest.mark.parametrize("module", sorted(GRAPH))
@@ -86,8 +106,17 @@ def test_the_learner_never_imports_the_task():
 
 
 def test_the_foundation_imports_only_itself():
-    for m in FOUNDATION:
-        assert GRAPH[m] <= FOUNDATION, f"{m} imports {sorted(GRAPH[m] - FOUNDATION)}"
+    for m in MODULES:
+        if layer(m) == 0:
+            bad = sorted(d for d in GRAPH[m] if layer(d) != 0)
+            assert not bad, f"{m} imports {bad}"
+
+
+def test_the_robot_runtime_imports_only_the_foundation():
+    for m in MODULES:
+        if package(m) == ROBOT_RUNTIME:
+            bad = sorted(d for d in GRAPH[m] if layer(d) != 0 and package(d) != ROBOT_RUNTIME)
+            assert not bad, f"{m} imports {bad}"
 
 
 def test_configs_import_without_jax_or_mujoco():
@@ -97,7 +126,8 @@ def test_configs_import_without_jax_or_mujoco():
     import subprocess
     import sys
 
-    mods = ["parkour.config", "parkour.ppo.config", *(f"parkour.{m}" for m in sorted(CONFIGS))]
+    mods = ["parkour.training.config", "parkour.ppo.config",
+            *(f"parkour.{m}" for m in sorted(CONFIGS))]
     code = ("import sys\n" + "".join(f"import {m}\n" for m in mods)
             + "heavy = sorted(m for m in sys.modules if m.split('.')[0] in "
               "('jax', 'jaxlib', 'mujoco', 'flax', 'numpy'))\nprint(heavy)")
@@ -120,7 +150,7 @@ def test_no_import_circle():
                       if b in MODULES and a in reach(b) and not b.startswith(a + ".")
                       and not a.startswith(b + ".")})
     # a package's __init__ re-exporting its submodules is not a circle
-    circles = [c for c in circles if not any(x in {"deploy", "ppo", "cli"} for x in c)]
+    circles = [c for c in circles if not any((SRC / x).is_dir() for x in c)]
     assert not circles, f"import circles: {circles}"
 
 
@@ -130,11 +160,11 @@ RUN_FILES = {"config.json", "metrics.jsonl", "checkpoints", "policy.npz", "polic
 
 
 def test_no_run_file_name_outside_runs():
-    """Run-file names are parkour.runs' constants: no other module spells one as a string
+    """Run-file names are parkour.common.runs' constants: no other module spells one as a string
     (docstrings may name them)."""
     found = []
     for m, path in MODULES.items():
-        if m == "runs":
+        if m == "common.runs":
             continue
         tree = ast.parse(path.read_text())
         docs = {id(n.body[0].value) for n in ast.walk(tree)

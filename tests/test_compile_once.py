@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import pytest
 
 from parkour.ppo.trainer import Trainer, TrainState, make_trainer
-from parkour.toy_envs import PointMassEnv, toy_ppo_config
+from parkour.task.toy import PointMassEnv, toy_ppo_config
 
 OK_DTYPES = {"float32", "int32", "uint32", "bool"}
 STEP_NAME = "_local_train_step"  # the jitted function's name in JAX's compile log
@@ -139,8 +139,8 @@ def test_toy_train_step_compiles_once_and_donates() -> None:
 def _tiny_box_trainer(backend: str = "jax") -> Trainer:
     """The paper preset (task + Table I networks) at 8 envs x 4 steps, 2 minibatches, 2 epochs:
     the same sizes as ``benchmarks/gpu_bench.py --smoke``; MJX physics unless told."""
-    from parkour.config import preset
     from parkour.task.env import BoxClimbEnv
+    from parkour.training.config import preset
 
     cfg = preset("paper")
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(

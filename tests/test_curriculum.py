@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from flax import struct
 
-from parkour import physics_config as pc
-from parkour import terrain as tr
+from parkour.physics import config as pc
+from parkour.physics import terrain as tr
 from parkour.task import config as tc
 from parkour.task import curriculum as cur
 from parkour.task.config import CurriculumConfig

@@ -16,8 +16,6 @@ import numpy as np
 import pytest
 from test_export import make_go2_run
 
-from parkour import physics_config as pc
-from parkour import terrain as tr
 from parkour.cli.sim2sim import sim2sim_main
 from parkour.deploy import (
     BoxPose,
@@ -28,7 +26,6 @@ from parkour.deploy import (
     Pose,
     PushPoseSource,
     RecordedPoseSource,
-    SimPoseSource,
     WaypointCommander,
     load_poses,
     mocap_height_map,
@@ -42,9 +39,11 @@ from parkour.deploy.dds import (
     to_sdk_order,
 )
 from parkour.deploy.geometry import go2_lidar_offset
-from parkour.deploy.mujoco_robot import MujocoRobot
 from parkour.export import export_policy, load_onnx_policy
+from parkour.physics import config as pc
+from parkour.physics import terrain as tr
 from parkour.robot import go2
+from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import observations as ob
@@ -236,7 +235,7 @@ def test_sim2sim_fall_rule_equals_the_env_fall_rule():
     (``parkour.task.terminations``: tilt > fall_tilt, trunk z - footprint reference <
     fall_height, trunk / lidar on the floor) over trunk poses around the box edges, tilted and
     low; both outcomes occur and the two agree on every pose."""
-    from parkour.deploy.sim2sim import failure_events
+    from parkour.sim2sim.sweep import failure_events
     from parkour.task import terminations as te
 
     cfg = tc.EnvConfig()
@@ -584,7 +583,7 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert list(rows[0])[:6] == ["height_m", "v_target", "orientation", "trials", "successes",
                                  "success_rate"]
-    from parkour.evaluate import HEIGHT_COLUMNS, VELOCITY_COLUMNS
+    from parkour.evaluation.evaluate import HEIGHT_COLUMNS, VELOCITY_COLUMNS
 
     assert list(rows[0]) == list(HEIGHT_COLUMNS)  # exactly evaluate's table
     with open(out / "velocity_sweep.csv") as f:
@@ -610,15 +609,16 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
 
 
 def test_wilson_interval_is_shared():
-    from parkour import evaluate, stats
-    from parkour.deploy import sim2sim
+    from parkour.common import stats
+    from parkour.evaluation import evaluate
+    from parkour.sim2sim import sweep as sim2sim
 
     assert sim2sim.wilson_interval is evaluate.wilson_interval is stats.wilson_interval
     assert sim2sim.wilson_interval(0, 0) == (0.0, 1.0)
 
 
 def test_episode_setup_reads_the_configs():
-    from parkour.deploy.sim2sim import episode_setup
+    from parkour.sim2sim.sweep import episode_setup
 
     t = pc.TerrainConfig(long_side=(2.0, 2.0), short_side=(0.5, 0.5))
     c = tc.CommandConfig(start_gap=2.0, start_lateral=0.0, beyond_box=0.3, final_gap=0.7,
@@ -651,7 +651,7 @@ def test_real_robot_path_does_not_import_jax():
 
 
 def test_sim2sim_robot_uses_the_sidecar_torque_limits(params):
-    from parkour.deploy.sim2sim import EpisodeSetup, run_episode, sweep
+    from parkour.sim2sim.sweep import EpisodeSetup, run_episode, sweep
 
     p = dataclasses.replace(params, torque_limits=np.full(12, 1.0, np.float32))
     rows, eps = sweep(ZERO_POLICY, p, [{"height_m": 0.1, "orientation": "width",
@@ -670,7 +670,7 @@ def test_dr_sample_is_written_into_the_model_and_read_back(params):
     """Scale 1: every model row of the sample is in the MjModel (read back), the broadphase
     radii and boxes follow the sizes, the box stays where set_box put it, and None restores
     the nominal model exactly."""
-    from parkour.deploy.randomize import EpisodeDR
+    from parkour.sim2sim.randomize import EpisodeDR
     from parkour.task.dr_config import DRConfig
     from parkour.task.randomization import nominal_from_model
 
@@ -711,14 +711,15 @@ def test_dr_sample_is_written_into_the_model_and_read_back(params):
 
 
 def test_dr_pd_law_equals_the_training_pd_law():
-    """The plain-MuJoCo PD law with the control hooks against parkour.sim.pd_torque (JAX)."""
+    """The plain-MuJoCo PD law with the control hooks against parkour.physics.mjx.pd_torque (JAX).
+    """
     import jax.numpy as jnp
 
     from parkour.deploy import JointCommand
     from parkour.deploy.safety import pd_torque as np_pd
-    from parkour.physics_config import SimConfig
-    from parkour.sim import PDParams
-    from parkour.sim import pd_torque as jax_pd
+    from parkour.physics.config import SimConfig
+    from parkour.physics.mjx import PDParams
+    from parkour.physics.mjx import pd_torque as jax_pd
 
     rng = np.random.default_rng(0)
     q, qd, a = rng.normal(0, 0.3, 12), rng.normal(0, 3, 12), rng.uniform(-1, 1, 12)
@@ -755,12 +756,12 @@ def test_sim2sim_dr_scale(onnx_policy, tmp_path):
 @pytest.mark.parametrize("bound", [1.0, 4.0])
 def test_deploy_target_is_the_training_target(params, bound):
     """The controller's joint target for any action equals the training physics' target
-    (``parkour.sim.joint_target``: clip(q_nom + s clip(a, -c, c)) into the joint ranges) for
+    (``parkour.physics.mjx.joint_target``: clip(q_nom + s clip(a, -c, c)) into the joint ranges) for
     the policy's bound c; with c = 4 targets reach +- 1.2 rad where the ranges allow."""
     import jax.numpy as jnp
 
-    from parkour.physics_config import SimConfig
-    from parkour.sim import PDParams, joint_target
+    from parkour.physics.config import SimConfig
+    from parkour.physics.mjx import PDParams, joint_target
 
     p = dataclasses.replace(params, action_bound=bound)
     ctl, _ = _dds_controller(FakeTransport([]), p, FakeClock())

@@ -1,4 +1,4 @@
-"""Training over JAX's distributed runtime (parkour.distributed), with real processes on
+"""Training over JAX's distributed runtime (parkour.common.distributed), with real processes on
 127.0.0.1 and JAX's CPU collectives (gloo): 2 processes x 1 device train the same numbers as
 1 process x 2 devices; flags are checked before anything starts."""
 

@@ -5,14 +5,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from parkour import terrain as tr
+from parkour.physics import terrain as tr
+from parkour.physics.terrain import ORIENT_WIDTH, make_box
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import observations as ob
 from parkour.task import rewards as rw
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
-from parkour.terrain import ORIENT_WIDTH, make_box
 
 # --- pure pieces ----------------------------------------------------------------------------
 
@@ -414,7 +414,7 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     import mujoco
     from mujoco import mjx
 
-    from parkour.sim import build_model, mjx_readout
+    from parkour.physics.mjx import build_model, mjx_readout
 
     m = build_model(env.cfg.sim, env.cfg.terrain)  # the MJX model (the env may run on C)
     ids = env.ids

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from parkour.cli.eval import eval_main
-from parkour.config import to_dict
-from parkour.evaluate import (
+from parkour.common.runs import config_from_dict
+from parkour.evaluation.evaluate import (
     HEIGHT_COLUMNS,
     VELOCITY_COLUMNS,
     baseline_policy,
@@ -27,9 +27,9 @@ from parkour.evaluate import (
     velocity_trials,
     wilson_interval,
 )
-from parkour.runs import config_from_dict
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
+from parkour.training.config import to_dict
 
 # --- statistics ------------------------------------------------------------------------------
 
@@ -201,7 +201,7 @@ def test_forced_values_recorded_and_every_trial_ends(sweeps) -> None:
 
 
 def test_policy_program_key_covers_network_and_std_eps() -> None:
-    from parkour.evaluate import policy_program_key
+    from parkour.evaluation.evaluate import policy_program_key
 
     spec = {"network": {"hidden": [64, 64]}, "normalizer_std_eps": 1e-8,
             "obs_layout": {"actor": [0, 45]}, "action_size": 12}
@@ -227,7 +227,7 @@ class _Teleport:
         return self.env.reset_with(*args)
 
     def step(self, s, action):
-        from parkour.terrain import height_at
+        from parkour.physics.terrain import height_at
 
         w = (s.commands.start if self.mode == "stay"
              else s.commands.waypoints[jnp.minimum(s.commands.index, 2)])  # [2]

@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from parkour.ablation_results import (
+from parkour.ablation.experiments import run_status
+from parkour.ablation.results import (
     beta_series,
     collect_results,
     final_beta,
@@ -20,9 +21,8 @@ from parkour.ablation_results import (
     write_results,
 )
 from parkour.cli.ablate import ablate_main
-from parkour.config import expand_shorthands, split_preset
-from parkour.evaluate import height_trials, sweep_rows, write_sweep
-from parkour.experiments import run_status
+from parkour.evaluation.evaluate import height_trials, sweep_rows, write_sweep
+from parkour.training.config import expand_shorthands, split_preset
 
 
 def write_run(root, name, betas, step=100, success=None):
@@ -41,7 +41,7 @@ def write_run(root, name, betas, step=100, success=None):
         rec = {"finished": np.ones(n, bool), "success": ok, "waypoints": 3 * ok,
                "fell": 1 - ok, "box_contact": np.zeros(n), "timeout": np.zeros(n),
                "steps": np.full(n, 100)}
-        from parkour.evaluate import HEIGHT_COLUMNS
+        from parkour.evaluation.evaluate import HEIGHT_COLUMNS
 
         write_sweep(d / "eval", "height_sweep", sweep_rows(rec, grid, heights, "height_m", 0.02,
                                                            {"v_target": 0.5}),
@@ -215,7 +215,7 @@ def test_ablate_tiny_budget_then_skip(tmp_path, capsys) -> None:
 
 
 def test_core_sets_split_the_allowed_cores() -> None:
-    from parkour.parallel_runs import core_sets
+    from parkour.ablation.parallel import core_sets
 
     assert core_sets(2, [0, 1]) == [(0,), (1,)]
     assert core_sets(2, [0, 1, 2, 3, 4]) == [(0, 1, 2), (3, 4)]
@@ -228,7 +228,7 @@ def test_core_sets_split_the_allowed_cores() -> None:
 
 
 def test_last_iteration_reads_the_tail_and_skips_a_torn_line(tmp_path) -> None:
-    from parkour.parallel_runs import last_iteration
+    from parkour.ablation.parallel import last_iteration
 
     assert last_iteration(tmp_path / "missing") == 0
     rows = "".join(json.dumps({"iteration": i, "pad": "x" * 500}) + "\n" for i in range(1, 400))
@@ -287,7 +287,7 @@ def test_ablate_writes_only_under_its_runs_dir(tmp_path, monkeypatch, capsys) ->
 def test_waypoint_reach_uses_waypoints_per_finished_episode() -> None:
     """Rows log per-step means (waypoints x done, done): per episode = their window sums'
     ratio. Window 2: (0 + 1) / (1 + 1) = 0.5, (1 + 3) / (1 + 2) = 1.33 at 300 -> 300."""
-    from parkour.ablation_results import waypoint_reach
+    from parkour.ablation.results import waypoint_reach
 
     rows = [{"env_steps": 100 * (i + 1), "episode/waypoints": w, "episode/done": d}
             for i, (w, d) in enumerate([(0.0, 1.0), (1.0, 1.0), (3.0, 2.0), (0.0, 0.0)])]
@@ -298,7 +298,7 @@ def test_waypoint_reach_uses_waypoints_per_finished_episode() -> None:
 
 
 def test_reached_dr_scale_is_the_mean_of_the_last_rows(tmp_path) -> None:
-    from parkour.experiments import reached_dr_scale
+    from parkour.ablation.experiments import reached_dr_scale
 
     rows = [{"iteration": i, "env_steps": i, "env/dr_scale": v}
             for i, v in enumerate([0.1, 0.2, 0.3, 0.5], 1)]

@@ -76,7 +76,7 @@ def go2_export(tmp_path_factory):
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory):
     from parkour.ppo import train
-    from parkour.toy_envs import PointMassEnv, toy_ppo_config
+    from parkour.task.toy import PointMassEnv, toy_ppo_config
 
     run = tmp_path_factory.mktemp("toy") / "run"
     train(PointMassEnv(), toy_ppo_config(total_env_steps=3 * 1024), run, progress=False)
@@ -87,7 +87,7 @@ def toy_run(tmp_path_factory):
 def toy_run_no_map(tmp_path_factory):
     """A trained toy run without a height map (height_grid = 0: no encoder params at all)."""
     from parkour.ppo import train
-    from parkour.toy_envs import PointMassEnv, toy_ppo_config
+    from parkour.task.toy import PointMassEnv, toy_ppo_config
 
     run = tmp_path_factory.mktemp("toy_no_map") / "run"
     train(PointMassEnv(height_grid=0), toy_ppo_config(total_env_steps=2 * 1024), run,

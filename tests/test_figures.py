@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from parkour.cli.figures import plot_figures_main
-from parkour.evaluate import (
+from parkour.evaluation.evaluate import (
     HEIGHT_COLUMNS,
     VELOCITY_COLUMNS,
     height_trials,
@@ -16,7 +16,7 @@ from parkour.evaluate import (
     velocity_trials,
     write_sweep,
 )
-from parkour.figures import (
+from parkour.figures.ablation import (
     FILES,
     discover_runs,
     fig4_terrain,
@@ -134,7 +134,7 @@ def test_pooled_rates_pool_trials_with_a_wilson_band() -> None:
     """Seed 0 2/2, seed 1 1/4 -> 3 / 6 = 0.5 (the mean of the rates
     would be 0.625); Wilson 95 % of 3 / 6 by hand: centre (0.5 + z^2 / 12) / (1 + z^2 / 6) =
     0.5, half-width z sqrt(0.25 / 6 + z^2 / 144) / (1 + z^2 / 6) = 0.3124."""
-    from parkour.figures import pooled_rates
+    from parkour.figures.ablation import pooled_rates
 
     a = [{"successes": 2, "trials": 2}, {"successes": 0, "trials": 2}]
     b = [{"successes": 1, "trials": 4}, {"successes": 0, "trials": 4}]

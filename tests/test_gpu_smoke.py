@@ -98,7 +98,7 @@ def test_smoke_train_line(smoke) -> None:
 def test_smoke_warp_line(smoke) -> None:
     """Warp is measured where MJX's warp backend is usable, else one line says why it was
     skipped."""
-    from parkour.sim import warp_available
+    from parkour.physics.mjx import warp_available
 
     rows, _, _ = smoke
     warp = [r for r in rows if r["backend"] == "warp"]

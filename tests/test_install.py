@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from parkour import versions
+from parkour.common import versions
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -92,7 +92,7 @@ def test_cli_prints_one_line_on_a_mismatch() -> None:
 
 
 def test_importing_the_simulation_prints_nothing_about_warp() -> None:
-    code = "import parkour.sim, parkour.task.env; print('ok')"
+    code = "import parkour.physics.mjx, parkour.task.env; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300, cwd=ROOT, env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert out.returncode == 0, out.stderr

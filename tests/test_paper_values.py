@@ -5,8 +5,8 @@ Change one value in the code's defaults and the matching line here fails."""
 
 import pytest
 
-from parkour.config import preset
 from parkour.task import rewards as rw
+from parkour.training.config import preset
 
 PAPER = preset("paper")
 
@@ -137,7 +137,7 @@ def test_paper_semantics_turn_off_exactly_the_listed_additions(name) -> None:
     reading, and nothing else; the documented list in docs/choices.md names each one."""
     from pathlib import Path
 
-    from parkour.config import base_config, to_dict
+    from parkour.training.config import base_config, to_dict
 
     project, rest = base_config(["--preset", name, "--seeds", "2"])
     literal, rest2 = base_config(["--semantics", "paper", "--preset", name, "--seeds", "2"])

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from parkour import cli
-from parkour.plots import plot_compare, read_metrics, smooth
-from parkour.runs import RunFileError
+from parkour.common.runs import RunFileError
+from parkour.figures.curves import plot_compare, read_metrics, smooth
 
 
 def _run(path, returns, torn=False):
@@ -51,7 +51,7 @@ def test_compare_plot_of_two_runs(tmp_path, capsys) -> None:
 
 
 def test_rates_per_finished_episode_by_hand() -> None:
-    from parkour.plots import beta_histogram_over_time, rate_per_episode
+    from parkour.figures.curves import beta_histogram_over_time, rate_per_episode
 
     rows = [
         {"env_steps": 10, "episode/success_count": 1.0, "episode/done_count": 4.0},

@@ -51,7 +51,7 @@ def test_validation_errors(changes, devices, message):
 def test_the_presets():
     """``paper`` is Table II (entropy 7e-4); ``cpu`` is 64 envs x 24 steps (1,536 per batch,
     2 minibatches, 4 epochs), 300k env steps, and the lineages' entropy bonus 0.01."""
-    from parkour.config import CPU_ENTROPY_COST, preset
+    from parkour.training.config import CPU_ENTROPY_COST, preset
 
     paper, cpu = preset("paper").ppo, preset("cpu").ppo.validate(num_devices=1)
     assert paper.entropy_cost == 7e-4 and paper == ppo_paper()

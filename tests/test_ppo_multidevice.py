@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent(
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     import numpy as np
     from parkour.ppo import load_policy, make_trainer, train
-    from parkour.toy_envs import PointMassEnv, toy_ppo_config
+    from parkour.task.toy import PointMassEnv, toy_ppo_config
 
     devices = jax.devices()
     env = PointMassEnv()

@@ -12,7 +12,7 @@ import pytest
 
 from parkour.ppo import CheckpointError, latest_checkpoint, list_checkpoints, load_policy, train
 from parkour.ppo.checkpoint import restore_checkpoint, save_checkpoint
-from parkour.toy_envs import PointMassEnv, toy_ppo_config
+from parkour.task.toy import PointMassEnv, toy_ppo_config
 
 ITER = 1024  # env steps per iteration of the toy config
 
@@ -279,8 +279,8 @@ def test_an_earlier_env_state_layout_is_migrated_on_restore(tmp_path):
     the one-line 'another tree' error."""
     from flax import serialization
 
-    from parkour.config import preset
     from parkour.task.env import BoxClimbEnv
+    from parkour.training.config import preset
 
     env = BoxClimbEnv(preset("cpu").env)
     state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(1), 2))

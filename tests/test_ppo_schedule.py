@@ -13,7 +13,7 @@ from parkour.ppo.loop import train
 from parkour.ppo.losses import adapt_learning_rate, gae, next_values
 from parkour.ppo.progress import WARN_EVERY, UpdateHealth
 from parkour.ppo.trainer import AXIS, make_trainer
-from parkour.toy_envs import PointMassEnv, toy_ppo_config
+from parkour.task.toy import PointMassEnv, toy_ppo_config
 
 RULE = dict(desired_kl=0.01, factor=1.5, lr_min=1e-5, lr_max=1e-2)
 

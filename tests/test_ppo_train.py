@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from parkour.ppo import NetworkConfig, load_policy, train
-from parkour.toy_envs import PointMassEnv, toy_ppo_config
+from parkour.task.toy import PointMassEnv, toy_ppo_config
 
 # Learning test: the default toy config (64 envs x 16 steps = 1,024 per iteration).
 LEARN_STEPS = 40_960  # 40 iterations

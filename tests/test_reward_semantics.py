@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from test_env import _inputs
 
-from parkour import terrain as tr
-from parkour.reward_breakdown import summarize
+from parkour.evaluation.reward_breakdown import summarize
+from parkour.physics import terrain as tr
 from parkour.task import config as tc
 from parkour.task import rewards as rw
 from parkour.task import terminations as term

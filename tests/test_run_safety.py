@@ -20,10 +20,11 @@ import numpy as np
 import pytest
 from test_ppo_train import _NaNRewardEnv  # NaN rewards from the 20th episode step on
 
-from parkour import cli, runs
+from parkour import cli
+from parkour.common import runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import list_checkpoints, train
-from parkour.toy_envs import PointMassEnv, toy_ppo_config
+from parkour.task.toy import PointMassEnv, toy_ppo_config
 
 ITER = 1024  # env steps per iteration of the toy config
 
@@ -271,9 +272,9 @@ def test_runs_dir_naming_a_file_is_one_line(tmp_path, capsys) -> None:
 def box_run(tmp_path_factory) -> Path:
     """A real, untrained BoxClimbEnv run dir: the trainer's config.json of the cpu preset and
     a Table I policy written by ckpt.save_policy (no training needed for the readers)."""
-    from parkour.config import preset, to_dict
     from parkour.ppo.trainer import make_trainer
     from parkour.task.env import BoxClimbEnv
+    from parkour.training.config import preset, to_dict
 
     cfg = preset("cpu")
     trainer = make_trainer(BoxClimbEnv(cfg.env), dataclasses.replace(cfg.ppo, num_envs=2,
@@ -351,8 +352,8 @@ def test_bad_run_files_are_one_line(command, case, box_run, tmp_path, capsys) ->
 
 def test_readers_accept_the_intact_run(box_run, tmp_path) -> None:
     """The fixture run itself loads (so the corruptions above are what fails)."""
-    from parkour.config import load_env_config
     from parkour.ppo import load_policy
+    from parkour.training.config import load_env_config
 
     apply_fn, params, norm = load_policy(box_run)
     obs = jnp.zeros((2, 45 + 784))

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from parkour.physics.terrain import ORIENT_WIDTH, make_box
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import observations as ob
-from parkour.terrain import ORIENT_WIDTH, make_box
 
 N = 20_000
 ALPHA = 1e-3  # the right law fails a test with this probability

@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.physics.mjx import PDParams, Sim, build_model, pd_torque
+from parkour.physics.terrain import ORIENT_LENGTH, ORIENT_WIDTH, box_geom_fields, make_box
 from parkour.robot import go2
-from parkour.sim import PDParams, Sim, build_model, pd_torque
-from parkour.terrain import ORIENT_LENGTH, ORIENT_WIDTH, box_geom_fields, make_box
 
 
 @pytest.fixture(scope="module")
@@ -288,7 +288,7 @@ def test_the_action_bound_decides_which_boxes_a_front_foot_reaches() -> None:
     bound c = 1 (+- 0.3 rad) cannot lift a front foot over a 0.15 m box edge (the climbing
     goal); the ``climb`` preset's c (+- 1.2 rad) reaches 0.40 m with the trunk level. The PD
     law of eq. 1 (p 20, d 0.5, torque limits), trunk held, really puts the foot there."""
-    from parkour.config import preset
+    from parkour.training.config import preset
 
     m = build_model(SimConfig(), TerrainConfig())
     s = SimConfig().action_scale

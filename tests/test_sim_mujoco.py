@@ -1,4 +1,5 @@
-"""The MuJoCo C backend (``SimConfig.backend='mujoco'``, parkour.sim_mujoco) against MJX, the PD
+"""The MuJoCo C backend (``SimConfig.backend='mujoco'``, parkour.physics.mujoco_c) against MJX, the
+PD
 law, its per-env models, determinism and non-finite handling."""
 
 from __future__ import annotations
@@ -11,14 +12,14 @@ import mujoco
 import numpy as np
 import pytest
 
-from parkour.backends import make_sim
-from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.physics.backends import make_sim
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.physics.mjx import PDParams, Sim, build_spec, pd_torque
+from parkour.physics.mujoco_c import MujocoSim
+from parkour.physics.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 from parkour.robot import go2
-from parkour.sim import PDParams, Sim, build_spec, pd_torque
-from parkour.sim_mujoco import MujocoSim
 from parkour.task.config import TERMS, EnvConfig
 from parkour.task.env import BoxClimbEnv
-from parkour.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 
 C = SimConfig(backend="mujoco")
 
@@ -140,7 +141,7 @@ def test_pd_actuators_equal_eq1_with_the_table_v_hooks() -> None:
 def test_geom_bounds_follow_the_written_sizes() -> None:
     """The rbound / aabb written per env equal what MuJoCo's compiler derives for the same sizes
     (box, foot sphere, trunk capsule, lidar sphere)."""
-    from parkour.sim_mujoco import _geom_bounds
+    from parkour.physics.mujoco_c import _geom_bounds
 
     spec = build_spec(C, TerrainConfig())
     spec.geom("box").size = [0.8, 0.5, 0.11]
@@ -309,7 +310,7 @@ def test_mujoco_warnings_print_once_per_kind_and_are_restored(capsys) -> None:
     """Inside a step, an instability warning is silent (it comes back as NaN physics), any
     other kind prints one stderr line however often it repeats; the previous handler (none:
     MuJoCo's default) is back afterwards."""
-    from parkour.sim_mujoco import _Warnings
+    from parkour.physics.mujoco_c import _Warnings
 
     w = _Warnings()
     with w:
@@ -327,7 +328,7 @@ def test_mujoco_warnings_print_once_per_kind_and_are_restored(capsys) -> None:
 _READY_SCRIPT = """
 import sys
 if sys.argv[1] == "parkour":
-    import parkour.sim_mujoco  # noqa: F401
+    import parkour.physics.mujoco_c  # noqa: F401
 import jax, jax.numpy as jnp
 f = jax.jit(lambda x: jax.lax.fori_loop(0, 30, lambda i, y: jnp.tanh(y @ y), x))
 x = jnp.ones((600, 600)) * 1e-3

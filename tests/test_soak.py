@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from parkour import runs
+from parkour.common import runs
 from parkour.ppo import list_checkpoints
 
 pytestmark = pytest.mark.slow

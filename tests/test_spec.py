@@ -1,4 +1,4 @@
-"""The observation spec (parkour.spec): hand-computed layout and grid, and the env, the
+"""The observation spec (parkour.common.spec): hand-computed layout and grid, and the env, the
 deployment and the export sidecar all building their vectors from it."""
 
 import subprocess
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from parkour import spec
+from parkour.common import spec
 from parkour.deploy.interfaces import RobotState
 from parkour.deploy.observation import actor_observation
 from parkour.robot import go2
@@ -90,7 +90,8 @@ def test_a_block_of_the_wrong_size_names_it():
 
 
 def test_spec_imports_without_jax():
-    code = "import sys; import parkour.spec; print('jax' in sys.modules, 'mujoco' in sys.modules)"
+    code = ("import sys; import parkour.common.spec; "
+            "print('jax' in sys.modules, 'mujoco' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False False"

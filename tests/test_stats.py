@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from parkour import stats
+from parkour.common import stats
 
 
 def test_wilson_interval_by_hand() -> None:
@@ -70,7 +70,7 @@ def test_write_sweep_columns_and_float_format(tmp_path) -> None:
 
 
 def test_stats_does_not_import_jax() -> None:
-    code = "import sys, parkour.stats; print('jax' in sys.modules)"
+    code = "import sys, parkour.common.stats; print('jax' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"

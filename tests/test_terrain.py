@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from parkour.physics_config import SimConfig
-from parkour.sim import Sim
-from parkour.terrain import (
+from parkour.physics.config import SimConfig
+from parkour.physics.mjx import Sim
+from parkour.physics.terrain import (
     ORIENT_LENGTH,
     ORIENT_WIDTH,
     TerrainConfig,

@@ -19,7 +19,13 @@ import shutil
 import sys
 from pathlib import Path
 
-from parkour.runs import CONFIG_FILE, METRICS_FILE, POLICY_FILE, POLICY_SPEC_FILE, read_metrics
+from parkour.common.runs import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    POLICY_FILE,
+    POLICY_SPEC_FILE,
+    read_metrics,
+)
 
 KEEP_PREFIXES = ("curriculum/", "by_height/")
 KEEP_KEYS = ("iteration", "env_steps", "time_s", "train/episode_return", "train/episode_length",

@@ -13,10 +13,10 @@ import sys
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions the CLI answers with one ``error:`` line and exit code 2."""
-    from parkour.distributed import DistributedError
+    from parkour.common.distributed import DistributedError
+    from parkour.common.runs import RunLockedError
+    from parkour.common.versions import VersionMismatch
     from parkour.ppo.checkpoint import CheckpointError
-    from parkour.runs import RunLockedError
-    from parkour.versions import VersionMismatch
 
     return (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, CheckpointError,
             RunLockedError, FloatingPointError, VersionMismatch, DistributedError)

@@ -1,4 +1,5 @@
-"""``parkour ablate``: the four-variant ablation over seeds (:mod:`parkour.experiments`)."""
+"""``parkour ablate``: the four-variant ablation over seeds (:mod:`parkour.ablation.experiments`).
+"""
 
 from __future__ import annotations
 
@@ -8,8 +9,8 @@ from typing import Annotated
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
-from parkour.experiments import AblateArgs, ablate
+from parkour.ablation.experiments import AblateArgs, ablate
+from parkour.common.cliargs import parse as parse_cli
 
 DEFAULT_ROOT = "runs/ablate"
 """Where ``parkour ablate`` writes when ``--runs-dir`` is not given."""
@@ -17,7 +18,7 @@ DEFAULT_ROOT = "runs/ablate"
 
 def ablate_main(argv: list[str]) -> int:
     """Train and evaluate the curriculum variants over seeds; results table and figures."""
-    from parkour.config import TrainConfig, base_config, expand_shorthands
+    from parkour.training.config import TrainConfig, base_config, expand_shorthands
 
     try:
         base, rest = base_config(argv)

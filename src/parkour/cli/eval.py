@@ -1,11 +1,12 @@
-"""``parkour eval``: the paper's success-rate protocol for a policy (:mod:`parkour.evaluate`)."""
+"""``parkour eval``: the paper's success-rate protocol for a policy
+(:mod:`parkour.evaluation.evaluate`)."""
 
 from __future__ import annotations
 
 import sys
 
-from parkour.cliargs import parse as parse_cli
-from parkour.evaluate import EvalConfig, evaluate
+from parkour.common.cliargs import parse as parse_cli
+from parkour.evaluation.evaluate import EvalConfig, evaluate
 
 
 def eval_main(argv: list[str]) -> int:

@@ -8,7 +8,7 @@ import sys
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
+from parkour.common.cliargs import parse as parse_cli
 from parkour.export import ExportError, export_policy
 
 

@@ -1,4 +1,4 @@
-"""``parkour plot-figures``: the paper's figures 4, 5 and 6 (:mod:`parkour.figures`)."""
+"""``parkour plot-figures``: the paper's figures 4, 5 and 6 (:mod:`parkour.figures.ablation`)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
-from parkour.figures import plot_figures
+from parkour.common.cliargs import parse as parse_cli
+from parkour.figures.ablation import plot_figures
 
 
 def plot_figures_main(argv: list[str]) -> int:

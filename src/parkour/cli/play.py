@@ -12,7 +12,7 @@ from pathlib import Path
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
+from parkour.common.cliargs import parse as parse_cli
 from parkour.play import (
     GLUnavailableError,
     PlayConfig,
@@ -47,7 +47,7 @@ def play_main(argv: list[str]) -> int:
     if problem:
         print(f"error: {problem}", file=sys.stderr)
         return 2
-    from parkour.deploy.sim2sim import ORIENTATIONS
+    from parkour.sim2sim.sweep import ORIENTATIONS
 
     a = parse_cli(PlayArgs, args=argv, prog="parkour play",
                   description="Render a rollout of an exported policy to a GIF or MP4 "
@@ -94,10 +94,10 @@ def _mujoco_import_problem() -> str | None:
 
 
 def _render_to_file(run: Path, out: Path, cfg: PlayConfig, overwrite: bool = False) -> int:
+    from parkour.common.spec import NUM_WAYPOINTS
     from parkour.deploy.controller import ControlParams
-    from parkour.deploy.sim2sim import _resolve_policy
     from parkour.export import ExportError
-    from parkour.spec import NUM_WAYPOINTS
+    from parkour.sim2sim.sweep import _resolve_policy
 
     try:
         writer = open_video(out, cfg.fps, cfg.width, cfg.height, overwrite)

@@ -1,4 +1,5 @@
-"""``parkour plot``: training curves of one run, or several overlaid (:mod:`parkour.plots`)."""
+"""``parkour plot``: training curves of one run, or several overlaid
+(:mod:`parkour.figures.curves`)."""
 
 from __future__ import annotations
 
@@ -7,12 +8,12 @@ import sys
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
+from parkour.common.cliargs import parse as parse_cli
 
 
 def plot_main(argv: list[str]) -> int:
     """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
-    from parkour.plots import plot_beta_study, plot_compare, plot_curves
+    from parkour.figures.curves import plot_beta_study, plot_compare, plot_curves
 
     @dataclasses.dataclass(frozen=True)
     class Args:

@@ -1,11 +1,12 @@
-"""``parkour rewards``: the per-term reward breakdown (:mod:`parkour.reward_breakdown`)."""
+"""``parkour rewards``: the per-term reward breakdown (:mod:`parkour.evaluation.reward_breakdown`).
+"""
 
 from __future__ import annotations
 
 import sys
 
-from parkour.cliargs import parse as parse_cli
-from parkour.reward_breakdown import RewardsConfig, run_breakdown
+from parkour.common.cliargs import parse as parse_cli
+from parkour.evaluation.reward_breakdown import RewardsConfig, run_breakdown
 
 
 def rewards_main(argv: list[str]) -> int:

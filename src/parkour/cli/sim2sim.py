@@ -1,12 +1,12 @@
 """``parkour sim2sim``: an exported policy in plain MuJoCo through the deployment loop
-(:func:`parkour.deploy.sim2sim.run_sim2sim`)."""
+(:func:`parkour.sim2sim.sweep.run_sim2sim`)."""
 
 from __future__ import annotations
 
 import sys
 
-from parkour.cliargs import parse as parse_cli
-from parkour.deploy.sim2sim import Sim2SimConfig, run_sim2sim
+from parkour.common.cliargs import parse as parse_cli
+from parkour.sim2sim.sweep import Sim2SimConfig, run_sim2sim
 
 
 def sim2sim_main(argv: list[str]) -> int:

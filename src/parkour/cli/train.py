@@ -1,4 +1,4 @@
-"""``parkour train``: a preset plus overrides -> one training run (:mod:`parkour.training`)."""
+"""``parkour train``: a preset plus overrides -> one training run (:mod:`parkour.training.run`)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ from typing import Annotated
 
 import tyro
 
-from parkour.cliargs import parse as parse_cli
+from parkour.common.cliargs import parse as parse_cli
 
 
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
-    from parkour.config import PRESETS, TrainConfig, base_config, expand_shorthands
+    from parkour.training.config import PRESETS, TrainConfig, base_config, expand_shorthands
 
     try:
         base, rest = base_config(argv)
@@ -52,13 +52,13 @@ def train_main(argv: list[str]) -> int:
         f"({', '.join(PRESETS)}), --semantics paper turns off every rule the paper does not "
         "state; every field below can be overridden.",
     )
-    from parkour import distributed
+    from parkour.common import distributed
 
     dist = distributed.DistributedConfig(flags.coordinator_address, flags.num_processes,
                                          flags.process_id, flags.dist_timeout_s).validate()
     distributed.initialize(dist)  # before any JAX computation
-    from parkour.runs import CURVES_FILE
-    from parkour.training import run_dir_for, train_from_config
+    from parkour.common.runs import CURVES_FILE
+    from parkour.training.run import run_dir_for, train_from_config
 
     result = distributed.run_or_exit(lambda: train_from_config(
         cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress

@@ -93,7 +93,7 @@ class ControlParams:
         """The training defaults (``SimConfig()``, ``go2`` constants)."""
         import mujoco
 
-        from parkour.physics_config import SimConfig
+        from parkour.physics.config import SimConfig
         from parkour.robot import go2
 
         s = SimConfig()

@@ -1,5 +1,5 @@
 """Rotations and the observation pieces in numpy float32, the same formulas as
-``parkour.task.observations`` / ``parkour.terrain`` / ``parkour.task.commands``."""
+``parkour.task.observations`` / ``parkour.physics.terrain`` / ``parkour.task.commands``."""
 
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from parkour import spec
+from parkour.common import spec
 from parkour.deploy.geometry import (
     F32,
     go2_lidar_offset,

@@ -1,4 +1,4 @@
-"""Pose sources: a recording (JSON / CSV), the simulator, and a push-fed source for a live
+"""Pose sources: a recording (JSON / CSV) and a push-fed source for a live
 motion-capture client (see docs/deployment.md for wiring an OptiTrack NatNet client to it)."""
 
 from __future__ import annotations
@@ -10,14 +10,10 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from parkour.deploy.interfaces import Pose
-
-if TYPE_CHECKING:
-    from parkour.deploy.mujoco_robot import MujocoRobot
 
 CSV_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 
@@ -72,16 +68,6 @@ class RecordedPoseSource:
         t = self._clock() - self._t0 + self._times[0]
         i = max(0, bisect.bisect_right(self._times, t) - 1)
         return self.poses[i]
-
-
-class SimPoseSource:
-    """The trunk pose of a :class:`MujocoRobot` (ground truth, as a perfect motion capture)."""
-
-    def __init__(self, robot: MujocoRobot) -> None:
-        self.robot = robot
-
-    def read_pose(self) -> Pose:
-        return self.robot.base_pose()
 
 
 class PushPoseSource:

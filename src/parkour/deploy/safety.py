@@ -17,7 +17,7 @@ def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarra
               hooks: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """tau = clip(kp (q* - q) + kd (qd* - qd) + tau_ff, -limit, limit)  (paper eq. 1).
 
-    With the Table V control ``hooks`` (a DR sample, as ``parkour.sim.pd_torque``):
+    With the Table V control ``hooks`` (a DR sample, as ``parkour.physics.mjx.pd_torque``):
     tau_pd = kp kp_f ((q* + offset) - q) + kd kd_f (qd* - qd) + tau_ff
     tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
     """

@@ -89,9 +89,9 @@ def export_policy(
     """
     import jax.numpy as jnp
 
+    from parkour.common.runs import RunFileError
     from parkour.ppo.checkpoint import CheckpointError
     from parkour.ppo.policy import load_policy
-    from parkour.runs import RunFileError
 
     if builder not in ("onnx", "jax2onnx"):
         raise ExportError(f"builder must be 'onnx' or 'jax2onnx', got {builder!r}")

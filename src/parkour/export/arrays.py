@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from parkour.common.spec import spec_obs_clip
 from parkour.export.schema import ExportError
-from parkour.spec import spec_obs_clip
 
 
 @dataclass(frozen=True)
@@ -84,16 +84,16 @@ def read_policy_spec(run_dir_or_ckpt: str | Path) -> dict[str, Any]:
 
 def env_settings(run_dir_or_ckpt: str | Path) -> tuple[Any, Any]:
     """(SimConfig, TerrainConfig) the run trained with, read strictly from its ``config.json``
-    (``parkour.config.load_env_config``: ``extra.train.env``).
+    (``parkour.training.config.load_env_config``: ``extra.train.env``).
 
     The run dir is ``run_dir_or_ckpt`` itself or, for a checkpoint ``RUN/checkpoints/step_N``,
     ``RUN``. Only a run without any ``config.json`` gets the defaults (``SimConfig()``,
     ``TerrainConfig()``); a ``config.json`` that is not valid JSON, lacks ``extra.train.env`` or
     holds unknown fields raises :class:`ExportError`.
     """
-    from parkour.config import load_env_config
-    from parkour.physics_config import SimConfig, TerrainConfig
-    from parkour.runs import run_dir_of
+    from parkour.common.runs import run_dir_of
+    from parkour.physics.config import SimConfig, TerrainConfig
+    from parkour.training.config import load_env_config
 
     try:
         run = run_dir_of(run_dir_or_ckpt)

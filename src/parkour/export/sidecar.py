@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 from typing import Any
 
+from parkour.common.spec import ACTOR_PROPRIO, observation_layout
 from parkour.export.arrays import ActorArrays
 from parkour.export.schema import (
     FORMAT,
@@ -15,15 +16,14 @@ from parkour.export.schema import (
     OUTPUT_NAME,
     PARITY_TOL,
 )
-from parkour.spec import ACTOR_PROPRIO, observation_layout
 
 
 def robot_section(sim_cfg: Any, action_bound: float = 1.0) -> dict[str, Any]:
     """Go2 low-level control constants (paper eq. 1) for the deployment side; ``action_bound``
     is the policy's bound c (its actions lie in (-c, c))."""
-    from parkour.physics_config import TerrainConfig
+    from parkour.physics.config import TerrainConfig
+    from parkour.physics.mjx import build_model
     from parkour.robot import go2
-    from parkour.sim import build_model
 
     ids = go2.lookup_ids(build_model(sim_cfg, TerrainConfig()))
     return {
@@ -48,8 +48,8 @@ def robot_section(sim_cfg: Any, action_bound: float = 1.0) -> dict[str, Any]:
 
 
 def height_map_section(terrain_cfg: Any, sim_cfg: Any) -> dict[str, Any]:
+    from parkour.physics.mjx import build_model
     from parkour.robot import go2
-    from parkour.sim import build_model
 
     m = build_model(sim_cfg, terrain_cfg)
     site = go2.lookup_ids(m).lidar_site

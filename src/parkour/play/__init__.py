@@ -2,9 +2,9 @@
 
 The rollout is the sim-to-sim deployment loop (``parkour.deploy``): the exported ONNX policy
 (``parkour export``; a run directory without ``policy.onnx`` is exported first) drives a
-:class:`~parkour.deploy.mujoco_robot.MujocoRobot` through the
+:class:`~parkour.sim2sim.robot.MujocoRobot` through the
 :class:`~parkour.deploy.controller.Controller`, with the episode layout of ``parkour sim2sim``
-(:func:`~parkour.deploy.sim2sim.episode_setup`: the box of the chosen height and orientation,
+(:func:`~parkour.sim2sim.sweep.episode_setup`: the box of the chosen height and orientation,
 the start pose, three waypoints, the target speed).
 
 Frames come from MuJoCo's offscreen OpenGL renderer (``MjvScene`` / ``MjrContext`` /
@@ -142,10 +142,9 @@ def make_rollout(policy: Any, params: Any, cfg: PlayConfig,
                  mujoco_opts: dict[str, Any] | None = None) -> tuple[Any, Any]:
     """(robot, controller) at the start of an episode laid out like ``parkour sim2sim``."""
     from parkour.deploy.controller import Controller
-    from parkour.deploy.mujoco_robot import MujocoRobot
     from parkour.deploy.observation import MocapHeightMap, WaypointCommander
-    from parkour.deploy.pose import SimPoseSource
-    from parkour.deploy.sim2sim import episode_setup, sim_config
+    from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
+    from parkour.sim2sim.sweep import episode_setup, sim_config
 
     setup = episode_setup(np.random.default_rng(cfg.seed), cfg.box_height, cfg.orientation,
                           cfg.v_target)
@@ -165,7 +164,7 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
     """Run the policy for ``cfg.seconds`` and hand each frame to ``write``. The controller's
     tilt stop (damping) stays on, as on the robot; falls and box contacts (the sim2sim
     criteria) are reported, not acted on."""
-    from parkour.deploy.sim2sim import failure_events
+    from parkour.sim2sim.sweep import failure_events
 
     robot, ctl = make_rollout(policy, params, cfg, mujoco_opts)
     schedule = frame_steps(cfg.seconds, cfg.fps, params.control_dt)

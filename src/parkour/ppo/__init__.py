@@ -25,7 +25,7 @@ _HOME: dict[str, str] = {
     "Trainer": "trainer", "TrainState": "trainer", "make_trainer": "trainer",
 }
 """Module of each public name. They load on first use (PEP 562), so ``parkour.ppo.config``
-and ``parkour.config`` import without JAX."""
+and ``parkour.training.config`` import without JAX."""
 
 
 def __getattr__(name: str) -> Any:

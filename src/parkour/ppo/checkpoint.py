@@ -25,7 +25,7 @@ Earlier layouts: when a checkpoint's tree is not the target's, a ``migrate`` fun
 read as nested dicts by name, onto the current layout; every array must then match the target's
 shape and dtype, else the restore fails as before.
 
-Several processes (:mod:`parkour.distributed`): saves and restores are collective, every
+Several processes (:mod:`parkour.common.distributed`): saves and restores are collective, every
 process calls them with the same state; orbax writes each process's shards into one temporary
 folder (a fixed name, ``.tmp-step_*-multi``, so that all processes name the same one), then
 process 0 alone writes ``meta.json``, renames and rotates, between barriers. This assumes a
@@ -50,8 +50,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
 
-from parkour import distributed
-from parkour.runs import POLICY_FILE, POLICY_SPEC_FILE, RunFileError, read_json
+from parkour.common import distributed
+from parkour.common.runs import POLICY_FILE, POLICY_SPEC_FILE, RunFileError, read_json
 
 META_FILE = "meta.json"
 STATE_DIR = "state"

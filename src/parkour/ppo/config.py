@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from parkour import checks
+from parkour.common import checks
 
 MAX_ENVS = 2**24
 """Upper bound of num_envs (16.7M; far above any GPU's memory, and every count stays int32)."""
@@ -294,7 +294,8 @@ def ppo_paper() -> PPOConfig:
 def ppo_cpu() -> PPOConfig:
     """A 2-core-CPU setting with the Table I network: 128 envs x 24 steps = 3,072 per batch,
     2 minibatches of 1,536, 4 epochs (8 Adam steps per iteration), 600 iterations (1.84M steps).
-    The ``cpu`` preset (``parkour.config.preset``) narrows it to 64 envs, 300k env steps and
+    The ``cpu`` preset (``parkour.training.config.preset``) narrows it to 64 envs, 300k env steps
+    and
     the entropy bonus ``CPU_ENTROPY_COST``; the figures below are of this base.
 
     Measured on the shared 2-core dev machine (``benchmarks/train_throughput.py``, toy point

@@ -2,7 +2,7 @@
 does the I/O around it: the run directory (config, metrics.jsonl, TensorBoard, checkpoints,
 the final policy), resume, the non-finite guard, Ctrl-C / SIGTERM, progress and warnings.
 
-With several processes (:mod:`parkour.distributed`) every process runs this loop on the same
+With several processes (:mod:`parkour.common.distributed`) every process runs this loop on the same
 replicated state; process 0 alone writes the run directory and holds its lock, all of them take
 part in checkpoint saves / restores, and a stop signal to any process stops all of them at the
 same iteration boundary."""
@@ -25,7 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from parkour import distributed, runs
+from parkour.common import distributed, runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
 from parkour.ppo.progress import ProgressBar, UpdateHealth

@@ -11,16 +11,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from parkour import runs
+from parkour.common import runs
+from parkour.common.spec import OBS_CLIP_KEY, spec_obs_clip
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import NetworkConfig
 from parkour.ppo.networks import PPONetworks, make_inference_fn, make_networks
 from parkour.ppo.normalizer import RunningStats
-from parkour.spec import OBS_CLIP_KEY, spec_obs_clip
 
 
 def _networks_from_spec(spec: dict[str, Any], path: Path) -> PPONetworks:
-    """The networks a policy spec describes; :class:`parkour.runs.RunFileError` naming
+    """The networks a policy spec describes; :class:`parkour.common.runs.RunFileError` naming
     ``path`` (the file holding the spec) when a key is missing or of the wrong type."""
     net = runs.get_key(spec, path, "network", kind=dict)
     layout = runs.get_key(spec, path, "obs_layout", kind=dict)

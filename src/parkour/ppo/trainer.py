@@ -32,7 +32,8 @@ Data parallelism (``jax.shard_map`` over a 1-D ``Mesh`` named ``"data"``):
     reduction order); only the minibatch shuffles and entropy-estimate noise use per-device
     keys (``fold_in(key, axis_index)``).
 
-    Several processes (:mod:`parkour.distributed`, joined before any JAX computation): the mesh
+    Several processes (:mod:`parkour.common.distributed`, joined before any JAX computation): the
+    mesh
     spans ``jax.devices()``, the devices of every process, and the same jitted programs run in
     each (SPMD): every process computes the shards of the env state that live on its devices,
     the collectives above run over all devices, the replicated values are the same everywhere.
@@ -56,6 +57,7 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from parkour.common.spec import OBS_CLIP_KEY
 from parkour.ppo import distribution as dist
 from parkour.ppo.config import PPOConfig
 from parkour.ppo.losses import (
@@ -75,7 +77,6 @@ from parkour.ppo.protocol import (
     SummaryEnv,
     check_obs_layout,
 )
-from parkour.spec import OBS_CLIP_KEY
 
 AXIS = "data"
 
@@ -574,7 +575,7 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
 
 def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
     """Validate ``cfg`` for ``devices`` (default: all devices, of every process when several
-    run: :mod:`parkour.distributed`) and build the Trainer."""
+    run: :mod:`parkour.common.distributed`) and build the Trainer."""
     devices = list(jax.devices() if devices is None else devices)
     cfg.validate(len(devices))
     layout = check_obs_layout(env.obs_layout)

@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import spec
+from parkour.common import spec
+from parkour.physics.terrain import Box
 from parkour.task.config import CommandConfig
-from parkour.terrain import Box
 
 NUM_WAYPOINTS = spec.NUM_WAYPOINTS
 

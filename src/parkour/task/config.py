@@ -1,6 +1,7 @@
 """Configs of the task: commands, observation noise (Table IV), rewards (Table III), the
 curriculum and its variants, and :class:`EnvConfig`, the whole task. Plain frozen dataclasses
-(hashable, usable as ``jit`` static arguments), JAX- and MuJoCo-free, so ``parkour.config``,
+(hashable, usable as ``jit`` static arguments), JAX- and MuJoCo-free, so
+``parkour.training.config``,
 the CLI and every reader of a run's ``config.json`` import them without loading either. The
 code they configure: :mod:`parkour.task.commands`, :mod:`parkour.task.observations`,
 :mod:`parkour.task.rewards`, :mod:`parkour.task.curriculum`, :mod:`parkour.task.env`."""
@@ -10,8 +11,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from parkour import checks
-from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.common import checks
+from parkour.physics.config import SimConfig, TerrainConfig
 from parkour.task.dr_config import DRConfig
 
 # --------------------------------------------------------------------------------------------
@@ -287,7 +288,7 @@ class EnvConfig:
     """End the episode when the trunk or lidar touches the box; off (default), the contact is
     only penalized by the Table III lidar-contact term, as a penalty in the paper's table implies
     (a terminal contact would be penalized once). Evaluation always counts a contact as failure
-    (``parkour.evaluate.eval_env_config`` switches this on)."""
+    (``parkour.evaluation.evaluate.eval_env_config`` switches this on)."""
     fall_tilt: float = 1.0
     """Fall when the tilt exceeds this angle (rad)."""
     fall_height: float = 0.12

@@ -5,8 +5,9 @@ One coefficient ``beta`` in [0, 1] per environment scales, at the same time,
 * the domain-randomisation (DR) sampling range (variants ``dr`` and ``dr_rp``),
 * the reward penalties (variants ``rp`` and ``dr_rp``),
 * the terrain difficulty, always: ``h_max = min_height + beta * height_range``
-  (0.02 m at beta = 0 up to 0.45 m at beta = 1; :func:`parkour.terrain.max_box_height`, whose
-  :class:`~parkour.physics_config.TerrainConfig` owns the bounds).
+  (0.02 m at beta = 0 up to 0.45 m at beta = 1; :func:`parkour.physics.terrain.max_box_height`,
+  whose
+  :class:`~parkour.physics.config.TerrainConfig` owns the bounds).
 
 Each environment holds an integer *level* ``i`` in ``0 .. num_levels``; ``beta = beta_i`` is looked
 up in a monotone table (:func:`level_values`). After every finished episode the level moves by at
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from parkour import spec
+from parkour.common import spec
 from parkour.task.config import CurriculumConfig, VariantSpec, get_variant
 
 # --------------------------------------------------------------------------------------------

@@ -1,7 +1,8 @@
 """Writing one domain-randomization sample into an env's physics (Table V, model and contact
 rows): :func:`apply_dr`, pure, one env (``vmap`` it). The sample is drawn by
 :mod:`parkour.task.randomization` from :class:`parkour.task.dr_config.DRConfig`; the control
-rows (motor strength, gains, asymmetry, offsets) go to :class:`parkour.sim.PDParams` instead,
+rows (motor strength, gains, asymmetry, offsets) go to :class:`parkour.physics.mjx.PDParams`
+instead,
 and the initial-state rows to the env's reset.
 
 Every row but the trunk mass and COM sets an absolute value (the sample already holds
@@ -22,8 +23,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from parkour.physics.mjx import PhysicsParams
 from parkour.robot.go2 import Go2Ids
-from parkour.sim import PhysicsParams
 from parkour.task.randomization import DRSample
 
 

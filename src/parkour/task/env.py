@@ -18,16 +18,16 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from parkour import terrain as tr
-from parkour.backends import make_sim
-from parkour.robot import go2
-from parkour.sim import (
+from parkour.physics import terrain as tr
+from parkour.physics.backends import make_sim
+from parkour.physics.mjx import (
     PDParams,
     PhysicsParams,
     Readout,
     collide_geoms,
     resolve_backend,
 )
+from parkour.robot import go2
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import curriculum as cur
@@ -72,7 +72,7 @@ class Episode(struct.PyTreeNode):
 
 
 class EnvState(struct.PyTreeNode):
-    data: Any  # mjx.Data, or the C backend's parkour.sim_mujoco.CState
+    data: Any  # mjx.Data, or the C backend's parkour.physics.mujoco_c.CState
     params: PhysicsParams
     pd: PDParams
     box: tr.Box
@@ -425,7 +425,7 @@ class BoxClimbEnv:
         carry, ep = state.carry, state.episode
         key, k_delay, k_push, k_obs = jax.random.split(carry.key, 4)
         # No clip here: the policy bounds its actions (NetworkConfig.action_bound) and the
-        # joint ranges bound the targets (parkour.sim.joint_target).
+        # joint ranges bound the targets (parkour.physics.mjx.joint_target).
         applied = dr.delay_action(k_delay, action, ep.last_action, ep.delay_prob)
         data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
         new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)

@@ -1,5 +1,5 @@
 """Actor and critic observations (paper section III.C) and the Table IV observation noise.
-The layout is :mod:`parkour.spec`'s (its blocks, in its order); this module computes them.
+The layout is :mod:`parkour.common.spec`'s (its blocks, in its order); this module computes them.
 
 Actor proprio [45] = joint positions q - q_nom (12) + joint velocities qd / qd_max (12) + last
 action (12) + trunk angular velocity in the body frame (3) + projected gravity (3) + command
@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import spec
+from parkour.common import spec
 from parkour.task.config import NoiseConfig
 
 ACTOR_PROPRIO = spec.ACTOR_PROPRIO  # 45
@@ -102,7 +102,7 @@ class Proprio(struct.PyTreeNode):
 
 
 def _block_values(p: Proprio, vel_limit: jax.Array) -> dict[str, jax.Array]:
-    """Every proprio block of :mod:`parkour.spec` by name (qd normalized: qd / qd_max)."""
+    """Every proprio block of :mod:`parkour.common.spec` by name (qd normalized: qd / qd_max)."""
     return {"joint_pos": p.joint_pos, "joint_vel": p.joint_vel / vel_limit,
             "last_action": p.last_action, "ang_vel": p.ang_vel, "projected_gravity": p.gravity,
             "heading": p.heading, "v_target": p.v_target, "lin_vel": p.lin_vel,

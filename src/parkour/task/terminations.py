@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from parkour import terrain as tr
+from parkour.physics import terrain as tr
 from parkour.task.config import EnvConfig
 
 

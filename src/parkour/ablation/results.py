@@ -1,6 +1,7 @@
 """Results of the ablation (section V, Fig. 5 left), pure: the run naming ``<variant>-s<seed>``,
 the curriculum series of a run's metrics, the per-variant summaries and the results table.
-:mod:`parkour.experiments` (training and evaluating the runs) and :mod:`parkour.figures`
+:mod:`parkour.ablation.experiments` (training and evaluating the runs) and
+:mod:`parkour.figures.ablation`
 (plotting them) both read runs through this module.
 
 Results per variant (mean and spread over seeds):
@@ -25,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from parkour import runs as run_files
-from parkour.stats import rate_per_episode
+from parkour.common import runs as run_files
+from parkour.common.stats import rate_per_episode
 from parkour.task.config import VARIANTS
 
 PAPER_FINAL_BETA = {"none": 0.71, "dr": 0.86, "rp": 0.69, "dr_rp": 0.93}

@@ -240,7 +240,8 @@ def has_config(run_dir: str | Path) -> bool:
 
 
 def sweep_file(run_dir: str | Path, stem: str, sub: str | None = None) -> Path:
-    """``RUN/eval/<stem>.json``: a sweep :func:`parkour.evaluate.evaluate` writes by default
+    """``RUN/eval/<stem>.json``: a sweep :func:`parkour.evaluation.evaluate.evaluate` writes by
+    default
     (``RUN/eval/<sub>/<stem>.json`` with ``sub``, e.g. :data:`REACHED_DR_DIR`)."""
     folder = Path(run_dir) / EVAL_DIR
     return (folder / sub if sub else folder) / f"{stem}.json"
@@ -295,7 +296,7 @@ def _drop_retired(cls: str, value: dict) -> dict:
 
 def config_from_dict(default: Any, value: Any) -> Any:
     """Rebuild a (nested, frozen) dataclass config from its JSON dict (the inverse of
-    ``parkour.config.to_dict``): fields not in ``value`` keep ``default``'s, lists become
+    ``parkour.training.config.to_dict``): fields not in ``value`` keep ``default``'s, lists become
     tuples, :data:`RETIRED_FIELDS` at their old value are dropped; a field the dataclass does
     not have is a ValueError naming it."""
     is_instance = dataclasses.is_dataclass(default) and not isinstance(default, type)

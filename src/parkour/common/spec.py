@@ -6,7 +6,7 @@ and the real-robot deployment all derive from it:
   :data:`CRITIC_PROPRIO_BLOCKS` order (:func:`concat_blocks`);
 - ``parkour.export`` writes :func:`observation_layout` into the ONNX sidecar;
 - ``parkour.deploy.observation`` builds the robot's actor vector with :func:`concat_blocks`;
-- ``parkour.terrain`` and ``parkour.deploy.observation`` place the height map on
+- ``parkour.physics.terrain`` and ``parkour.deploy.observation`` place the height map on
   :func:`map_grid`.
 
 Actor vector = actor proprio blocks [45] + flattened height map [map_size^2] (noisy).

@@ -23,14 +23,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
-from parkour.runs import (
+from parkour.common.runs import (
     CONFIG_FILE,
     RunFileError,
     check_run_name,
     config_from_dict,
     env_config_dict,
 )
+from parkour.ppo.config import PPOConfig, ppo_cpu, ppo_paper
 from parkour.task.config import EnvConfig
 
 CPU_ENTROPY_COST = 0.01
@@ -222,7 +222,7 @@ def base_config(argv: Sequence[str]) -> tuple[TrainConfig, list[str]]:
 
 
 def load_env_config(run_dir: str | Path) -> EnvConfig:
-    """The ``EnvConfig`` a run was trained with (:func:`parkour.runs.env_config_dict`, the
+    """The ``EnvConfig`` a run was trained with (:func:`parkour.common.runs.env_config_dict`, the
     inverse of :func:`to_dict`); a RunFileError naming ``config.json`` when it is not valid."""
     env = env_config_dict(run_dir)
     try:

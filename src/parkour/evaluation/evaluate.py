@@ -39,11 +39,9 @@ import numpy as np
 import tyro
 from flax import struct
 
-from parkour import runs
-from parkour.config import load_env_config
-from parkour.physics_config import Backend
-from parkour.spec import spec_obs_clip
-from parkour.stats import (  # noqa: F401  (re-exported: the tables' single definition)
+from parkour.common import runs
+from parkour.common.spec import spec_obs_clip
+from parkour.common.stats import (  # noqa: F401  (re-exported: the tables' single definition)
     COMMON_COLUMNS,
     HEIGHT_COLUMNS,
     HEIGHT_RANGE_M,
@@ -55,9 +53,11 @@ from parkour.stats import (  # noqa: F401  (re-exported: the tables' single defi
     wilson_interval,
     write_sweep,
 )
-from parkour.stats import summarize as summarize_arrays
+from parkour.common.stats import summarize as summarize_arrays
+from parkour.physics.config import Backend
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
+from parkour.training.config import load_env_config
 
 PolicyKind = Literal["trained", "random", "zero"]
 

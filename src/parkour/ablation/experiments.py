@@ -3,7 +3,8 @@
 For every variant in {none, dr, rp, dr_rp} and seed 0 .. K-1 (sequentially) a run is trained
 under ``ROOT/<variant>-s<seed>/`` (ROOT: ``--runs-dir``, default ``runs/ablate``) from one
 preset plus overrides, then evaluated
-(:mod:`parkour.evaluate`, a small trial count by default so it fits a CPU), and the results are
+(:mod:`parkour.evaluation.evaluate`, a small trial count by default so it fits a CPU), and the
+results are
 written to ``ROOT/results.md`` / ``ROOT/results.json`` with the figures under ``ROOT/figures/``.
 
 Resumable: a run whose directory holds ``policy.npz`` and whose ``metrics.jsonl`` reached the
@@ -14,7 +15,7 @@ trained to a smaller budget and without a checkpoint stops ``ablate`` with an er
 evaluation is skipped when its files exist and were written with the same settings for the same
 number of trained env steps.
 
-The numbers and the table come from :mod:`parkour.ablation_results`.
+The numbers and the table come from :mod:`parkour.ablation.results`.
 """
 
 from __future__ import annotations
@@ -26,8 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from parkour import runs as run_files
-from parkour.ablation_results import collect_results, run_name, write_results
+from parkour.ablation.results import collect_results, run_name, write_results
+from parkour.common import runs as run_files
 from parkour.task.config import VARIANTS, get_variant
 
 
@@ -132,7 +133,7 @@ def run_status(run_dir: Path, num_iterations: int) -> str:
 
 def is_trained(cfg: Any) -> bool:
     """The run of ``cfg`` reached its budget (:func:`run_status` 'done')."""
-    from parkour.training import run_dir_for
+    from parkour.training.run import run_dir_for
 
     return run_status(run_dir_for(cfg), cfg.ppo.num_iterations) == "done"
 
@@ -150,7 +151,7 @@ def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
     without a checkpoint is a ValueError; only a partial run (no policy.npz, no checkpoint) is
     deleted and started over, and that is logged.
     """
-    from parkour.training import run_dir_for, train_from_config
+    from parkour.training.run import run_dir_for, train_from_config
 
     run_dir = run_dir_for(cfg)
     budget = cfg.ppo.num_iterations
@@ -192,7 +193,7 @@ def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None],
     """Evaluate one run unless its files are current; returns 'skipped' or 'evaluated'.
     Without ``dr_scale``: the protocol's sweeps (full DR) into ``RUN/eval/``; with it: the
     height sweep alone at that DR scale into ``RUN/eval/dr-reached/``."""
-    from parkour.evaluate import EvalConfig, evaluate, height_grid
+    from parkour.evaluation.evaluate import EvalConfig, evaluate, height_grid
 
     sub = None if dr_scale is None else run_files.REACHED_DR_DIR
     velocity = args.eval_velocity and dr_scale is None
@@ -246,7 +247,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants
             for seed in range(args.first_seed, args.first_seed + args.seeds)}
     if args.jobs > 1:  # train everything first, N at a time, then evaluate in this process
-        from parkour.parallel_runs import train_parallel
+        from parkour.ablation.parallel import train_parallel
 
         trained = train_parallel(list(cfgs.values()), args.jobs, train_run, is_trained, log)
         status = {name: {"train": trained.get(name, "?")} for name in cfgs}
@@ -262,7 +263,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     md, _ = write_results(root, res)
     log(md.read_text())
     if not args.no_figures:
-        from parkour.figures import plot_figures
+        from parkour.figures.ablation import plot_figures
 
         for p in plot_figures(root, root / "figures"):
             log(f"figure: {p}")

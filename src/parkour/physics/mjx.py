@@ -21,10 +21,10 @@ import mujoco
 import numpy as np
 from flax import struct
 
-from parkour.versions import check_installed
+from parkour.common.versions import check_installed
 
 # A mismatched MuJoCo / MJX pair fails inside MJX with an AttributeError; say so in one line
-# (parkour.versions.VersionMismatch) before importing it.
+# (parkour.common.versions.VersionMismatch) before importing it.
 check_installed()
 
 # Without warp (an optional GPU extra), importing mujoco.mjx prints "Failed to import warp" /
@@ -35,9 +35,9 @@ with contextlib.redirect_stdout(io.StringIO()) as _mjx_import_output:
 WARP_IMPORT_MESSAGE = _mjx_import_output.getvalue().strip()
 """What importing MJX printed about warp ('' when warp imported cleanly)."""
 
-from parkour.physics_config import Backend, SimConfig, TerrainBackend, TerrainConfig  # noqa: E402
+from parkour.physics.config import Backend, SimConfig, TerrainBackend, TerrainConfig  # noqa: E402
+from parkour.physics.terrain import hfield_shape  # noqa: E402
 from parkour.robot import go2  # noqa: E402
-from parkour.terrain import hfield_shape  # noqa: E402
 
 
 def build_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
@@ -246,7 +246,8 @@ class Sim:
         self.cfg = cfg or SimConfig()
         if self.cfg.backend == "mujoco":
             raise ValueError("Sim is the MJX physics; backend 'mujoco' is "
-                             "parkour.sim_mujoco.MujocoSim (parkour.backends.make_sim picks)")
+                             "parkour.physics.mujoco_c.MujocoSim "
+                             "(parkour.physics.backends.make_sim picks)")
         self.impl: Backend = "jax" if self.cfg.backend == "auto" else self.cfg.backend
         """MJX implementation ('jax' or 'warp'; 'auto' means 'jax' for this class)."""
         self.terrain_cfg = terrain or TerrainConfig()
@@ -284,7 +285,7 @@ class Sim:
     # -- state --------------------------------------------------------------------------------
     def make_data(self) -> Any:  # mjx.Data
         """A fresh MJX data for one env."""
-        return mjx.make_data(self.mj_model, impl=self.impl)
+        return mjx.make_data(self.mj_model, impl=self.impl, device=_local_device())
 
     def init_data(self, params: PhysicsParams, qpos: jax.Array, qvel: jax.Array) -> Any:
         """Data at (qpos [19], qvel [18]) with kinematics computed (one env)."""
@@ -338,4 +339,12 @@ def _put_model(m: mujoco.MjModel, backend: Backend) -> Any:  # mjx.Model
             "backend 'warp' needs warp-lang (pip install 'curriculum-parkour[warp]') and a CUDA "
             f"GPU{said}; use backend='jax' otherwise"
         )
-    return mjx.put_model(m, impl=backend)
+    return mjx.put_model(m, impl=backend, device=_local_device())
+
+
+def _local_device() -> jax.Device:
+    """This process's first device. MJX's own default is ``jax.devices()[0]``, which with
+    several processes (:mod:`parkour.common.distributed`) is process 0's: every other process's
+    train step then closed over a model array on a device it cannot address ("Closing over
+    jax.Array that spans non-addressable ... devices")."""
+    return jax.local_devices()[0]

@@ -14,7 +14,8 @@ under it, trunk/lidar touching the floor) or trunk/lidar contact with the box.
 Two sweeps: box height (each height x orientation; v_t sampled U(0.4, 1.0) m/s unless fixed)
 and target speed (each v_t x orientation at one height). Output: ``sim2sim.json`` (config,
 tables, every episode) and ``height_sweep.{json,csv}`` / ``velocity_sweep.{json,csv}``
-written by ``parkour.stats.write_sweep`` with the columns of ``parkour.evaluate`` (height_m or
+written by ``parkour.common.stats.write_sweep`` with the columns of
+``parkour.evaluation.evaluate`` (height_m or
 v_target_mps, ..., orientation width / length / all, trials, successes, success_rate, Wilson
 95 % ci_low / ci_high, mean_waypoints, fall / box-contact / timeout rates, mean_duration_s), so
 the two tables can be put side by side.
@@ -34,17 +35,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import tyro
 
-from parkour import runs as run_files
-from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
-from parkour.deploy.geometry import tilt_angle
-from parkour.deploy.interfaces import BoxPose
-from parkour.deploy.mujoco_robot import MujocoRobot
-from parkour.deploy.observation import MocapHeightMap, WaypointCommander
-from parkour.deploy.pose import SimPoseSource
-from parkour.deploy.randomize import EpisodeDR
-from parkour.physics_config import SimConfig, TerrainConfig
-from parkour.spec import NUM_WAYPOINTS
-from parkour.stats import (
+from parkour.common import runs as run_files
+from parkour.common.spec import NUM_WAYPOINTS
+from parkour.common.stats import (
     HEIGHT_COLUMNS,
     ORIENTATIONS,
     VELOCITIES_MPS,
@@ -53,7 +46,14 @@ from parkour.stats import (
     summarize,
     write_sweep,
 )
-from parkour.stats import wilson_interval as wilson_interval
+from parkour.common.stats import wilson_interval as wilson_interval
+from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
+from parkour.deploy.geometry import tilt_angle
+from parkour.deploy.interfaces import BoxPose
+from parkour.deploy.observation import MocapHeightMap, WaypointCommander
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.sim2sim.randomize import EpisodeDR
+from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
 from parkour.task.config import CommandConfig
 from parkour.task.dr_config import DRConfig
 from parkour.task.randomization import nominal_from_model
@@ -160,7 +160,8 @@ def run_episode(
 
 
 def _table_row(trials: list[EpisodeResult], dt: float, **keys: Any) -> dict[str, Any]:
-    """The statistics columns of ``parkour.evaluate`` (``parkour.stats.summarize``)."""
+    """The statistics columns of ``parkour.evaluation.evaluate``
+    (``parkour.common.stats.summarize``)."""
     col = lambda f: np.array([f(r) for r in trials], np.float64)
     return {**keys, **summarize(col(lambda r: r.success), col(lambda r: r.waypoints),
                                 col(lambda r: r.fell), col(lambda r: r.box_contact),
@@ -190,7 +191,7 @@ class Layout:
 def layout_of(run: Path) -> Layout:
     """The run's terrain and command configs when ``run`` is (or sits in) a ``parkour train``
     run directory, else the defaults."""
-    from parkour.config import load_env_config
+    from parkour.training.config import load_env_config
 
     for cand in (run, run.parent) if run.is_file() else (run,):
         try:
@@ -240,7 +241,7 @@ def sweep(
 
 def _keys(cell: dict[str, Any], commands: CommandConfig) -> dict[str, Any]:
     v = cell["v_target"]
-    sampled = f"U({commands.v_min},{commands.v_max})"  # as parkour.evaluate writes it
+    sampled = f"U({commands.v_min},{commands.v_max})"  # as parkour.evaluation.evaluate writes it
     return {"height_m": cell["height_m"], "orientation": cell["orientation"],
             "v_target": sampled if v is None else v}
 

@@ -18,8 +18,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from parkour import spec
-from parkour.physics_config import TerrainConfig
+from parkour.common import spec
+from parkour.physics.config import TerrainConfig
 
 ORIENT_WIDTH = 0  # long side along y (across the walking direction)
 ORIENT_LENGTH = 1  # long side along x (along the walking direction)
@@ -87,7 +87,7 @@ def height_at(points: jax.Array, box: Box) -> jax.Array:
 
 def map_offsets(cfg: TerrainConfig) -> np.ndarray:
     """Height-map grid offsets [784, 2] in the yaw frame, centred at 0: the one grid,
-    :func:`parkour.spec.map_grid`, at the config's size and spacing."""
+    :func:`parkour.common.spec.map_grid`, at the config's size and spacing."""
     return spec.map_grid(cfg.map_size, cfg.map_spacing)
 
 

@@ -1,11 +1,12 @@
 """The Go2 in plain MuJoCo (C API, ``mujoco.MjData`` / ``mj_step``): the sim-to-sim robot.
 
-Same model as training (``parkour.sim.build_model``), same physics step (0.005 s) and the PD law
+Same model as training (``parkour.physics.mjx.build_model``), same physics step (0.005 s) and the
+PD law
 of eq. 1 recomputed at every substep from the held :class:`JointCommand`, with the torque
 limits. The box is the model's box geom, resized and placed by :meth:`MujocoRobot.set_box`.
 :meth:`MujocoRobot.randomize` puts one episode's Table V sample in place (model rows, PD hooks,
 action delay, initial state; pushes through :meth:`MujocoRobot.push`), or the nominal robot
-back (``parkour.deploy.randomize``).
+back (``parkour.sim2sim.randomize``).
 """
 
 from __future__ import annotations
@@ -13,14 +14,14 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from parkour.deploy import randomize as rnd
 from parkour.deploy.geometry import projected_gravity, quat_from_yaw
 from parkour.deploy.interfaces import BoxPose, JointCommand, Pose, RobotState
 from parkour.deploy.observation import box_height_at
 from parkour.deploy.safety import pd_torque
-from parkour.physics_config import SimConfig, TerrainConfig
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.physics.mjx import build_model
 from parkour.robot import go2
-from parkour.sim import build_model
+from parkour.sim2sim import randomize as rnd
 
 _HIDDEN_BOX = BoxPose(center=(50.0, 50.0), size=(0.02, 0.02, 0.002))
 
@@ -160,3 +161,13 @@ class MujocoRobot:
                 box_hit |= self.ids.box_geom in pair
                 floor_hit |= self.ids.floor_geom in pair
         return box_hit, floor_hit
+
+
+class SimPoseSource:
+    """The trunk pose of a :class:`MujocoRobot` (ground truth, as a perfect motion capture)."""
+
+    def __init__(self, robot: MujocoRobot) -> None:
+        self.robot = robot
+
+    def read_pose(self) -> Pose:
+        return self.robot.base_pose()

@@ -1,4 +1,4 @@
-"""Train one run from a :class:`parkour.config.TrainConfig`: the path shared by ``parkour
+"""Train one run from a :class:`parkour.training.config.TrainConfig`: the path shared by ``parkour
 train`` and ``parkour ablate``."""
 
 from __future__ import annotations
@@ -8,17 +8,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from parkour import distributed
-from parkour.config import TrainConfig, to_dict
-from parkour.plots import plot_curves
+from parkour.common import distributed
+from parkour.common.runs import run_dir_in
+from parkour.figures.curves import plot_curves
 from parkour.ppo.loop import TrainResult, train
-from parkour.runs import run_dir_in
 from parkour.task.env import BoxClimbEnv
+from parkour.training.config import TrainConfig, to_dict
 
 
 def run_dir_for(cfg: TrainConfig) -> Path:
     """``runs_dir / run_name`` of a config, checked to lie inside the runs dir
-    (:func:`parkour.runs.run_dir_in`)."""
+    (:func:`parkour.common.runs.run_dir_in`)."""
     return run_dir_in(cfg.runs_dir, cfg.resolved_run_name())
 
 

@@ -1,4 +1,5 @@
-"""MuJoCo C physics behind the :class:`parkour.sim.Sim` interface (``SimConfig.backend='mujoco'``).
+"""MuJoCo C physics behind the :class:`parkour.physics.mjx.Sim` interface
+(``SimConfig.backend='mujoco'``).
 
 The task (observations, rewards, terminations, DR sampling, curriculum, auto-reset) stays the one
 JAX implementation; only the control step's physics leaves XLA, through ``jax.pure_callback``
@@ -9,16 +10,17 @@ inside the jitted program. Per call, for a batch of B envs:
    the collision data MuJoCo derives from sizes (``geom_rbound``, ``geom_aabb``).
 2. ``mujoco.rollout`` steps all B envs ``n_substeps`` times on a thread pool (one ``MjData`` per
    thread), from the carried (time, qpos, qvel) and warm start.
-3. The last substep's sensors give the :class:`parkour.sim.Readout` and the joint torques.
+3. The last substep's sensors give the :class:`parkour.physics.mjx.Readout` and the joint torques.
 
 The PD law of eq. 1 runs inside MuJoCo at every substep as two affine actuators per joint, one
 for each sign of the torque:
 
     f_+ = clip(a * m * (p' (c - q) - d' qd), 0, L),   f_- = clip((2 - a) * m * (...), -L, 0)
 
-with c = :func:`parkour.sim.joint_target` the held target (the control), p' = p kp_f, d' = d kd_f,
+with c = :func:`parkour.physics.mjx.joint_target` the held target (the control), p' = p kp_f, d'
+= d kd_f,
 m the motor strength, a the asymmetry and L the torque limit. Because a, 2 - a > 0, exactly one
-of f_+, f_- is non-zero and f_+ + f_- equals :func:`parkour.sim.pd_torque` (float64 here).
+of f_+, f_- is non-zero and f_+ + f_- equals :func:`parkour.physics.mjx.pd_torque` (float64 here).
 
 What differs from MJX, by construction: MuJoCo C runs in float64 and the carried state is
 rounded to float32 between control steps (the JAX side holds it); the solver's warm start is
@@ -45,9 +47,8 @@ from flax import struct
 from mujoco import rollout as mj_rollout
 
 from parkour import cpu_dispatch_inline
-from parkour.physics_config import TerrainConfig
-from parkour.robot import go2
-from parkour.sim import (
+from parkour.physics.config import TerrainConfig
+from parkour.physics.mjx import (
     COLLIDE_GEOM_NAMES,
     PDParams,
     PhysicsParams,
@@ -58,6 +59,7 @@ from parkour.sim import (
     default_params,
     joint_target,
 )
+from parkour.robot import go2
 
 cpu_dispatch_inline()  # the physics callback below hung under async dispatch (parkour docs)
 
@@ -83,7 +85,7 @@ def default_threads() -> int:
 
 
 def build_c_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
-    """:func:`parkour.sim.build_spec`'s model with the PD actuators and the readout sensors.
+    """:func:`parkour.physics.mjx.build_spec`'s model with the PD actuators and the readout sensors.
 
     Actuators [24]: per joint (go2.JOINT_NAMES order) '<joint>_pos' then '<joint>_neg', affine
     (force = g c - g q - g_d qd), force-limited to [0, L] / [-L, 0]; the per-env gains are
@@ -263,7 +265,8 @@ class _Warnings:
 
 
 class MujocoSim:
-    """The :class:`parkour.sim.Sim` interface over MuJoCo C (``SimConfig.backend='mujoco'``)."""
+    """The :class:`parkour.physics.mjx.Sim` interface over MuJoCo C
+    (``SimConfig.backend='mujoco'``)."""
 
     def __init__(self, cfg: SimConfig | None = None, terrain: TerrainConfig | None = None):
         self.cfg = cfg or SimConfig(backend="mujoco")
@@ -330,7 +333,7 @@ class MujocoSim:
     def step(self, params: PhysicsParams, data: CState, action: jax.Array,
              pd: PDParams) -> tuple[CState, jax.Array, Readout]:
         """One control step (one env; batch it with vmap): returns (data, torques [12] of the
-        last substep, :class:`Readout`), as :meth:`parkour.sim.Sim.step`."""
+        last substep, :class:`Readout`), as :meth:`parkour.physics.mjx.Sim.step`."""
         target = joint_target(action, pd, self.cfg, self.q_nom, self.joint_range)  # [12]
         row = self.model_row(params, pd)
         f32, m = jnp.float32, self.mj_model

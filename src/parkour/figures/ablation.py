@@ -31,9 +31,9 @@ from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
-from parkour import runs as run_files  # noqa: E402
-from parkour.ablation_results import beta_series, parse_run_name  # noqa: E402
-from parkour.runs import read_metrics  # noqa: E402
+from parkour.ablation.results import beta_series, parse_run_name  # noqa: E402
+from parkour.common import runs as run_files  # noqa: E402
+from parkour.common.runs import read_metrics  # noqa: E402
 from parkour.task.config import VARIANTS, get_variant  # noqa: E402
 
 LABELS = {"none": "None", "dr": "DR", "rp": "RP", "dr_rp": "DR+RP"}
@@ -63,9 +63,10 @@ def _color(name: str, i: int) -> str:
 # Finding runs
 # ------------------------------------------------------------------------------------------------
 def _run_variant(run: Path) -> str:
-    """The curriculum variant of a run's ``config.json`` (``parkour.config.load_env_config``:
+    """The curriculum variant of a run's ``config.json``
+    (``parkour.training.config.load_env_config``:
     an invalid config is a ValueError); the directory name when the run has no config.json."""
-    from parkour.config import load_env_config
+    from parkour.training.config import load_env_config
 
     if not run_files.has_config(run):
         return run.name
@@ -149,7 +150,7 @@ def pooled_rates(tables: Sequence[Sequence[dict]]) -> tuple[np.ndarray, np.ndarr
     grid, their trials pooled: k = sum_i k_i, n = sum_i n_i (the rows' ``successes`` and
     ``trials``; seeds as one population: the band is the trial noise, not the spread between
     seeds)."""
-    from parkour.stats import wilson_interval
+    from parkour.common.stats import wilson_interval
 
     k = np.sum([[r["successes"] for r in t] for t in tables], axis=0)
     n = np.sum([[r["trials"] for r in t] for t in tables], axis=0)
@@ -213,7 +214,7 @@ class Scene:
     reach_radius: float
     start_height: float
     box: Any = dataclasses.field(repr=False, compare=False)
-    """The ``parkour.terrain.Box`` itself (heights come from ``terrain.height_at``)."""
+    """The ``parkour.physics.terrain.Box`` itself (heights come from ``terrain.height_at``)."""
 
 
 def scene(beta: float, orientation: int = 0) -> Scene:
@@ -222,7 +223,7 @@ def scene(beta: float, orientation: int = 0) -> Scene:
     import jax
     import jax.numpy as jnp
 
-    from parkour import terrain as tr
+    from parkour.physics import terrain as tr
     from parkour.task import commands as cmd
     from parkour.task.config import EnvConfig
 
@@ -243,10 +244,10 @@ def scene(beta: float, orientation: int = 0) -> Scene:
 
 
 def _terrain_z(s: Scene, xy: Sequence[tuple[float, float]]) -> np.ndarray:
-    """Terrain height (m) at xy points [n, 2] (``parkour.terrain.height_at``)."""
+    """Terrain height (m) at xy points [n, 2] (``parkour.physics.terrain.height_at``)."""
     import jax.numpy as jnp
 
-    from parkour.terrain import height_at
+    from parkour.physics.terrain import height_at
 
     return np.asarray(height_at(jnp.asarray(xy, jnp.float32), s.box), float)
 

@@ -196,6 +196,11 @@ def any_process(flag: bool) -> bool:
     return bool(np.asarray(multihost_utils.process_allgather(np.asarray([flag], np.int32))).any())
 
 
+TRACEBACK_ENV = "PARKOUR_TRACEBACK"
+"""Set (to anything) in the environment: :func:`run_or_exit` prints the whole traceback before
+its one line."""
+
+
 def run_or_exit(fn: Callable[[], T]) -> T:
     """``fn()``; with several processes, an exception (a peer that died shows up here as a
     failed collective within ``timeout_s``) prints one ``error:`` line and ends this process at
@@ -210,6 +215,10 @@ def run_or_exit(fn: Callable[[], T]) -> T:
     try:
         return fn()
     except BaseException as err:  # noqa: BLE001  (every exit path ends the process here)
+        if os.environ.get(TRACEBACK_ENV):
+            import traceback
+
+            traceback.print_exc()
         first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
         lost_peer = _collective(err)
         if isinstance(err, KeyboardInterrupt):

@@ -11,8 +11,8 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from parkour.runs import CURVES_FILE, read_metrics  # noqa: E402
-from parkour.stats import rate_per_episode, smooth  # noqa: E402
+from parkour.common.runs import CURVES_FILE, read_metrics  # noqa: E402
+from parkour.common.stats import rate_per_episode, smooth  # noqa: E402
 
 COMPARE_CURVES: tuple[tuple[str, str], ...] = (
     ("train/episode_return", "episode return"),

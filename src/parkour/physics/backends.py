@@ -1,12 +1,12 @@
-"""The physics backend of a config: MJX (:class:`parkour.sim.Sim`, backends 'jax' / 'warp')
-or MuJoCo C (:class:`parkour.sim_mujoco.MujocoSim`, backend 'mujoco'); 'auto' resolved by
-:func:`parkour.sim.resolve_backend`."""
+"""The physics backend of a config: MJX (:class:`parkour.physics.mjx.Sim`, backends 'jax' / 'warp')
+or MuJoCo C (:class:`parkour.physics.mujoco_c.MujocoSim`, backend 'mujoco'); 'auto' resolved by
+:func:`parkour.physics.mjx.resolve_backend`."""
 
 from __future__ import annotations
 
-from parkour.physics_config import SimConfig, TerrainConfig
-from parkour.sim import Sim, resolve_backend
-from parkour.sim_mujoco import MujocoSim
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.physics.mjx import Sim, resolve_backend
+from parkour.physics.mujoco_c import MujocoSim
 
 
 def make_sim(cfg: SimConfig | None = None, terrain: TerrainConfig | None = None) -> Sim | MujocoSim:

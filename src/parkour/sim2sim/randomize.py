@@ -5,13 +5,13 @@ The samples are training's own (:func:`parkour.task.randomization.sample_dr` and
 only turns them into numpy and writes them where plain MuJoCo keeps them:
 
 - model rows (:meth:`EpisodeDR.write`): the env's own :func:`parkour.task.dr_apply.apply_dr`
-  on the nominal model's :class:`parkour.sim.PhysicsParams`, written by the MuJoCo C
-  backend's :func:`parkour.sim_mujoco.write_params` (with the collision bounds that follow the
+  on the nominal model's :class:`parkour.physics.mjx.PhysicsParams`, written by the MuJoCo C
+  backend's :func:`parkour.physics.mujoco_c.write_params` (with the collision bounds that follow the
   sizes), so sim2sim runs the physics training's C backend runs (float32 model rows included);
   each episode starts from the nominal model, so nothing accumulates;
 - the PD hooks (:attr:`EpisodeDR.pd`, for ``parkour.deploy.safety.pd_torque``), the action
   delay and the pushes (:meth:`EpisodeDR.maybe_push`), applied by
-  :class:`parkour.deploy.mujoco_robot.MujocoRobot`;
+  :class:`parkour.sim2sim.robot.MujocoRobot`;
 - the initial state (:meth:`EpisodeDR.initial_state`).
 """
 
@@ -23,8 +23,8 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
+from parkour.physics.mujoco_c import PARAM_FIELDS, resizable_geoms, write_params
 from parkour.robot import go2
-from parkour.sim_mujoco import PARAM_FIELDS, resizable_geoms, write_params
 from parkour.task.dr_config import DRConfig
 
 if TYPE_CHECKING:  # (sim2sim only: the real-robot path never imports this module)
@@ -93,7 +93,7 @@ class EpisodeDR:
         writes a sample into its physics (:func:`parkour.task.dr_apply.apply_dr`)."""
         import jax.numpy as jnp
 
-        from parkour.sim import default_params
+        from parkour.physics.mjx import default_params
         from parkour.task import randomization as dr
         from parkour.task.dr_apply import apply_dr
 

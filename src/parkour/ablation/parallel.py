@@ -4,7 +4,8 @@ to its own cores before JAX or MuJoCo start, so two jobs on two cores do not fig
 The process of a job sets its CPU affinity (``os.sched_setaffinity``) first; JAX's CPU thread
 pools and the MuJoCo C backend's pool (``SimConfig.threads = 0``: the cores this process may
 use) then size themselves from the affinity. A job trains through
-:func:`parkour.experiments.train_run` (skip / resume / restart rules unchanged), so a stopped
+:func:`parkour.ablation.experiments.train_run` (skip / resume / restart rules unchanged), so a
+stopped
 ablation continues where it was with the same command. The parent shows one progress line per
 change and every ``interval`` s: runs done / running (with their progress) / left and an ETA.
 Ctrl-C or SIGTERM to the parent is forwarded once to every job (each runs in its own process
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from parkour import cpu_dispatch_inline
-from parkour import runs as run_files
+from parkour.common import runs as run_files
 
 INTERRUPTED = 130
 """Exit code of a job stopped by a signal (its checkpoint saved)."""
@@ -59,7 +60,8 @@ def core_sets(jobs: int, cores: Sequence[int]) -> list[tuple[int, ...]]:
 
 TrainOne = Callable[[Any, bool, Callable[[str], None]], str]
 """``train_one(cfg, progress, log)``: trains (resumes, skips) one run, as
-:func:`parkour.experiments.train_run`; a module-level function (it is pickled by name into the
+:func:`parkour.ablation.experiments.train_run`; a module-level function (it is pickled by name
+into the
 job's process)."""
 
 
@@ -143,7 +145,7 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
     job that fails is reported and the others go on, then a RuntimeError names the failed
     runs; a signal (Ctrl-C, SIGTERM) stops every job at its next iteration boundary and
     raises KeyboardInterrupt once they have saved."""
-    from parkour.training import run_dir_for
+    from parkour.training.run import run_dir_for
 
     slots = core_sets(jobs, allowed_cores())
     free = list(range(jobs))

@@ -1,6 +1,7 @@
 """Configs of the physical world: the simulator (:class:`SimConfig`) and the box terrain
 (:class:`TerrainConfig`). Plain frozen dataclasses, JAX- and MuJoCo-free, so a run's config can
-be read, validated and printed without loading either (``parkour.sim`` and ``parkour.terrain``
+be read, validated and printed without loading either (``parkour.physics.mjx`` and
+``parkour.physics.terrain``
 hold the code they configure)."""
 
 from __future__ import annotations
@@ -8,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from parkour import checks
+from parkour.common import checks
 
 Backend = Literal["auto", "jax", "warp", "mujoco"]
 
@@ -25,7 +26,7 @@ class SimConfig:
     resolved when the env is built, and a run's config.json records the result), MJX's 'jax'
     implementation (runs anywhere, the whole step one XLA program), MJX's 'warp' (needs
     mujoco-warp, GPU), or 'mujoco': MuJoCo C stepping every env on a thread pool
-    (``parkour.sim_mujoco``; box terrain), called from inside the jitted step."""
+    (``parkour.physics.mujoco_c``; box terrain), called from inside the jitted step."""
     threads: int = 0
     """Threads of the 'mujoco' backend's pool (0 = the cores this process may use)."""
     terrain: TerrainBackend = "box"

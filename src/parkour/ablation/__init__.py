@@ -1,0 +1,1 @@
+"""The four-variant ablation: experiments, parallel runs, result tables."""
