@@ -1,11 +1,11 @@
 """Simulation throughput benchmark: env-steps/s of the MJX Go2 simulation on the 'jax' backend.
 
-An env-step is one 0.02 s control step (``Sim.step``: 4 physics substeps with the PD law) of one
+An env-step is one 0.02 s control step (``MjxSim.step``: 4 physics substeps with the PD law) of one
 environment; steps_per_s = num_envs * control steps / wall seconds. Two cases per terrain backend
 ('box' geom or 'hfield' heightfield) and env count:
 
-* ``physics``: the vmapped ``Sim.step`` with random actions U(-1, 1) * 0.3 (fresh every step), on
-  fixed per-env ``PhysicsParams`` written into the model with ``Sim.model_for``.
+* ``physics``: the vmapped ``MjxSim.step`` with random actions U(-1, 1) * 0.3 (fresh every step), on
+  fixed per-env ``PhysicsParams`` written into the model with ``MjxSim.model_for``.
 * ``physics+terrain``: the same, plus every step each env re-samples its box (``sample_box`` with
   a per-env beta), writes it into its params (box geom size/pos, or the rendered heightfield
   data) and computes its 784-point height map at the lidar site.
@@ -43,7 +43,8 @@ from bench_timing import time_calls
 from parkour.physics import config as pc
 from parkour.physics import terrain as tr
 from parkour.physics.config import SimConfig
-from parkour.physics.mjx import PDParams, PhysicsParams, Sim  # imports mjx quietly
+from parkour.physics.interface import PDParams, PhysicsParams
+from parkour.physics.mjx import MjxSim  # imports mjx quietly
 
 ACTION_SCALE = 0.3  # random actions U(-1, 1) * 0.3, on top of the PD law's own action scale
 START_X = -2.0  # m, in front of the box at the arena centre
@@ -62,7 +63,7 @@ def yaw_from_quat(quat: jax.Array) -> jax.Array:
     return jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def write_box(sim: Sim, params: PhysicsParams, box: tr.Box, grid: jax.Array) -> PhysicsParams:
+def write_box(sim: MjxSim, params: PhysicsParams, box: tr.Box, grid: jax.Array) -> PhysicsParams:
     """One env's params with its box written in (box geom fields, or heightfield data)."""
     if sim.cfg.terrain == "hfield":
         return params.replace(hfield_data=tr.render_hfield(box, grid, sim.terrain_cfg))
@@ -70,7 +71,7 @@ def write_box(sim: Sim, params: PhysicsParams, box: tr.Box, grid: jax.Array) -> 
     return params.replace(geom_size=size, geom_pos=pos)
 
 
-def make_initial_carry(sim: Sim, num_envs: int, seed: int) -> Carry:
+def make_initial_carry(sim: MjxSim, num_envs: int, seed: int) -> Carry:
     """(data, params, beta, key, height map) for num_envs envs, standing at x = -2."""
     m = sim.mj_model
     grid = jnp.asarray(tr.hfield_grid(sim.terrain_cfg))
@@ -92,7 +93,7 @@ def make_initial_carry(sim: Sim, num_envs: int, seed: int) -> Carry:
     return data, params, beta, key, hmap
 
 
-def make_rollout(sim: Sim, num_envs: int, steps: int, with_terrain: bool) -> Callable:
+def make_rollout(sim: MjxSim, num_envs: int, steps: int, with_terrain: bool) -> Callable:
     """A function carry -> carry running `steps` control steps of all envs in one lax.scan."""
     pd = PDParams.nominal()
     cfg = sim.terrain_cfg
@@ -151,7 +152,7 @@ def versions() -> dict[str, Any]:
 
 
 def run_case(
-    sim: Sim, num_envs: int, steps: int, repeats: int, with_terrain: bool, seed: int
+    sim: MjxSim, num_envs: int, steps: int, repeats: int, with_terrain: bool, seed: int
 ) -> dict[str, Any]:
     case = "physics+terrain" if with_terrain else "physics"
     log(f"[{case} / {sim.cfg.terrain} / {num_envs} envs] compiling ...")
@@ -232,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             sim_cfg = SimConfig(
                 backend="jax", terrain=terrain_name, leg_collision=legs, foot_condim=condim
             )
-            sim = Sim(sim_cfg, pc.TerrainConfig())
+            sim = MjxSim(sim_cfg, pc.TerrainConfig())
             for num_envs in env_counts:
                 for case in args.case:
                     result = run_case(

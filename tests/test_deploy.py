@@ -583,7 +583,7 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert list(rows[0])[:6] == ["height_m", "v_target", "orientation", "trials", "successes",
                                  "success_rate"]
-    from parkour.evaluation.evaluate import HEIGHT_COLUMNS, VELOCITY_COLUMNS
+    from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS
 
     assert list(rows[0]) == list(HEIGHT_COLUMNS)  # exactly evaluate's table
     with open(out / "velocity_sweep.csv") as f:
@@ -608,13 +608,12 @@ def test_sim2sim_main(onnx_policy, tmp_path, capsys):
     assert not (tmp_path / "b").exists()
 
 
-def test_wilson_interval_is_shared():
-    from parkour.common import stats
-    from parkour.evaluation import evaluate
+def test_the_sweep_statistics_are_shared():
+    from parkour.evaluation import tables
     from parkour.sim2sim import sweep as sim2sim
 
-    assert sim2sim.wilson_interval is evaluate.wilson_interval is stats.wilson_interval
-    assert sim2sim.wilson_interval(0, 0) == (0.0, 1.0)
+    assert sim2sim.summarize is tables.summarize_arrays
+    assert sim2sim.HEIGHT_COLUMNS is tables.HEIGHT_COLUMNS
 
 
 def test_episode_setup_reads_the_configs():
@@ -718,8 +717,8 @@ def test_dr_pd_law_equals_the_training_pd_law():
     from parkour.deploy import JointCommand
     from parkour.deploy.safety import pd_torque as np_pd
     from parkour.physics.config import SimConfig
-    from parkour.physics.mjx import PDParams
-    from parkour.physics.mjx import pd_torque as jax_pd
+    from parkour.physics.interface import PDParams
+    from parkour.physics.pd import pd_torque as jax_pd
 
     rng = np.random.default_rng(0)
     q, qd, a = rng.normal(0, 0.3, 12), rng.normal(0, 3, 12), rng.uniform(-1, 1, 12)
@@ -761,7 +760,8 @@ def test_deploy_target_is_the_training_target(params, bound):
     import jax.numpy as jnp
 
     from parkour.physics.config import SimConfig
-    from parkour.physics.mjx import PDParams, joint_target
+    from parkour.physics.interface import PDParams
+    from parkour.physics.pd import joint_target
 
     p = dataclasses.replace(params, action_bound=bound)
     ctl, _ = _dds_controller(FakeTransport([]), p, FakeClock())

@@ -161,12 +161,15 @@ def test_the_box_task_on_mjx_trains_on_two_devices(tmp_path) -> None:
     assert len(_rows(tmp_path / "one")) == 2
 
 
-@pytest.mark.slow  # three processes compile the box task's train step (~4 min on 2 cores)
-def test_the_box_task_on_two_processes_equals_two_devices(tmp_path) -> None:
-    """``parkour train`` itself on the box task (MuJoCo C backend: each process steps its own
-    model pool), 2 iterations of 8 envs: 2 processes x 1 device equal 1 process x 2 devices bit
-    for bit. (MJX on several processes is not supported yet: docs/distributed.md.)"""
-    args = _box_task_args("mujoco", tmp_path)
+@pytest.mark.slow  # three processes compile the box task's train step (4-8 min on 2 cores)
+@pytest.mark.parametrize("backend", ["mujoco", "jax"])
+def test_the_box_task_on_two_processes_equals_two_devices(tmp_path, backend) -> None:
+    """``parkour train`` itself on the box task, 2 iterations of 8 envs with a checkpoint each:
+    2 processes x 1 device equal 1 process x 2 devices bit for bit, on MuJoCo C (each process
+    steps its own model pool) and on MJX (each process's model on its own device; MJX's default
+    device, process 0's, failed the compile, and the zero-size ``data.act``'s checkpoint
+    placeholder was refused as a process-local array)."""
+    args = _box_task_args(backend, tmp_path) + ["--ppo.checkpoint-every", "1"]
     ref = subprocess.run(args + ["--run-name", "one"], env=_env(2), capture_output=True,
                          text=True, timeout=900)
     assert ref.returncode == 0, ref.stderr[-3000:]

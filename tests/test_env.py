@@ -414,7 +414,8 @@ def test_below_ground_depth_counts_leg_capsule_ends(env) -> None:
     import mujoco
     from mujoco import mjx
 
-    from parkour.physics.mjx import build_model, mjx_readout
+    from parkour.physics.mjx import mjx_readout
+    from parkour.physics.model import build_model
 
     m = build_model(env.cfg.sim, env.cfg.terrain)  # the MJX model (the env may run on C)
     ids = env.ids

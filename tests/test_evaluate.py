@@ -12,21 +12,10 @@ import pytest
 
 from parkour.cli.eval import eval_main
 from parkour.common.runs import config_from_dict
-from parkour.evaluation.evaluate import (
-    HEIGHT_COLUMNS,
-    VELOCITY_COLUMNS,
-    baseline_policy,
-    empty_record,
-    eval_env_config,
-    height_grid,
-    height_trials,
-    make_rollout,
-    record_first,
-    run_trials,
-    sweep_rows,
-    velocity_trials,
-    wilson_interval,
-)
+from parkour.evaluation.policies import baseline_policy
+from parkour.evaluation.protocol import eval_env_config, height_grid, height_trials, velocity_trials
+from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS, sweep_rows, wilson_interval
+from parkour.evaluation.trials import empty_record, make_rollout, record_first, run_trials
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
 from parkour.training.config import to_dict
@@ -201,7 +190,7 @@ def test_forced_values_recorded_and_every_trial_ends(sweeps) -> None:
 
 
 def test_policy_program_key_covers_network_and_std_eps() -> None:
-    from parkour.evaluation.evaluate import policy_program_key
+    from parkour.evaluation.policies import policy_program_key
 
     spec = {"network": {"hidden": [64, 64]}, "normalizer_std_eps": 1e-8,
             "obs_layout": {"actor": [0, 45]}, "action_size": 12}

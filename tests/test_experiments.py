@@ -21,7 +21,8 @@ from parkour.ablation.results import (
     write_results,
 )
 from parkour.cli.ablate import ablate_main
-from parkour.evaluation.evaluate import height_trials, sweep_rows, write_sweep
+from parkour.evaluation.protocol import height_trials
+from parkour.evaluation.tables import sweep_rows, write_sweep
 from parkour.training.config import expand_shorthands, split_preset
 
 
@@ -41,7 +42,7 @@ def write_run(root, name, betas, step=100, success=None):
         rec = {"finished": np.ones(n, bool), "success": ok, "waypoints": 3 * ok,
                "fell": 1 - ok, "box_contact": np.zeros(n), "timeout": np.zeros(n),
                "steps": np.full(n, 100)}
-        from parkour.evaluation.evaluate import HEIGHT_COLUMNS
+        from parkour.evaluation.tables import HEIGHT_COLUMNS
 
         write_sweep(d / "eval", "height_sweep", sweep_rows(rec, grid, heights, "height_m", 0.02,
                                                            {"v_target": 0.5}),

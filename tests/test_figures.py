@@ -8,14 +8,8 @@ import numpy as np
 import pytest
 
 from parkour.cli.figures import plot_figures_main
-from parkour.evaluation.evaluate import (
-    HEIGHT_COLUMNS,
-    VELOCITY_COLUMNS,
-    height_trials,
-    sweep_rows,
-    velocity_trials,
-    write_sweep,
-)
+from parkour.evaluation.protocol import height_trials, velocity_trials
+from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS, sweep_rows, write_sweep
 from parkour.figures.ablation import (
     FILES,
     discover_runs,

@@ -7,17 +7,20 @@ import numpy as np
 import pytest
 
 from parkour.physics.config import SimConfig, TerrainConfig
-from parkour.physics.mjx import PDParams, Sim, build_model, pd_torque
+from parkour.physics.interface import PDParams
+from parkour.physics.mjx import MjxSim
+from parkour.physics.model import build_model
+from parkour.physics.pd import pd_torque
 from parkour.physics.terrain import ORIENT_LENGTH, ORIENT_WIDTH, box_geom_fields, make_box
 from parkour.robot import go2
 
 
 @pytest.fixture(scope="module")
-def sim() -> Sim:
-    return Sim(SimConfig(), TerrainConfig())
+def sim() -> MjxSim:
+    return MjxSim(SimConfig(), TerrainConfig())
 
 
-def test_model_mass_limits_and_ids(sim: Sim) -> None:
+def test_model_mass_limits_and_ids(sim: MjxSim) -> None:
     m = sim.mj_model
     assert abs(m.body_mass.sum() - 15.2) / 15.2 < 0.01
     assert m.nq == 19 and m.nv == 18 and m.nu == 12
@@ -67,7 +70,7 @@ def test_pd_torque_matches_hand_computed() -> None:
     np.testing.assert_allclose(tau, expected, rtol=1e-5)
     # The joint ranges clamp the target: the calf's -1.5 + 0.3 * 10 = 1.5 becomes its upper
     # limit -0.83776, so 20 * (-0.83776 - (-1.4)) - 1 = 10.2448; the others are in range.
-    jr = jnp.asarray(Sim(cfg, TerrainConfig()).ids.joint_range)
+    jr = jnp.asarray(MjxSim(cfg, TerrainConfig()).ids.joint_range)
     tau = pd_torque(q, qd, a, PDParams.nominal(), cfg, q_nom, limit, jr)
     expected[2] = 10.2448
     np.testing.assert_allclose(tau, expected, rtol=1e-5)
@@ -92,7 +95,7 @@ def test_pd_torque_matches_hand_computed() -> None:
     assert float(tau[1]) == pytest.approx(-4.41, rel=1e-5)
 
 
-def test_stand_and_per_env_boxes(sim: Sim) -> None:
+def test_stand_and_per_env_boxes(sim: MjxSim) -> None:
     """Four envs in one batch: flat floor, and boxes of 0.05 / 0.25 / 0.45 m (the largest, at the
     compiled size) under the robot. 5 s of PD at q_nom: the robot stands on each at the same
     height above its support, with feet touching that env's own box."""
@@ -151,7 +154,7 @@ def test_config_errors() -> None:
         SimConfig(terrain="mesh")  # type: ignore[arg-type]
 
 
-def test_mujoco_c_agrees_on_standing_height(sim: Sim) -> None:
+def test_mujoco_c_agrees_on_standing_height(sim: MjxSim) -> None:
     """Plain MuJoCo (C) on the same compiled model settles at the MJX height band too."""
     m = sim.mj_model
     d = mujoco.MjData(m)

@@ -14,8 +14,11 @@ import pytest
 
 from parkour.physics.backends import make_sim
 from parkour.physics.config import SimConfig, TerrainConfig
-from parkour.physics.mjx import PDParams, Sim, build_spec, pd_torque
+from parkour.physics.interface import PDParams
+from parkour.physics.mjx import MjxSim
+from parkour.physics.model import build_spec
 from parkour.physics.mujoco_c import MujocoSim
+from parkour.physics.pd import pd_torque
 from parkour.physics.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 from parkour.robot import go2
 from parkour.task.config import TERMS, EnvConfig
@@ -65,7 +68,7 @@ def test_trajectories_agree_with_mjx_on_flat_ground_and_a_box_edge() -> None:
     maxima over the second (trunk position / joint angles): flat 2.2e-5 m / 1.2e-4 rad, across
     the edge 3.4e-3 m / 0.060 rad, on the edge 5.8e-4 m / 0.019 rad; foot contact flags agree
     in 100 / 93 / 98.5 % of the steps."""
-    mjx_sim, c_sim = Sim(), MujocoSim(C)
+    mjx_sim, c_sim = MjxSim(), MujocoSim(C)
     t = jnp.arange(50) * 0.02
     phase = jnp.linspace(0.0, 2 * jnp.pi, 12, endpoint=False)
     acts = 0.5 * jnp.sin(2 * jnp.pi * 1.5 * t[:, None] + phase)  # [50, 12]
@@ -94,7 +97,7 @@ def test_the_sampled_impratio_acts_on_both_backends() -> None:
     top of Table V's range, where the effect has saturated). MJX follows MuJoCo C to 1e-6 m at
     impratio 1 and 1.2 mm at 10 / 20, a twentieth of the effect."""
     slid = {}
-    for name, sim in (("c", MujocoSim(C)), ("mjx", Sim())):
+    for name, sim in (("c", MujocoSim(C)), ("mjx", MjxSim())):
         base = sim.default_params()
         params = jax.tree.map(lambda *x: jnp.stack(x), *[
             base.replace(impratio=jnp.float32(v)) for v in (1.0, 10.0, 20.0)])
@@ -235,12 +238,12 @@ def test_config_errors() -> None:
     with pytest.raises(ValueError, match="backend must be"):
         SimConfig(backend="physx")  # type: ignore[arg-type]
     assert isinstance(make_sim(C), MujocoSim)
-    assert isinstance(make_sim(SimConfig(backend="jax")), Sim)
+    assert isinstance(make_sim(SimConfig(backend="jax")), MjxSim)
     # 'auto' on this CPU-only JAX: MuJoCo C for the box terrain, MJX for the heightfield.
     assert isinstance(make_sim(SimConfig()), MujocoSim)
-    assert isinstance(make_sim(SimConfig(terrain="hfield")), Sim)
+    assert isinstance(make_sim(SimConfig(terrain="hfield")), MjxSim)
     with pytest.raises(ValueError, match="make_sim picks"):
-        Sim(C)
+        MjxSim(C)
 
 
 def _first_episodes(env: BoxClimbEnv, policy: str, n: int = 256) -> dict[str, np.ndarray]:

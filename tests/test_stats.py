@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from parkour.common import stats
+from parkour.evaluation import tables as stats
 
 
 def test_wilson_interval_by_hand() -> None:
@@ -35,7 +35,7 @@ def test_wilson_interval_by_hand() -> None:
 
 
 def test_summarize_by_hand() -> None:
-    row = stats.summarize(success=[1, 0, 1, 0], waypoints=[3, 1, 3, 2], fell=[0, 1, 0, 0],
+    row = stats.summarize_arrays(success=[1, 0, 1, 0], waypoints=[3, 1, 3, 2], fell=[0, 1, 0, 0],
                           box_contact=[0, 0, 0, 0], timeout=[0, 0, 0, 1],
                           steps=[500, 100, 600, 700], dt=0.02)
     assert (row["trials"], row["successes"], row["success_rate"]) == (4, 2, 0.5)
@@ -44,16 +44,16 @@ def test_summarize_by_hand() -> None:
     assert row["box_contact_rate"] == 0.0 and row["timeout_rate"] == 0.25
     assert row["mean_duration_s"] == pytest.approx(1900 / 4 * 0.02)
     assert set(row) | {"orientation"} == set(stats.COMMON_COLUMNS)
-    empty = stats.summarize([], [], [], [], [], [], 0.02)
+    empty = stats.summarize_arrays([], [], [], [], [], [], 0.02)
     assert empty["trials"] == 0 and (empty["ci_low"], empty["ci_high"]) == (0.0, 1.0)
     assert math.isnan(empty["success_rate"]) and math.isnan(empty["mean_duration_s"])
     with pytest.raises(ValueError, match="same length"):
-        stats.summarize([1], [1, 2], [0], [0], [0], [1], 0.02)
+        stats.summarize_arrays([1], [1, 2], [0], [0], [0], [1], 0.02)
 
 
 def test_write_sweep_columns_and_float_format(tmp_path) -> None:
     row = {"height_m": 0.1, "v_target": "U(0.4,1.0)", "orientation": "all",
-           **stats.summarize([1, 0, 0], [3, 0, 1], [0, 1, 0], [0, 0, 0], [0, 0, 1],
+           **stats.summarize_arrays([1, 0, 0], [3, 0, 1], [0, 1, 0], [0, 0, 0], [0, 0, 1],
                              [50, 50, 50], 0.02), "extra": 7}
     jpath, cpath = stats.write_sweep(tmp_path / "o", "height_sweep", [row],
                                      stats.HEIGHT_COLUMNS, {"sweep": "box height"})
@@ -70,7 +70,8 @@ def test_write_sweep_columns_and_float_format(tmp_path) -> None:
 
 
 def test_stats_does_not_import_jax() -> None:
-    code = "import sys, parkour.common.stats; print('jax' in sys.modules)"
+    code = ("import sys, parkour.common.stats, parkour.evaluation.tables, "
+            "parkour.evaluation.protocol; print('jax' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "False"

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from parkour.physics.config import SimConfig
-from parkour.physics.mjx import Sim
+from parkour.physics.mjx import MjxSim
 from parkour.physics.terrain import (
     ORIENT_LENGTH,
     ORIENT_WIDTH,
@@ -104,7 +104,7 @@ def test_heightfield_rendering_answers_the_same_heights() -> None:
     """The box rendered into per-env heightfield data: our interpolation of it equals MuJoCo's own
     ray cast onto the compiled heightfield, and equals the exact box height away from the edges
     (within one cell of an edge the heightfield ramps)."""
-    sim = Sim(SimConfig(terrain="hfield"), CFG)
+    sim = MjxSim(SimConfig(terrain="hfield"), CFG)
     m = sim.mj_model
     box = _box(h=0.33, orient=ORIENT_LENGTH)
     data = np.asarray(render_hfield(box, jnp.asarray(hfield_grid(CFG)), CFG))

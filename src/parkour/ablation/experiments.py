@@ -193,7 +193,8 @@ def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None],
     """Evaluate one run unless its files are current; returns 'skipped' or 'evaluated'.
     Without ``dr_scale``: the protocol's sweeps (full DR) into ``RUN/eval/``; with it: the
     height sweep alone at that DR scale into ``RUN/eval/dr-reached/``."""
-    from parkour.evaluation.evaluate import EvalConfig, evaluate, height_grid
+    from parkour.evaluation.evaluate import EvalConfig, evaluate
+    from parkour.evaluation.protocol import height_grid
 
     sub = None if dr_scale is None else run_files.REACHED_DR_DIR
     velocity = args.eval_velocity and dr_scale is None

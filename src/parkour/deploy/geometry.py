@@ -1,5 +1,6 @@
-"""Rotations and the observation pieces in numpy float32, the same formulas as
-``parkour.task.observations`` / ``parkour.physics.terrain`` / ``parkour.task.commands``."""
+"""Rotations and the observation pieces in numpy float32 for the robot runtime: the rotation
+formulas are :mod:`parkour.common.rotations`' (the task runs the same ones in JAX), the types
+(float32 arrays, Python floats) the controller's."""
 
 from __future__ import annotations
 
@@ -7,18 +8,14 @@ import functools
 
 import numpy as np
 
+from parkour.common import rotations as rot
+
 F32 = np.float32
 
 
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix [3, 3] (body -> world) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = (F32(v) for v in np.asarray(q, F32))
-    one, two = F32(1), F32(2)
-    return np.array([
-        [one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y)],
-        [two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x)],
-        [two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y)],
-    ], F32)
+    return rot.quat_to_mat(np, np.asarray(q, F32)).astype(F32)
 
 
 def quat_from_yaw(yaw: float) -> np.ndarray:
@@ -27,13 +24,12 @@ def quat_from_yaw(yaw: float) -> np.ndarray:
 
 def yaw_of(q: np.ndarray) -> float:
     """Heading of the body x axis in the world xy plane."""
-    w, x, y, z = (F32(v) for v in np.asarray(q, F32))
-    return float(np.arctan2(F32(2) * (w * z + x * y), F32(1) - F32(2) * (y * y + z * z)))
+    return float(rot.yaw_of(np, np.asarray(q, F32)))
 
 
 def projected_gravity(q: np.ndarray) -> np.ndarray:
     """g_b = R^T (0, 0, -1) [3]."""
-    return (-quat_to_mat(q)[2]).astype(F32)
+    return rot.projected_gravity(np, np.asarray(q, F32)).astype(F32)
 
 
 def tilt_angle(gravity: np.ndarray) -> float:
@@ -42,9 +38,8 @@ def tilt_angle(gravity: np.ndarray) -> float:
 
 
 def to_yaw_frame(v_xy: np.ndarray, yaw: float) -> np.ndarray:
-    """World xy vector [2] in the robot's yaw frame: R(-yaw) v."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]], F32)
+    """World xy vector [2] in the robot's yaw frame: R(-yaw) v (in float64, then float32)."""
+    return rot.to_yaw_frame(np, np.asarray(v_xy, np.float64), float(yaw)).astype(F32)
 
 
 @functools.lru_cache(maxsize=1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from parkour.deploy.interfaces import JointCommand
+from parkour.robot import pd as eq1
 
 
 def clamp_targets(target: np.ndarray, joint_range: np.ndarray, margin: float = 0.0) -> np.ndarray:
@@ -15,20 +16,21 @@ def clamp_targets(target: np.ndarray, joint_range: np.ndarray, margin: float = 0
 
 def pd_torque(cmd: JointCommand, q: np.ndarray, qd: np.ndarray, limit: np.ndarray,
               hooks: dict[str, np.ndarray] | None = None) -> np.ndarray:
-    """tau = clip(kp (q* - q) + kd (qd* - qd) + tau_ff, -limit, limit)  (paper eq. 1).
+    """tau = clip(kp (q* - q) + kd (qd* - qd) + tau_ff, -limit, limit)  (paper eq. 1, the
+    law of :func:`parkour.robot.pd.pd_torque`, which the simulator runs too).
 
-    With the Table V control ``hooks`` (a DR sample, as ``parkour.physics.mjx.pd_torque``):
+    With the Table V control ``hooks`` (a DR sample, as ``parkour.physics.pd.pd_torque``):
     tau_pd = kp kp_f ((q* + offset) - q) + kd kd_f (qd* - qd) + tau_ff
     tau    = clip(strength * where(tau_pd > 0, asym, 2 - asym) * tau_pd, -limit, limit)
     """
     if hooks is None:
-        tau = cmd.kp * (cmd.q_target - q) + cmd.kd * (cmd.qd_target - qd) + cmd.tau_ff
-        return np.clip(tau, -limit, limit)
+        return eq1.pd_torque(np, q, qd, cmd.q_target, cmd.kp, cmd.kd, limit,
+                             qd_target=cmd.qd_target, tau_ff=cmd.tau_ff)
     h = hooks
-    tau = (cmd.kp * h["kp_factor"] * ((cmd.q_target + h["joint_offset"]) - q)
-           + cmd.kd * h["kd_factor"] * (cmd.qd_target - qd) + cmd.tau_ff)
-    tau = tau * np.where(tau > 0, h["asymmetry"], 2.0 - h["asymmetry"]) * h["motor_strength"]
-    return np.clip(tau, -limit, limit)
+    return eq1.pd_torque(np, q, qd, cmd.q_target + h["joint_offset"], cmd.kp * h["kp_factor"],
+                         cmd.kd * h["kd_factor"], limit, qd_target=cmd.qd_target,
+                         tau_ff=cmd.tau_ff, strength=h["motor_strength"],
+                         asymmetry=h["asymmetry"])
 
 
 def torque_limited_target(

@@ -183,7 +183,7 @@ def format_table(policy: str, rows: list[dict[str, Any]]) -> str:
 def run_breakdown(cfg: RewardsConfig, log: Callable[[str], None] = print) -> Path:
     """Roll out every policy and write ``rewards.json`` / ``rewards.md``; returns the folder."""
     from parkour.common.runs import run_dir_of
-    from parkour.evaluation.evaluate import baseline_policy, trained_policy
+    from parkour.evaluation.policies import baseline_policy, trained_policy
     from parkour.training.config import load_env_config
 
     cfg.validate()

@@ -22,7 +22,7 @@ def robot_section(sim_cfg: Any, action_bound: float = 1.0) -> dict[str, Any]:
     """Go2 low-level control constants (paper eq. 1) for the deployment side; ``action_bound``
     is the policy's bound c (its actions lie in (-c, c))."""
     from parkour.physics.config import TerrainConfig
-    from parkour.physics.mjx import build_model
+    from parkour.physics.model import build_model
     from parkour.robot import go2
 
     ids = go2.lookup_ids(build_model(sim_cfg, TerrainConfig()))
@@ -48,7 +48,7 @@ def robot_section(sim_cfg: Any, action_bound: float = 1.0) -> dict[str, Any]:
 
 
 def height_map_section(terrain_cfg: Any, sim_cfg: Any) -> dict[str, Any]:
-    from parkour.physics.mjx import build_model
+    from parkour.physics.model import build_model
     from parkour.robot import go2
 
     m = build_model(sim_cfg, terrain_cfg)

@@ -150,7 +150,7 @@ def pooled_rates(tables: Sequence[Sequence[dict]]) -> tuple[np.ndarray, np.ndarr
     grid, their trials pooled: k = sum_i k_i, n = sum_i n_i (the rows' ``successes`` and
     ``trials``; seeds as one population: the band is the trial noise, not the spread between
     seeds)."""
-    from parkour.common.stats import wilson_interval
+    from parkour.evaluation.tables import wilson_interval
 
     k = np.sum([[r["successes"] for r in t] for t in tables], axis=0)
     n = np.sum([[r["trials"] for r in t] for t in tables], axis=0)

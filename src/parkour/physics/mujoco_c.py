@@ -1,4 +1,4 @@
-"""MuJoCo C physics behind the :class:`parkour.physics.mjx.Sim` interface
+"""MuJoCo C physics behind the :class:`parkour.physics.interface.Physics` protocol
 (``SimConfig.backend='mujoco'``).
 
 The task (observations, rewards, terminations, DR sampling, curriculum, auto-reset) stays the one
@@ -10,17 +10,18 @@ inside the jitted program. Per call, for a batch of B envs:
    the collision data MuJoCo derives from sizes (``geom_rbound``, ``geom_aabb``).
 2. ``mujoco.rollout`` steps all B envs ``n_substeps`` times on a thread pool (one ``MjData`` per
    thread), from the carried (time, qpos, qvel) and warm start.
-3. The last substep's sensors give the :class:`parkour.physics.mjx.Readout` and the joint torques.
+3. The last substep's sensors give the :class:`parkour.physics.interface.Readout` and the
+   joint torques.
 
 The PD law of eq. 1 runs inside MuJoCo at every substep as two affine actuators per joint, one
 for each sign of the torque:
 
     f_+ = clip(a * m * (p' (c - q) - d' qd), 0, L),   f_- = clip((2 - a) * m * (...), -L, 0)
 
-with c = :func:`parkour.physics.mjx.joint_target` the held target (the control), p' = p kp_f, d'
+with c = :func:`parkour.physics.pd.joint_target` the held target (the control), p' = p kp_f, d'
 = d kd_f,
 m the motor strength, a the asymmetry and L the torque limit. Because a, 2 - a > 0, exactly one
-of f_+, f_- is non-zero and f_+ + f_- equals :func:`parkour.physics.mjx.pd_torque` (float64 here).
+of f_+, f_- is non-zero and f_+ + f_- equals :func:`parkour.physics.pd.pd_torque` (float64 here).
 
 What differs from MJX, by construction: MuJoCo C runs in float64 and the carried state is
 rounded to float32 between control steps (the JAX side holds it); the solver's warm start is
@@ -47,18 +48,10 @@ from flax import struct
 from mujoco import rollout as mj_rollout
 
 from parkour import cpu_dispatch_inline
-from parkour.physics.config import TerrainConfig
-from parkour.physics.mjx import (
-    COLLIDE_GEOM_NAMES,
-    PDParams,
-    PhysicsParams,
-    Readout,
-    SimConfig,
-    build_spec,
-    collide_geoms,
-    default_params,
-    joint_target,
-)
+from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.physics.interface import ARRAY_FIELDS, PDParams, PhysicsParams, Readout, default_params
+from parkour.physics.model import COLLIDE_GEOM_NAMES, build_spec, collide_geoms
+from parkour.physics.pd import joint_target
 from parkour.robot import go2
 
 cpu_dispatch_inline()  # the physics callback below hung under async dispatch (parkour docs)
@@ -85,7 +78,8 @@ def default_threads() -> int:
 
 
 def build_c_model(cfg: SimConfig, terrain: TerrainConfig) -> mujoco.MjModel:
-    """:func:`parkour.physics.mjx.build_spec`'s model with the PD actuators and the readout sensors.
+    """:func:`parkour.physics.model.build_spec`'s model with the PD actuators and the readout
+    sensors.
 
     Actuators [24]: per joint (go2.JOINT_NAMES order) '<joint>_pos' then '<joint>_neg', affine
     (force = g c - g q - g_d qd), force-limited to [0, L] / [-L, 0]; the per-env gains are
@@ -165,12 +159,6 @@ class _Layout:
         )
 
 
-PARAM_FIELDS = ("geom_size", "geom_pos", "geom_friction", "geom_solref", "body_mass",
-                "body_ipos", "dof_damping", "dof_armature", "dof_frictionloss")
-"""The MjModel arrays of a :class:`PhysicsParams` (its fields but gravity, impratio and the
-heightfield), in the order of an env's model row."""
-
-
 def resizable_geoms(ids: go2.Go2Ids) -> np.ndarray:
     """The geoms [7] whose size DR or the terrain changes (feet, trunk, lidar, box): their
     collision bounds must follow their size."""
@@ -191,11 +179,11 @@ def _geom_bounds(gtype: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.nd
 
 def write_params(m: mujoco.MjModel, fields: Mapping[str, np.ndarray], gravity: np.ndarray,
                  impratio: float, resizable: np.ndarray) -> None:
-    """Write one env's physics parameters into a plain ``MjModel``: the :data:`PARAM_FIELDS`
+    """Write one env's physics parameters into a plain ``MjModel``: the :data:`ARRAY_FIELDS`
     arrays, gravity and impratio, and the collision bounds MuJoCo derives from the sizes of the
     ``resizable`` geoms (``geom_rbound``, ``geom_aabb`` half-extents, which MuJoCo computes
     only when it compiles a model)."""
-    for name in PARAM_FIELDS:
+    for name in ARRAY_FIELDS:
         getattr(m, name)[:] = fields[name]
     m.opt.gravity[:] = gravity
     m.opt.impratio = impratio
@@ -265,7 +253,7 @@ class _Warnings:
 
 
 class MujocoSim:
-    """The :class:`parkour.physics.mjx.Sim` interface over MuJoCo C
+    """The :class:`parkour.physics.interface.Physics` protocol over MuJoCo C
     (``SimConfig.backend='mujoco'``)."""
 
     def __init__(self, cfg: SimConfig | None = None, terrain: TerrainConfig | None = None):
@@ -279,7 +267,7 @@ class MujocoSim:
         self.joint_range = jnp.asarray(self.ids.joint_range)  # [12, 2]
         self._layout = _Layout.of(self.mj_model)
         m = self.mj_model
-        self._sizes = [(name, getattr(m, name).shape) for name in PARAM_FIELDS]
+        self._sizes = [(name, getattr(m, name).shape) for name in ARRAY_FIELDS]
         ids = self.ids
         names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in collide_geoms(ids)]
         assert names == list(COLLIDE_GEOM_NAMES), names  # ids and sensors in one order
@@ -290,7 +278,7 @@ class MujocoSim:
         self._lock = threading.Lock()
         self._warnings = _Warnings()
 
-    # -- per-env parameters (as Sim) -----------------------------------------------------------
+    # -- per-env parameters (as MjxSim) -----------------------------------------------------------
     def default_params(self) -> PhysicsParams:
         return default_params(self.mj_model, self.cfg.terrain)
 
@@ -303,7 +291,7 @@ class MujocoSim:
         pair = lambda x, a, b: jnp.stack([x * a, x * b], axis=-1).reshape(-1)  # [24]
         gain = pair(self.cfg.kp * pd.kp_factor, m_a, m_b)
         damp = pair(self.cfg.kd * pd.kd_factor, m_a, m_b)
-        parts = [getattr(p, name).reshape(-1) for name in PARAM_FIELDS]
+        parts = [getattr(p, name).reshape(-1) for name in ARRAY_FIELDS]
         parts += [p.gravity.reshape(-1), p.impratio.reshape(1), gain, damp]
         return jnp.concatenate(parts).astype(jnp.float32)
 
@@ -333,7 +321,7 @@ class MujocoSim:
     def step(self, params: PhysicsParams, data: CState, action: jax.Array,
              pd: PDParams) -> tuple[CState, jax.Array, Readout]:
         """One control step (one env; batch it with vmap): returns (data, torques [12] of the
-        last substep, :class:`Readout`), as :meth:`parkour.physics.mjx.Sim.step`."""
+        last substep, :class:`Readout`), as :meth:`parkour.physics.interface.Physics.step`."""
         target = joint_target(action, pd, self.cfg, self.q_nom, self.joint_range)  # [12]
         row = self.model_row(params, pd)
         f32, m = jnp.float32, self.mj_model

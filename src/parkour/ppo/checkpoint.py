@@ -49,6 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 from flax import traverse_util
+from jax.sharding import NamedSharding, PartitionSpec
 
 from parkour.common import distributed
 from parkour.common.runs import POLICY_FILE, POLICY_SPEC_FILE, RunFileError, read_json
@@ -110,10 +111,21 @@ def _to_savable(tree: Any) -> Any:
         if _is_typed_key(x):
             return jax.random.key_data(x)
         if getattr(x, "size", 1) == 0:
-            return jnp.zeros((), jnp.int8)
+            return _placeholder(x)
         return x
 
     return jax.tree.map(out, tree)
+
+
+def _placeholder(x: Any) -> jax.Array:
+    """A scalar int8 0 in the place of a zero-size array, replicated over the mesh ``x`` lies
+    on: with several processes orbax writes only global arrays (a process-local placeholder is
+    refused: "Cannot serialize host local jax.Array ... in multi-host setting")."""
+    sharding = getattr(x, "sharding", None)
+    if isinstance(sharding, NamedSharding):
+        replicated = NamedSharding(sharding.mesh, PartitionSpec())
+        return jax.make_array_from_callback((), replicated, lambda _: np.zeros((), np.int8))
+    return jnp.zeros((), jnp.int8)
 
 
 def _from_savable(restored: Any, like: Any) -> Any:

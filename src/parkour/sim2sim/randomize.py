@@ -23,14 +23,15 @@ from typing import TYPE_CHECKING, Any
 import mujoco
 import numpy as np
 
-from parkour.physics.mujoco_c import PARAM_FIELDS, resizable_geoms, write_params
+from parkour.physics.interface import ARRAY_FIELDS
+from parkour.physics.mujoco_c import resizable_geoms, write_params
 from parkour.robot import go2
 from parkour.task.dr_config import DRConfig
 
 if TYPE_CHECKING:  # (sim2sim only: the real-robot path never imports this module)
     from parkour.task import randomization as dr
 
-MODEL_ROWS = (*PARAM_FIELDS, "geom_rbound", "geom_aabb")
+MODEL_ROWS = (*ARRAY_FIELDS, "geom_rbound", "geom_aabb")
 """MjModel arrays a DR sample writes (saved once as the nominal model)."""
 
 
@@ -93,7 +94,7 @@ class EpisodeDR:
         writes a sample into its physics (:func:`parkour.task.dr_apply.apply_dr`)."""
         import jax.numpy as jnp
 
-        from parkour.physics.mjx import default_params
+        from parkour.physics.interface import default_params
         from parkour.task import randomization as dr
         from parkour.task.dr_apply import apply_dr
 
@@ -101,7 +102,7 @@ class EpisodeDR:
         sample = dr.DRSample(**{k: jnp.asarray(v) for k, v in self.sample.items()})
         trunk_mass = float(nominal["body_mass"][ids.base_body])
         p = apply_dr(default_params(model, "box"), sample, ids, trunk_mass)
-        rows = {k: np.asarray(getattr(p, k), np.float64) for k in PARAM_FIELDS}
+        rows = {k: np.asarray(getattr(p, k), np.float64) for k in ARRAY_FIELDS}
         write_params(model, rows, np.asarray(p.gravity, np.float64), float(p.impratio),
                      resizable_geoms(ids))
 

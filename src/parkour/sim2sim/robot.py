@@ -19,7 +19,7 @@ from parkour.deploy.interfaces import BoxPose, JointCommand, Pose, RobotState
 from parkour.deploy.observation import box_height_at
 from parkour.deploy.safety import pd_torque
 from parkour.physics.config import SimConfig, TerrainConfig
-from parkour.physics.mjx import build_model
+from parkour.physics.model import build_model
 from parkour.robot import go2
 from parkour.sim2sim import randomize as rnd
 

@@ -14,7 +14,7 @@ under it, trunk/lidar touching the floor) or trunk/lidar contact with the box.
 Two sweeps: box height (each height x orientation; v_t sampled U(0.4, 1.0) m/s unless fixed)
 and target speed (each v_t x orientation at one height). Output: ``sim2sim.json`` (config,
 tables, every episode) and ``height_sweep.{json,csv}`` / ``velocity_sweep.{json,csv}``
-written by ``parkour.common.stats.write_sweep`` with the columns of
+written by ``parkour.evaluation.tables.write_sweep`` with the columns of
 ``parkour.evaluation.evaluate`` (height_m or
 v_target_mps, ..., orientation width / length / all, trials, successes, success_rate, Wilson
 95 % ci_low / ci_high, mean_waypoints, fall / box-contact / timeout rates, mean_duration_s), so
@@ -37,20 +37,13 @@ import tyro
 
 from parkour.common import runs as run_files
 from parkour.common.spec import NUM_WAYPOINTS
-from parkour.common.stats import (
-    HEIGHT_COLUMNS,
-    ORIENTATIONS,
-    VELOCITIES_MPS,
-    VELOCITY_COLUMNS,
-    VELOCITY_SWEEP_HEIGHT_M,
-    summarize,
-    write_sweep,
-)
-from parkour.common.stats import wilson_interval as wilson_interval
 from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
+from parkour.evaluation.protocol import ORIENTATIONS, VELOCITIES_MPS, VELOCITY_SWEEP_HEIGHT_M
+from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS, write_sweep
+from parkour.evaluation.tables import summarize_arrays as summarize
 from parkour.physics.config import SimConfig, TerrainConfig
 from parkour.sim2sim.randomize import EpisodeDR
 from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
@@ -161,7 +154,7 @@ def run_episode(
 
 def _table_row(trials: list[EpisodeResult], dt: float, **keys: Any) -> dict[str, Any]:
     """The statistics columns of ``parkour.evaluation.evaluate``
-    (``parkour.common.stats.summarize``)."""
+    (``parkour.evaluation.tables.summarize_arrays``)."""
     col = lambda f: np.array([f(r) for r in trials], np.float64)
     return {**keys, **summarize(col(lambda r: r.success), col(lambda r: r.waypoints),
                                 col(lambda r: r.fell), col(lambda r: r.box_contact),

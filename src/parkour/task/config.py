@@ -288,7 +288,7 @@ class EnvConfig:
     """End the episode when the trunk or lidar touches the box; off (default), the contact is
     only penalized by the Table III lidar-contact term, as a penalty in the paper's table implies
     (a terminal contact would be penalized once). Evaluation always counts a contact as failure
-    (``parkour.evaluation.evaluate.eval_env_config`` switches this on)."""
+    (``parkour.evaluation.protocol.eval_env_config`` switches this on)."""
     fall_tilt: float = 1.0
     """Fall when the tilt exceeds this angle (rad)."""
     fall_height: float = 0.12

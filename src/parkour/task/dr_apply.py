@@ -23,7 +23,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from parkour.physics.mjx import PhysicsParams
+from parkour.physics.interface import PhysicsParams
 from parkour.robot.go2 import Go2Ids
 from parkour.task.randomization import DRSample
 

@@ -19,14 +19,9 @@ import numpy as np
 from flax import struct
 
 from parkour.physics import terrain as tr
-from parkour.physics.backends import make_sim
-from parkour.physics.mjx import (
-    PDParams,
-    PhysicsParams,
-    Readout,
-    collide_geoms,
-    resolve_backend,
-)
+from parkour.physics.backends import make_sim, resolve_backend
+from parkour.physics.interface import PDParams, PhysicsParams, Readout
+from parkour.physics.model import collide_geoms
 from parkour.robot import go2
 from parkour.task import commands as cmd
 from parkour.task import config as tc

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from parkour.common import rotations as rot
 from parkour.common import spec
 from parkour.task.config import NoiseConfig
 
@@ -38,49 +39,34 @@ def sample_episode_noise(key: jax.Array, cfg: NoiseConfig) -> EpisodeNoise:
     )
 
 
-# --- rotations ------------------------------------------------------------------------------
+# --- rotations (the one implementation: parkour.common.rotations) --------------------------
 
 
 def quat_to_mat(q: jax.Array) -> jax.Array:
     """Rotation matrix [3, 3] (body -> world) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return rot.quat_to_mat(jnp, q)
 
 
 def euler_to_quat(
     roll: jax.typing.ArrayLike, pitch: jax.typing.ArrayLike, yaw: jax.typing.ArrayLike
 ) -> jax.Array:
     """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = jnp.cos(roll / 2), jnp.sin(roll / 2)
-    cp, sp = jnp.cos(pitch / 2), jnp.sin(pitch / 2)
-    cy, sy = jnp.cos(yaw / 2), jnp.sin(yaw / 2)
-    return jnp.stack([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ])
+    return rot.euler_to_quat(jnp, roll, pitch, yaw)
 
 
 def yaw_of(q: jax.Array) -> jax.Array:
     """Heading angle of the body x axis in the world xy plane."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return rot.yaw_of(jnp, q)
 
 
 def projected_gravity(q: jax.Array) -> jax.Array:
     """Unit gravity direction in the body frame: g_b = R^T [0, 0, -1]  [3]."""
-    return quat_to_mat(q).T @ jnp.array([0.0, 0.0, -1.0])
+    return rot.projected_gravity(jnp, q)
 
 
 def to_yaw_frame(v_xy: jax.Array, yaw: jax.Array) -> jax.Array:
     """World xy vector [2] expressed in the robot's yaw frame: R(-yaw) v."""
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    return jnp.stack([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]])
+    return rot.to_yaw_frame(jnp, v_xy, yaw)
 
 
 # --- observation vectors --------------------------------------------------------------------
