@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 import tyro
 
+from parkour.ppo.rollout import policy_step
 from parkour.task import config as tc
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
@@ -111,7 +112,7 @@ def make_rollout(env: BoxClimbEnv, act: Callable, num_envs: int, steps: int,
                  t: jax.Array) -> tuple[tuple[Any, dict[str, jax.Array]], None]:
             state, sums = carry
             keys = jax.random.split(jax.random.fold_in(k_act, t), num_envs)
-            state = jax.vmap(env.step)(state, act(params, state.obs["actor"], keys))
+            state, _ = policy_step(env, lambda o: (act(params, o["actor"], keys), None), state)
             m = state.metrics
             pos = cast(jax.Array, sum(m[k] for k in gains))  # [B]
             neg = cast(jax.Array, sum(m[k] for k in penalties))  # [B] at scale 1

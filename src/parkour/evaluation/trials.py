@@ -24,6 +24,7 @@ from flax import struct
 
 from parkour.evaluation.policies import ActFn, Policy
 from parkour.evaluation.protocol import TrialGrid
+from parkour.ppo.rollout import policy_step
 from parkour.task.env import BoxClimbEnv
 
 
@@ -104,7 +105,7 @@ def make_rollout(env: BoxClimbEnv, act: ActFn) -> Callable:
                  ) -> tuple[jax.Array, Any, FirstEpisode]:
             t, s, rec = carry
             keys = jax.vmap(jax.random.fold_in, (0, None))(act_keys, t)
-            s = jax.vmap(env.step)(s, act(params, s.obs["actor"], keys))
+            s, _ = policy_step(env, lambda obs: (act(params, obs["actor"], keys), None), s)
             return t + 1, s, record_from_state(rec, s, t + 1)
 
         init = (jnp.asarray(0, jnp.int32), state, empty_record(heights.shape[0]))

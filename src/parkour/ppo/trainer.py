@@ -70,13 +70,13 @@ from parkour.ppo.losses import (
 from parkour.ppo.networks import PPONetworks, make_networks
 from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
 from parkour.ppo.protocol import (
-    BatchStepEnv,
     CountMetricsEnv,
     Env,
     StaggerEnv,
     SummaryEnv,
     check_obs_layout,
 )
+from parkour.ppo.rollout import policy_step
 
 AXIS = "data"
 
@@ -234,12 +234,6 @@ class Trainer:
                    obs: jax.Array) -> jax.Array:
         return normalize(normalizer[name], obs, self.std_eps, self.cfg.obs_clip)
 
-    def _batch_step(self, env_state: Any, action: jax.Array) -> Any:
-        """One step of the local env batch: ``env.step_batch`` if the env has it, else vmap."""
-        if isinstance(self.env, BatchStepEnv):
-            return self.env.step_batch(env_state, action)
-        return jax.vmap(self.env.step)(env_state, action)
-
     def _value(self, params: Any, normalizer: dict[str, RunningStats],
                critic_obs: jax.Array) -> jax.Array:
         """V(obs) [N] of raw critic observations [N, C_obs]."""
@@ -277,16 +271,21 @@ class Trainer:
                      k: jax.Array) -> tuple[tuple[Any, jax.Array, jax.Array], Any]:
             env_state, ep_ret, ep_len = carry
             obs = env_state.obs
-            mu, sigma = nets.policy(
-                params["actor"], self._normalize(normalizer, "actor", obs["actor"])
-            )
-            env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
-            u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
+
+            def act(obs: dict[str, jax.Array]) -> tuple[jax.Array, tuple[jax.Array, ...]]:
+                mu, sigma = nets.policy(
+                    params["actor"], self._normalize(normalizer, "actor", obs["actor"])
+                )
+                env_keys = jax.vmap(jax.random.fold_in, (None, 0))(k, env_ids)  # [B_l, 2]
+                u = jax.vmap(dist.sample_raw)(env_keys, mu, sigma)  # [B_l, A]
+                return dist.squash(u, bound), (mu, sigma, u)
+
+            nxt, (mu, sigma, u) = policy_step(self.env, act, env_state)
             logp = dist.log_prob(mu, sigma, u, bound)  # [B_l]
             value = self._value(params, normalizer, obs["critic"])
             # env outputs that do not depend on the state (constants) must still be marked
             # device-varying to match the scan carry
-            nxt = _varying(self._batch_step(env_state, dist.squash(u, bound)))
+            nxt = _varying(nxt)
             reward = nxt.reward.astype(jnp.float32)
             done = nxt.done.astype(jnp.float32)
             final_value = self._final_values(params, normalizer, nxt.final_obs["critic"], done)
