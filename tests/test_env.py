@@ -74,8 +74,25 @@ def test_penalties_hand_computed_and_scaled() -> None:
     # The reached-goal reward is never scaled by the penalty scale: 60 * dt.
     assert float(terms["goal_reached"]) == pytest.approx(60 * 0.02)
     _, zero_scale = rw.compute_rewards(x, c, jnp.asarray(0.0))
-    assert all(float(zero_scale[n]) == 0.0 for n in tc.PENALTIES)
-    assert set(terms) == set(tc.TERMS) and len(tc.TERMS) == 18  # eq. 3 + 17 Table III rows
+    assert all(float(zero_scale[n]) == 0.0 for n in tc.term_names("penalty"))
+    names = tc.term_names()
+    assert set(terms) == set(names) and len(names) == 18  # eq. 3 + 17 Table III rows
+
+
+def test_a_term_without_its_function_or_a_function_without_its_term_is_one_error() -> None:
+    """The import-time checks of the reward table: each names the offending term."""
+    fns = dict(rw.FUNCTIONS)
+    del fns["heading"]
+    with pytest.raises(ValueError, match="term 'heading' has no function"):
+        rw.bind_functions(tc.REWARD_TERMS, fns)
+    with pytest.raises(ValueError, match="function 'stride' is no term of the table"):
+        rw.bind_functions(tc.REWARD_TERMS, {**rw.FUNCTIONS, "stride": rw.heading})
+    with pytest.raises(ValueError, match="reward term 'torque' is declared 2 times"):
+        tc.check_reward_table((*tc.REWARD_TERMS, tc.RewardTerm("torque", "torque", "penalty", "")))
+    with pytest.raises(ValueError, match="'stride' names coefficient 'stride', which is no"):
+        tc.check_reward_table((tc.RewardTerm("stride", "stride", "penalty", ""),))
+    with pytest.raises(ValueError, match="reward term 'stride' has kind 'bonus'"):
+        tc.check_reward_table((tc.RewardTerm("stride", "torque", "bonus", ""),))  # type: ignore
 
 
 def test_the_remaining_raw_terms_by_hand() -> None:
@@ -120,15 +137,15 @@ def test_every_table_iii_row_is_its_coefficient_times_dt() -> None:
     )
     c = tc.RewardConfig()
     _, terms = rw.compute_rewards(x, c, jnp.asarray(0.3))
-    for name in tc.TERMS:
+    for name in tc.term_names():
         raw = float(getattr(rw, name)(x, c))
         assert raw > 0, name
-        if name in tc.PENALTIES:
+        if name in tc.term_names("penalty"):
             want = -getattr(c, name) * 0.04 * 0.3 * raw
         else:  # tracking (per step, not x dt) and the goal (x dt): never x the penalty scale
             want = getattr(c, name) * (0.04 if name == "goal_reached" else 1.0) * raw
         assert float(terms[name]) == pytest.approx(want, rel=1e-5), name
-    assert len(tc.PENALTIES) == 16
+    assert len(tc.term_names("penalty")) == 16
 
 
 def test_waypoints_advance_and_progress() -> None:
@@ -502,7 +519,7 @@ def test_standing_still_at_full_penalty_never_gets_a_negative_reward(env, step4)
     raws, rewards = [], []
     for _ in range(40):
         s = step4(s, jnp.zeros((4, 12)))
-        raws.append(sum(np.asarray(s.metrics[f"reward/{k}"]) for k in tc.TERMS))
+        raws.append(sum(np.asarray(s.metrics[f"reward/{k}"]) for k in tc.term_names()))
         rewards.append(np.asarray(s.reward))
     raw, reward = np.stack(raws), np.stack(rewards)
     assert (reward >= 0.0).all()

@@ -3,8 +3,12 @@ own numbers, transcribed here from its text and tables (../shared/seed; not from
 Table II, eq. 1, the curriculum of section III-D, Table III (all 17 rows), Table IV and Table V.
 Change one value in the code's defaults and the matching line here fails."""
 
+import jax.numpy as jnp
 import pytest
+from test_env import _inputs
 
+from parkour.task import config as tc
+from parkour.task import metrics as mt
 from parkour.task import rewards as rw
 from parkour.training.config import preset
 
@@ -58,8 +62,30 @@ def test_table_iii_all_17_coefficients() -> None:
     got = {row: getattr(r, field) for row, field in TABLE_III_FIELD.items()}
     assert got == pytest.approx(TABLE_III, rel=0, abs=0)
     # every penalty row is one reward term of the env, and nothing else is (plus eq. 3)
-    assert set(TABLE_III_FIELD.values()) | {"tracking"} == set(rw.TERMS)
+    assert set(TABLE_III_FIELD.values()) | {"tracking"} == set(tc.term_names())
     assert PAPER.env.sim.ctrl_dt == 0.02  # "multiplied by the simulation time step dt = 0.02"
+
+
+def test_the_reward_table_is_the_single_source_of_the_terms() -> None:
+    """REWARD_TERMS holds eq. 3 and each Table III row exactly once, with the paper's
+    coefficient (read through the row's RewardConfig field) and its kind; the raw functions, the
+    weighted terms of compute_rewards and the env's reward/<name> metrics are exactly the table's
+    names, in its order."""
+    table = tc.REWARD_TERMS
+    assert sorted(t.source for t in table) == sorted(["eq. 3", *TABLE_III])  # each row once
+    r = PAPER.env.rewards
+    for t in table:
+        if t.source == "eq. 3":
+            assert (t.name, t.coef, t.kind, getattr(r, t.coef)) == (
+                "tracking", "tracking", "tracking", 1.0)
+            continue
+        assert t.coef == TABLE_III_FIELD[t.source], t.source
+        assert getattr(r, t.coef) == TABLE_III[t.source], t.source
+        assert t.kind == ("goal" if t.source == "Reached Goal Reward" else "penalty"), t.source
+    names = [t.name for t in table]
+    _, terms = rw.compute_rewards(_inputs(), r, jnp.asarray(1.0))
+    assert list(terms) == list(rw.FUNCTIONS) == names
+    assert [m for m in mt.STEP_METRICS if m.startswith("reward/")] == [f"reward/{n}" for n in names]
 
 
 def test_eq1_pd_law_and_curriculum_of_section_iii() -> None:

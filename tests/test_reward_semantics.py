@@ -137,7 +137,7 @@ def test_forced_scales_override_the_variant() -> None:
 def test_breakdown_summary_scales_penalties_and_counts_the_clip() -> None:
     """Two env-steps: terms at penalty scale 1 sum to tracking 0.02, torque -0.01 and
     action rate -0.03 (totals 0.02 and -0.04 over the two steps)."""
-    zeros = {f"term/{k}": 0.0 for k in tc.TERMS}
+    zeros = {f"term/{k}": 0.0 for k in tc.term_names()}
     sums = dict(zeros, **{"term/tracking": 0.02, "term/torque": -0.01, "term/action_rate": -0.03})
     sums.update({"episode/done": 1.0, "episode/fall": 1.0, "episode/box_contact": 0.0,
                  "episode/timeout": 0.0, "episode/success": 0.0, "episode/waypoints": 0.0})

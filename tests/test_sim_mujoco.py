@@ -18,7 +18,7 @@ from parkour.physics.mjx import PDParams, Sim, build_spec, pd_torque
 from parkour.physics.mujoco_c import MujocoSim
 from parkour.physics.terrain import ORIENT_WIDTH, box_geom_fields, make_box
 from parkour.robot import go2
-from parkour.task.config import TERMS, EnvConfig
+from parkour.task.config import EnvConfig, term_names
 from parkour.task.env import BoxClimbEnv
 
 C = SimConfig(backend="mujoco")
@@ -366,7 +366,7 @@ def _env_episode(backend: str, n: int = 2, steps: int = 25) -> dict[str, np.ndar
 
         def body(s, a):
             s = jax.vmap(env.step)(s, jnp.broadcast_to(a, (n, 12)))
-            raw = sum(s.metrics[f"reward/{k}"] for k in TERMS)  # [n] before the clip
+            raw = sum(s.metrics[f"reward/{k}"] for k in term_names())  # [n] before the clip
             return s, (s.data.qpos[:, :3], s.obs["actor"], raw, s.done)
 
         return jax.lax.scan(body, s, acts)[1]

@@ -99,8 +99,8 @@ def make_rollout(env: BoxClimbEnv, act: Callable, num_envs: int, steps: int,
     """Jitted ``rollout(params, key) -> sums``: ``num_envs`` envs for ``steps`` steps; sums over
     all env-steps of every term (``term/<name>``), of raw_s / clip_s / 1[clip_s != raw_s] per
     scale (``raw/<s>``, ``clipped/<s>``, ``clip_steps/<s>``) and of the episode events."""
-    penalties = [f"reward/{k}" for k in tc.PENALTIES]
-    gains = [f"reward/{k}" for k in tc.TERMS if k not in tc.PENALTIES]
+    penalties = [f"reward/{k}" for k in tc.term_names("penalty")]
+    gains = [f"reward/{k}" for k in tc.term_names("tracking", "goal")]
     s = jnp.asarray(scales, jnp.float32)  # [S]
 
     def rollout(params: Any, key: jax.Array) -> dict[str, jax.Array]:
@@ -117,14 +117,14 @@ def make_rollout(env: BoxClimbEnv, act: Callable, num_envs: int, steps: int,
             neg = cast(jax.Array, sum(m[k] for k in penalties))  # [B] at scale 1
             raw = pos[None] + s[:, None] * neg[None]  # [S, B]
             clipped = jnp.maximum(raw, 0.0)
-            step = {f"term/{k}": jnp.sum(m[f"reward/{k}"]) for k in tc.TERMS}
+            step = {f"term/{k}": jnp.sum(m[f"reward/{k}"]) for k in tc.term_names()}
             step.update({k: jnp.sum(m[k]) for k in EVENTS})
             step["raw"] = raw.sum(-1)
             step["clipped"] = clipped.sum(-1)
             step["clip_steps"] = (raw < 0).astype(jnp.float32).sum(-1)
             return (state, jax.tree.map(jnp.add, sums, step)), None
 
-        zeros = {f"term/{k}": 0.0 for k in tc.TERMS} | {k: 0.0 for k in EVENTS}
+        zeros = {f"term/{k}": 0.0 for k in tc.term_names()} | {k: 0.0 for k in EVENTS}
         zeros = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), zeros)
         zeros |= {k: jnp.zeros(s.shape, jnp.float32) for k in ("raw", "clipped", "clip_steps")}
         (_, sums), _ = jax.lax.scan(body, (state, zeros), jnp.arange(steps))
@@ -140,8 +140,8 @@ def summarize(sums: dict[str, Any], scales: Sequence[float], env_steps: int,
     ends = float(sums["episode/done"])
     rows = []
     for i, sc in enumerate(scales):
-        terms = {k: float(sums[f"term/{k}"]) / env_steps * (sc if k in tc.PENALTIES else 1.0)
-                 for k in tc.TERMS}
+        terms = {t.name: float(sums[f"term/{t.name}"]) / env_steps
+                 * (sc if t.kind == "penalty" else 1.0) for t in tc.REWARD_TERMS}
         mag = sum(abs(v) for v in terms.values())
         rows.append({
             "penalty_scale": float(sc),
@@ -163,7 +163,7 @@ def format_table(policy: str, rows: list[dict[str, Any]]) -> str:
     head = f"{'term (x1e-3 per step)':<24s}" + "".join(
         f"{'s = ' + format(r['penalty_scale'], 'g'):>20s}" for r in rows)
     lines = [f"policy: {policy}", head]
-    for k in tc.TERMS:
+    for k in tc.term_names():
         lines.append(f"{k:<24s}" + "".join(
             f"{1e3 * r['terms'][k]:>11.3f} ({100 * r['shares'][k]:>5.1f}%)" for r in rows))
     for key, label in (("raw_total", "total, no clip"), ("clipped_total", "total, clipped")):

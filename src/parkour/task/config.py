@@ -8,8 +8,8 @@ code they configure: :mod:`parkour.task.commands`, :mod:`parkour.task.observatio
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Literal
+from dataclasses import dataclass, field, fields
+from typing import Literal, get_args
 
 from parkour.common import checks
 from parkour.physics.config import SimConfig, TerrainConfig
@@ -155,22 +155,85 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         checks.require_finite(self)
-        checks.non_negative(self, *TERMS, "max_air_time", "clearance_target",
-                            "below_ground_margin")
+        checks.non_negative(self, *(t.coef for t in REWARD_TERMS), "max_air_time",
+                            "clearance_target", "below_ground_margin")
         checks.positive(self, "base_height_target")
         checks.require(self, "soft_joint_limit", 0.0 < self.soft_joint_limit <= 1.0,
                        "lie in (0, 1]")
 
 
-PENALTIES: tuple[str, ...] = (
-    "vertical_velocity", "ang_vel_xy", "orientation", "joint_limits", "joint_velocity",
-    "joint_acceleration", "torque", "action_rate", "air_time", "base_height", "symmetry_air",
-    "feet_clearance", "below_ground", "yaw_rate", "heading", "lidar_contact",
+RewardKind = Literal["tracking", "penalty", "goal"]
+"""How a term's coefficient c_k applies to its raw value raw_k (eq. 3, the Table III caption):
+
+    tracking   + w_k * raw_k           w_k = c_k  (c_k * dt with RewardConfig.tracking_times_dt)
+    penalty    - w_k * s * raw_k       w_k = c_k * dt, s the curriculum's RP penalty scale
+    goal       + w_k * raw_k           w_k = c_k * dt  (never x s)"""
+
+REWARD_KINDS: tuple[str, ...] = get_args(RewardKind)
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One row of the reward table: a term of the step reward."""
+
+    name: str
+    """The term: its raw function ``parkour.task.rewards.<name>`` and its metric
+    ``reward/<name>``."""
+    coef: str
+    """The :class:`RewardConfig` field holding its coefficient c_k."""
+    kind: RewardKind
+    """Whether dt and the RP penalty scale apply (:data:`RewardKind`)."""
+    source: str
+    """Where the paper states it: eq. 3, or the row of Table III."""
+
+
+REWARD_TERMS: tuple[RewardTerm, ...] = (
+    # RewardTerm(name, coefficient field, kind, paper)
+    RewardTerm("tracking", "tracking", "tracking", "eq. 3"),
+    RewardTerm("vertical_velocity", "vertical_velocity", "penalty", "Vertical Velocity Penalty"),
+    RewardTerm("ang_vel_xy", "ang_vel_xy", "penalty", "Pitch/Roll Angular Velocity Penalty"),
+    RewardTerm("orientation", "orientation", "penalty", "Pitch/Roll Angular Position Penalty"),
+    RewardTerm("joint_limits", "joint_limits", "penalty", "Joint Position Limit Penalty"),
+    RewardTerm("joint_velocity", "joint_velocity", "penalty", "Joint Velocity Penalty"),
+    RewardTerm("joint_acceleration", "joint_acceleration", "penalty", "Joint Acceleration Penalty"),
+    RewardTerm("torque", "torque", "penalty", "Joint Torque Penalty"),
+    RewardTerm("action_rate", "action_rate", "penalty", "Action Rate Penalty"),
+    RewardTerm("air_time", "air_time", "penalty", "Air Time Penalty"),
+    RewardTerm("base_height", "base_height", "penalty", "Base Height Penalty"),
+    RewardTerm("symmetry_air", "symmetry_air", "penalty", "Symmetry Air Penalty"),
+    RewardTerm("feet_clearance", "feet_clearance", "penalty", "Feet Clearance Penalty"),
+    RewardTerm("below_ground", "below_ground", "penalty", "Geometry Below Ground Penalty"),
+    RewardTerm("yaw_rate", "yaw_rate", "penalty", "Yaw Angular Velocity Penalty"),
+    RewardTerm("heading", "heading", "penalty", "Front Heading Penalty"),
+    RewardTerm("lidar_contact", "lidar_contact", "penalty", "Lidar Contact Penalty"),
+    RewardTerm("goal_reached", "goal_reached", "goal", "Reached Goal Reward"),
 )
+"""The reward terms, in the order they are summed and logged: the one place a term is declared
+(its raw function in :mod:`parkour.task.rewards`, checked against this table at import)."""
 
 
-TERMS: tuple[str, ...] = ("tracking", *PENALTIES, "goal_reached")
+def term_names(*kinds: RewardKind) -> tuple[str, ...]:
+    """Names of the :data:`REWARD_TERMS` of the given kinds (all without any), in table order."""
+    return tuple(t.name for t in REWARD_TERMS if not kinds or t.kind in kinds)
 
+
+def check_reward_table(table: tuple[RewardTerm, ...]) -> None:
+    """Every name once, every kind known, every coefficient a :class:`RewardConfig` field; one
+    ValueError naming the offending row."""
+    known = {f.name for f in fields(RewardConfig)}
+    names = [t.name for t in table]
+    for t in table:
+        if names.count(t.name) != 1:
+            raise ValueError(f"reward term {t.name!r} is declared {names.count(t.name)} times")
+        if t.kind not in REWARD_KINDS:
+            raise ValueError(f"reward term {t.name!r} has kind {t.kind!r}, not one of "
+                             f"{', '.join(REWARD_KINDS)}")
+        if t.coef not in known:
+            raise ValueError(f"reward term {t.name!r} names coefficient {t.coef!r}, which is no "
+                             f"RewardConfig field")
+
+
+check_reward_table(REWARD_TERMS)
 
 
 # --------------------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from parkour.task.config import TERMS
+from parkour.task.config import term_names
 
 HEIGHT_BINS_CM: tuple[int, ...] = (2, 5, 10, 15, 25, 45)
 """Edges (cm) of the box-height bins of the per-height episode counts (the last bin is closed
@@ -45,7 +45,7 @@ EVENT_METRICS: tuple[str, ...] = (
 """The metrics that are 0/1 event flags per step (the trainer's ``count_metrics`` hook)."""
 
 STEP_METRICS: tuple[str, ...] = (
-    *(f"reward/{k}" for k in TERMS),
+    *(f"reward/{k}" for k in term_names()),
     "curriculum/beta", "curriculum/promoted", "curriculum/demoted", "episode/done",
     "episode/success", "episode/fall", "episode/box_contact", "episode/timeout",
     "episode/waypoints", "env/nan_resets", "env/leg_contact", "env/box_contact",
