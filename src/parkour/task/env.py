@@ -116,6 +116,34 @@ def _force_box(box: tr.Box, f: Forced) -> tr.Box:
     )
 
 
+
+def _pd_params(sample: dr.DRSample) -> PDParams:
+    """The PD law's per-episode DR factors (eq. 1 with Table V's motor strength, kp / kd
+    factors, asymmetry and joint offsets)."""
+    return PDParams(
+        motor_strength=sample.motor_strength,
+        kp_factor=sample.kp_factor,
+        kd_factor=sample.kd_factor,
+        asymmetry=sample.asymmetry,
+        joint_offset=sample.joint_offset,
+    )
+
+
+def _fresh_carry(key: jax.Array, level: jax.Array, episodes: jax.Array, box: tr.Box,
+                 prev: EnvState | None) -> Carry:
+    """The carry of a new episode: ``prev``'s last-finished-episode record, or (the first
+    episode, none finished yet) zeros with this episode's own box on record."""
+    if prev is None:  # the first episode: no finished one yet, its own box on record
+        last = (jnp.asarray(0, jnp.int32), jnp.zeros((), jnp.float32), box.height,
+                box.orientation)
+    else:  # keep the last finished episode's record
+        c = prev.carry
+        last = (c.last_waypoints, c.last_success, c.last_height, c.last_orientation)
+    return Carry(key=key, level=level, episodes=jnp.asarray(episodes, jnp.int32),
+                 last_waypoints=last[0], last_success=last[1], last_height=last[2],
+                 last_orientation=last[3])
+
+
 class BoxClimbEnv:
     """The box-climbing environment (protocol of :mod:`parkour.ppo.protocol`)."""
 
@@ -254,15 +282,54 @@ class BoxClimbEnv:
         prev: EnvState | None = None,
         force: Forced | None = None,
     ) -> EnvState:
-        cfg = self.cfg
+        """A fresh episode at ``level`` (the config's fixed level if set): box, DR sample,
+        initial state, commands and noise drawn from ``key``; ``prev`` (an auto-reset) lends its
+        data buffers, its last-episode record and its metrics."""
         (k_next, k_box, k_dr, k_init, k_cmd, k_noise, k_obs) = jax.random.split(key, 7)
-        ccfg = cfg.curriculum
+        level, beta, s_dr, s_rp = self._episode_scales(level)
+        box, sample, init, commands = self._draw_episode(k_box, k_dr, k_init, k_cmd, beta, s_dr,
+                                                         force)
+        params = apply_dr(self._write_box(self._base_params, box), sample, self.ids,
+                          self._nominal.trunk_mass)
+        pd = _pd_params(sample)
+        qpos, qvel = self._initial_pose(commands, init)
+        data = self._fresh_data(prev, qpos, qvel)
+        noise = ob.sample_episode_noise(k_noise, self.cfg.noise)
+        zeros4 = jnp.zeros(4)
+        episode = self._fresh_episode(init, sample, s_dr, s_rp, noise, zeros4)
+        carry = _fresh_carry(k_next, level, episodes, box, prev)
+        obs = self._observe(k_obs, qpos, qvel, box, commands, episode, zeros4)
+        zero = jnp.zeros((), jnp.float32)
+        metrics = prev.metrics if prev is not None else mt.zero_metrics()
+        return EnvState(
+            data=data, params=params, pd=pd, box=box, commands=commands, carry=carry,
+            episode=episode, obs=obs, final_obs=obs, reward=zero, done=zero, truncation=zero,
+            metrics=metrics,
+        )
+
+    def _episode_scales(
+        self, level: jax.Array
+    ) -> tuple[jax.Array, jax.Array, jax.Array | float, jax.Array | float]:
+        """(level, beta, s_dr, s_rp) of a new episode: the fixed level if the config sets one,
+        beta = beta(level) (section III-D spacing), the variant's DR / RP scales at beta unless
+        the config forces them."""
+        cfg = self.cfg
         if cfg.fixed_level is not None:
             level = jnp.asarray(cfg.fixed_level, jnp.int32)
-        beta = cur.beta_of(level, ccfg)
+        beta = cur.beta_of(level, cfg.curriculum)
         s_dr = cur.dr_scale(beta, self.variant) if cfg.dr_scale is None else cfg.dr_scale
         s_rp = (cur.penalty_scale(beta, self.variant) if cfg.penalty_scale is None
                 else cfg.penalty_scale)
+        return level, beta, s_dr, s_rp
+
+    def _draw_episode(
+        self, k_box: jax.Array, k_dr: jax.Array, k_init: jax.Array, k_cmd: jax.Array,
+        beta: jax.Array, s_dr: jax.Array | float, force: Forced | None,
+    ) -> tuple[tr.Box, dr.DRSample, dr.InitSample, cmd.Commands]:
+        """The episode's draws, each from its own key: the box at ``beta``, the DR sample and
+        the initial-state noise at DR scale ``s_dr``, the waypoints and target speed; ``force``
+        (reset_with) overrides the box height / orientation and the target speed where set."""
+        cfg = self.cfg
         box = tr.sample_box(k_box, beta, cfg.terrain)
         if force is not None:
             box = _force_box(box, force)
@@ -273,32 +340,36 @@ class BoxClimbEnv:
             commands = commands.replace(
                 v_target=jnp.where(force.v_target >= 0, force.v_target, commands.v_target)
             )
-        params = apply_dr(self._write_box(self._base_params, box), sample, self.ids,
-                          self._nominal.trunk_mass)
-        pd = PDParams(
-            motor_strength=sample.motor_strength,
-            kp_factor=sample.kp_factor,
-            kd_factor=sample.kd_factor,
-            asymmetry=sample.asymmetry,
-            joint_offset=sample.joint_offset,
-        )
-        # Initial pose: face the first waypoint, plus the Table V yaw / roll / pitch noise.
+        return box, sample, init, commands
+
+    def _initial_pose(
+        self, commands: cmd.Commands, init: dr.InitSample
+    ) -> tuple[jax.Array, jax.Array]:
+        """qpos [19], qvel [18] of a new episode: at the start point, facing the first waypoint,
+        plus the Table V yaw / roll / pitch noise and the initial joint / trunk velocities.
+
+            yaw_0 = atan2(w_0y - p_y, w_0x - p_x) + dyaw
+        """
         to_goal = commands.waypoints[0] - commands.start
         yaw0 = jnp.arctan2(to_goal[1], to_goal[0]) + init.yaw
         quat = ob.euler_to_quat(init.roll, init.pitch, yaw0)
         qpos = jnp.concatenate([
-            jnp.stack([commands.start[0], commands.start[1], jnp.asarray(cfg.start_height)]),
+            jnp.stack([commands.start[0], commands.start[1], jnp.asarray(self.cfg.start_height)]),
             quat, init.joint_pos,
         ])
         # qvel[:3] of a free joint is the world-frame linear velocity, qvel[3:6] the body-frame
         # angular velocity.
         qvel = jnp.concatenate([init.lin_vel, init.ang_vel, init.joint_vel])
-        data = self._fresh_data(prev, qpos, qvel)
-        noise = ob.sample_episode_noise(k_noise, cfg.noise)
-        zeros4 = jnp.zeros(4)
-        episode = Episode(
+        return qpos, qvel
+
+    def _fresh_episode(
+        self, init: dr.InitSample, sample: dr.DRSample, s_dr: jax.Array | float,
+        s_rp: jax.Array | float, noise: ob.EpisodeNoise, zeros4: jax.Array,
+    ) -> Episode:
+        """The per-episode record at step 0 (no action yet, feet in the air for 0 s)."""
+        return Episode(
             step=jnp.asarray(0, jnp.int32),
-            time_limit=jnp.asarray(cfg.episode_steps, jnp.int32),
+            time_limit=jnp.asarray(self.cfg.episode_steps, jnp.int32),
             last_action=jnp.zeros(12),
             qd_prev=init.joint_vel,
             air_time=zeros4,
@@ -309,23 +380,6 @@ class BoxClimbEnv:
             push_scale=sample.push_scale,
             episode_noise=noise,
             box_touched=jnp.asarray(False),
-        )
-        if prev is None:  # the first episode: no finished one yet, its own box on record
-            last = (jnp.asarray(0, jnp.int32), jnp.zeros((), jnp.float32), box.height,
-                    box.orientation)
-        else:  # keep the last finished episode's record
-            c = prev.carry
-            last = (c.last_waypoints, c.last_success, c.last_height, c.last_orientation)
-        carry = Carry(key=k_next, level=level, episodes=jnp.asarray(episodes, jnp.int32),
-                      last_waypoints=last[0], last_success=last[1], last_height=last[2],
-                      last_orientation=last[3])
-        obs = self._observe(k_obs, qpos, qvel, box, commands, episode, zeros4)
-        zero = jnp.zeros((), jnp.float32)
-        metrics = prev.metrics if prev is not None else mt.zero_metrics()
-        return EnvState(
-            data=data, params=params, pd=pd, box=box, commands=commands, carry=carry,
-            episode=episode, obs=obs, final_obs=obs, reward=zero, done=zero, truncation=zero,
-            metrics=metrics,
         )
 
     def _fresh_data(self, prev: EnvState | None, qpos: jax.Array, qvel: jax.Array) -> Any:
@@ -421,27 +475,13 @@ class BoxClimbEnv:
         return jnp.maximum(depth.max(axis=0), 0.0)
 
     def _physics_step(self, state: EnvState, action: jax.Array) -> EnvState:
+        """One control step, without the auto-reset: the physics (guarded to finite values),
+        the rewards, the episode's end, the curriculum on it, the next observations, the
+        step's metrics."""
         cfg = self.cfg
         carry, ep = state.carry, state.episode
         key, k_delay, k_push, k_obs = jax.random.split(carry.key, 4)
-        # No clip here: the policy bounds its actions (NetworkConfig.action_bound) and the
-        # joint ranges bound the targets (parkour.physics.mjx.joint_target).
-        applied = dr.delay_action(k_delay, action, ep.last_action, ep.delay_prob)
-        data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
-        new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)
-        data = data.replace(qvel=data.qvel.at[:3].set(new_v))
-        qpos, qvel = data.qpos, data.qvel
-        # physical: |v_trunk| <= max_trunk_speed and max_j |qd_j| <= max_joint_speed (False
-        # for NaN): a finite blow-up is handled as non-finite physics
-        physical = ((jnp.linalg.norm(qvel[:3]) <= cfg.max_trunk_speed)
-                    & (jnp.max(jnp.abs(qvel[6:])) <= cfg.max_joint_speed))
-        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)) & physical
-        # Replace non-finite (or non-physical) physics by the previous state's values so every
-        # later number is finite and plausible; the env is then ended and reset (counted in
-        # metrics["env/nan_resets"]).
-        qpos = jnp.where(finite, qpos, state.data.qpos)
-        qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
-        tau = jnp.where(finite, tau, 0.0)
+        data, qpos, qvel, tau, readout, finite = self._simulate(state, action, k_delay, k_push)
         feet_contact, box_hit, floor_hit, leg_hit = self._contacts(readout, data.qpos, state.box)
         box = state.box
         commands, reached = cmd.advance(state.commands, qpos[:2], cfg.commands)
@@ -460,31 +500,12 @@ class BoxClimbEnv:
 
         step = ep.step + 1
         success = commands.index >= cmd.NUM_WAYPOINTS
-        trunk = state.params.geom_size[self.ids.trunk_geom]  # [3] radius, half-length, -
-        fall_ref = term.fall_reference(qpos[:2], rot[:2, 0], trunk[0], trunk[1], box,
-                                       cfg.fall_reference)
-        ends = term.episode_ends(gravity, qpos[2], fall_ref, floor_hit, box_hit, finite, success,
-                                 step, ep.time_limit, cfg)
-        fell, box_fail, terminated = ends.fell, ends.box_fail, ends.terminated
-        timeout, done = ends.timeout, ends.done
+        ends = self._ends(state, qpos, rot, gravity, floor_hit, box_hit, finite, success, step)
+        fell, box_fail, timeout, done = ends.fell, ends.box_fail, ends.timeout, ends.done
         reward = jnp.where(finite, reward, 0.0)
 
-        # Curriculum (eq. 4 / 5) on the finished episode; pinned levels never move.
-        level, promoted, demoted = cur.update_on_done(
-            carry.level, done, commands.index, commands.progress, commands.path_length, timeout,
-            commands.v_target, box.at_max_height, cfg.curriculum,
-        )
-        if cfg.fixed_level is not None:
-            level = carry.level
-        ok_success = success & ~terminated
-        carry = carry.replace(
-            key=key, level=level,
-            last_waypoints=jnp.where(done, commands.index, carry.last_waypoints),
-            last_success=jnp.where(done, ok_success.astype(jnp.float32), carry.last_success),
-            last_height=jnp.where(done, box.height, carry.last_height),
-            last_orientation=jnp.where(done, box.orientation, carry.last_orientation),
-            episodes=carry.episodes + done.astype(jnp.int32),
-        )
+        carry, promoted, demoted, ok_success = self._carry_after_step(
+            carry, key, ends, success, commands, box)
         touched = ep.box_touched | (box_hit & finite)
         ep = ep.replace(step=step, last_action=action, qd_prev=qvel[6:], air_time=air,
                         foot_pos_prev=foot_pos, box_touched=touched)
@@ -503,6 +524,76 @@ class BoxClimbEnv:
             episode=ep, obs=obs,
             reward=reward, done=f(done), truncation=f(timeout), metrics=metrics,
         )
+
+    def _simulate(
+        self, state: EnvState, action: jax.Array, k_delay: jax.Array, k_push: jax.Array
+    ) -> tuple[Any, jax.Array, jax.Array, jax.Array, Readout, jax.Array]:
+        """The physics of one control step: the action delayed with the episode's probability
+        (Table V), the PD-driven sim steps (eq. 1), the random push on the trunk velocity.
+
+        Returns (data, qpos [19], qvel [18], tau [12], readout, finite []): ``data`` as the sim
+        left it, qpos / qvel / tau guarded: where the physics is non-finite or non-physical
+        (finite False), the previous qpos, zero qvel and zero torque."""
+        cfg, ep = self.cfg, state.episode
+        # No clip here: the policy bounds its actions (NetworkConfig.action_bound) and the
+        # joint ranges bound the targets (parkour.physics.mjx.joint_target).
+        applied = dr.delay_action(k_delay, action, ep.last_action, ep.delay_prob)
+        data, tau, readout = self.sim.step(state.params, state.data, applied, state.pd)
+        new_v, _ = dr.maybe_push(k_push, data.qvel[:3], cfg.dr, ep.push_scale, self.dt)
+        data = data.replace(qvel=data.qvel.at[:3].set(new_v))
+        qpos, qvel = data.qpos, data.qvel
+        # physical: |v_trunk| <= max_trunk_speed and max_j |qd_j| <= max_joint_speed (False
+        # for NaN): a finite blow-up is handled as non-finite physics
+        physical = ((jnp.linalg.norm(qvel[:3]) <= cfg.max_trunk_speed)
+                    & (jnp.max(jnp.abs(qvel[6:])) <= cfg.max_joint_speed))
+        finite = jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)) & physical
+        # Replace non-finite (or non-physical) physics by the previous state's values so every
+        # later number is finite and plausible; the env is then ended and reset (counted in
+        # metrics["env/nan_resets"]).
+        qpos = jnp.where(finite, qpos, state.data.qpos)
+        qvel = jnp.where(finite, qvel, jnp.zeros_like(qvel))
+        tau = jnp.where(finite, tau, 0.0)
+        return data, qpos, qvel, tau, readout, finite
+
+    def _ends(
+        self, state: EnvState, qpos: jax.Array, rot: jax.Array, gravity: jax.Array,
+        floor_hit: jax.Array, box_hit: jax.Array, finite: jax.Array, success: jax.Array,
+        step: jax.Array,
+    ) -> term.Ends:
+        """How the episode ends this step (:mod:`parkour.task.terminations`): the fall height is
+        measured from the config's fall reference under the trunk (radius, half-length of this
+        episode's trunk geom, its heading ``rot[:2, 0]``)."""
+        cfg = self.cfg
+        trunk = state.params.geom_size[self.ids.trunk_geom]  # [3] radius, half-length, -
+        fall_ref = term.fall_reference(qpos[:2], rot[:2, 0], trunk[0], trunk[1], state.box,
+                                       cfg.fall_reference)
+        return term.episode_ends(gravity, qpos[2], fall_ref, floor_hit, box_hit, finite, success,
+                                 step, state.episode.time_limit, cfg)
+
+    def _carry_after_step(
+        self, carry: Carry, key: jax.Array, ends: term.Ends, success: jax.Array,
+        commands: cmd.Commands, box: tr.Box,
+    ) -> tuple[Carry, jax.Array, jax.Array, jax.Array]:
+        """The carry after a step: the next key, the level moved by the curriculum (eq. 4 / 5)
+        where the episode ended (pinned levels never move), and the finished episode's record.
+        Returns (carry, promoted [], demoted [], ok_success []: all waypoints, no termination)."""
+        cfg, done = self.cfg, ends.done
+        level, promoted, demoted = cur.update_on_done(
+            carry.level, done, commands.index, commands.progress, commands.path_length,
+            ends.timeout, commands.v_target, box.at_max_height, cfg.curriculum,
+        )
+        if cfg.fixed_level is not None:
+            level = carry.level
+        ok_success = success & ~ends.terminated
+        carry = carry.replace(
+            key=key, level=level,
+            last_waypoints=jnp.where(done, commands.index, carry.last_waypoints),
+            last_success=jnp.where(done, ok_success.astype(jnp.float32), carry.last_success),
+            last_height=jnp.where(done, box.height, carry.last_height),
+            last_orientation=jnp.where(done, box.orientation, carry.last_orientation),
+            episodes=carry.episodes + done.astype(jnp.int32),
+        )
+        return carry, promoted, demoted, ok_success
 
     def _reward_inputs(
         self, state: EnvState, qpos: jax.Array, qvel: jax.Array, tau: jax.Array,
