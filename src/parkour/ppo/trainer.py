@@ -412,15 +412,10 @@ class Trainer:
         (params, opt_state, lr), metrics = jax.lax.scan(epoch, (params, opt_state, lr), keys)
         return params, opt_state, lr, jax.tree.map(jnp.mean, metrics)
 
-    def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+    def _batch(self, traj: Transition, last_value: jax.Array) -> dict[str, jax.Array]:
+        """GAE over the rollout [T, B_l] (time-outs bootstrapped, see ``losses.gae``) and the
+        update's data: every field it reads, flattened to [T * B_l, ...]."""
         cfg = self.cfg
-        key, k_roll, k_update = jax.random.split(ts.key, 3)
-        device = jax.lax.axis_index(AXIS)
-        k_update = jax.random.fold_in(k_update, device)
-
-        env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
-            ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
-        )
         advantages, returns = gae(
             traj.reward,
             traj.value,
@@ -431,7 +426,7 @@ class Trainer:
             cfg.gae_lambda,
         )  # [T, B_l] each
         flat = lambda x: x.reshape(-1, *x.shape[2:])  # [T, B_l, ...] -> [T * B_l, ...]
-        data = {
+        return {
             "obs_actor": flat(traj.obs_actor),
             "obs_critic": flat(traj.obs_critic),
             "raw_action": flat(traj.raw_action),
@@ -441,17 +436,67 @@ class Trainer:
             "advantages": flat(advantages),
             "returns": flat(returns),
         }
+
+    def _merged_normalizer(self, normalizer: dict[str, RunningStats],
+                           traj: Transition) -> dict[str, RunningStats]:
+        """``normalizer`` with the rollout's statistics merged over all devices (the first
+        ``p`` proprio columns of each observation [T, B_l, obs]); as it was when normalization
+        is off. Runs after the update, which must see the normalization the rollout used."""
+        if not self.cfg.normalize_observations:
+            return normalizer
+        merged = {}
+        for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
+            stats_ = normalizer[name]
+            p = stats_.mean.shape[0]
+            merged[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
+        return merged
+
+    def _episode_means(self, stats: dict[str, Any],
+                       episode: EpisodeStats) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The episodes that ended this iteration [] and their mean return and length [], over
+        all devices; an iteration where none ended keeps the previous means."""
+        episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
+        ret_sum = jax.lax.psum(jnp.sum(stats["return_sum"]), AXIS)
+        len_sum = jax.lax.psum(jnp.sum(stats["length_sum"]), AXIS)
+        any_done = episodes > 0
+        denom = jnp.maximum(episodes, 1.0)
+        last_return = jnp.where(any_done, ret_sum / denom, episode.last_return)
+        last_length = jnp.where(any_done, len_sum / denom, episode.last_length)
+        return episodes, last_return, last_length
+
+    def _env_metrics(self, stats: dict[str, Any], env_state: Any) -> dict[str, jax.Array]:
+        """The env's metrics {name: []}: the means of its per-step metrics over all devices,
+        then the optional hooks (see protocol.py): counts per iteration of per-step event
+        flags, and summaries over the whole env batch (e.g. min / max / histogram of the
+        curriculum)."""
+        cfg = self.cfg
+        env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
+        metrics = dict(env_means)
+        counted = self.env.count_metrics if isinstance(self.env, CountMetricsEnv) else ()
+        for name in counted:
+            if name in env_means:
+                metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
+        if isinstance(self.env, SummaryEnv):
+            fields = self.env.summary_fields(env_state)  # {name: [B_l]}
+            gathered = jax.tree.map(lambda x: jax.lax.all_gather(x, AXIS, tiled=True), fields)
+            metrics.update(self.env.summarize(gathered))  # {name: []} over all B envs
+        return metrics
+
+    def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One iteration on this device's envs (inside ``shard_map``): rollout, GAE, update,
+        normalizer, the non-finite guard, and the iteration's metrics {name: []}."""
+        key, k_roll, k_update = jax.random.split(ts.key, 3)
+        device = jax.lax.axis_index(AXIS)
+        k_update = jax.random.fold_in(k_update, device)
+
+        env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
+            ts.params, ts.normalizer, ts.env_state, ts.episode, k_roll
+        )
+        data = self._batch(traj, last_value)
         params, opt_state, lr, loss_metrics = self._update(
             ts.params, ts.opt_state, ts.learning_rate, ts.normalizer, data, k_update
         )
-
-        normalizer = ts.normalizer
-        if cfg.normalize_observations:
-            normalizer = {}
-            for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
-                stats_ = ts.normalizer[name]
-                p = stats_.mean.shape[0]
-                normalizer[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
+        normalizer = self._merged_normalizer(ts.normalizer, traj)
         # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
         # the returned state keeps the last good networks (the host loop saves them and stops).
         learner = (params, opt_state, lr, normalizer)
@@ -461,15 +506,7 @@ class Trainer:
             lambda new, old: jnp.where(finite, new, old), learner,
             (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
 
-        # episode statistics over all devices
-        episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
-        ret_sum = jax.lax.psum(jnp.sum(stats["return_sum"]), AXIS)
-        len_sum = jax.lax.psum(jnp.sum(stats["length_sum"]), AXIS)
-        any_done = episodes > 0
-        denom = jnp.maximum(episodes, 1.0)
-        last_return = jnp.where(any_done, ret_sum / denom, ts.episode.last_return)
-        last_length = jnp.where(any_done, len_sum / denom, ts.episode.last_length)
-
+        episodes, last_return, last_length = self._episode_means(stats, ts.episode)
         metrics = {
             "train/episode_return": last_return,
             "train/episode_length": last_length,
@@ -477,19 +514,8 @@ class Trainer:
             "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
             "train/learning_rate": lr,
             **loss_metrics,
+            **self._env_metrics(stats, env_state),
         }
-        env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
-        metrics.update(env_means)
-        # Optional env hooks (see protocol.py): counts per iteration of per-step event flags,
-        # and summaries over the whole env batch (e.g. min / max / histogram of the curriculum).
-        counted = self.env.count_metrics if isinstance(self.env, CountMetricsEnv) else ()
-        for name in counted:
-            if name in env_means:
-                metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
-        if isinstance(self.env, SummaryEnv):
-            fields = self.env.summary_fields(env_state)  # {name: [B_l]}
-            gathered = jax.tree.map(lambda x: jax.lax.all_gather(x, AXIS, tiled=True), fields)
-            metrics.update(self.env.summarize(gathered))  # {name: []} over all B envs
         new_state = TrainState(
             params=params,
             opt_state=opt_state,

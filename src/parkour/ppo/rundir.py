@@ -1,0 +1,186 @@
+"""The learner's side of a run directory (its layout is :mod:`parkour.common.runs`'): claiming it,
+the resume checks, the config document, checkpoints and the policy kept when training ends.
+
+Rule: process 0 alone writes the run directory and holds its lock; every process takes part in
+checkpoint saves / restores (orbax) and in the policy save's barrier, so the functions below
+that write say which of the two they are."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from parkour.common import distributed, runs
+from parkour.ppo import checkpoint as ckpt
+from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
+from parkour.ppo.trainer import Trainer, TrainState
+
+_NOT_EMPTY = ("run dir {} is not empty; pass resume=True (--resume) to continue that run or "
+              "overwrite=True (--overwrite) to delete it and start over")
+
+
+def _prepare(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Checks that need no lock (nothing is created or deleted here)."""
+    if resume and overwrite:
+        raise ValueError("resume=True and overwrite=True are mutually exclusive")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise NotADirectoryError(f"run dir {run_dir} exists and is not a directory")
+    if resume and not (run_dir.is_dir() and not runs.only_lock(run_dir)):
+        raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
+    if run_dir.is_dir() and not runs.only_lock(run_dir) and not runs.is_run_dir(run_dir):
+        # a folder of other files: refused before the lock file is created in it
+        if not (resume or overwrite):
+            raise FileExistsError(_NOT_EMPTY.format(run_dir))
+        runs.clear_run_dir(run_dir)  # raises: not a run dir of this tool
+
+
+def _claim(run_dir: Path, resume: bool, overwrite: bool) -> None:
+    """Under the run's lock: refuse an existing run without resume / overwrite, clear it for
+    overwrite (only a run dir of this tool), clean a resumed run's leftover checkpoint folders,
+    and mark the directory as a run dir."""
+    non_empty = not runs.only_lock(run_dir)
+    if resume:
+        if not non_empty:
+            raise FileNotFoundError(f"resume=True but run dir {run_dir} is missing or empty")
+        for path in ckpt.clean_leftovers(run_dir / runs.CHECKPOINT_DIR):
+            print(f"removed the unfinished checkpoint folder {path}", file=sys.stderr)
+    elif non_empty:
+        if not overwrite:
+            raise FileExistsError(_NOT_EMPTY.format(run_dir))
+        runs.clear_run_dir(run_dir)
+    runs.mark_run_dir(run_dir)
+
+
+@contextlib.contextmanager
+def claimed(run_dir: Path, resume: bool, overwrite: bool) -> Iterator[None]:
+    """Hold ``run_dir`` for one training call: process 0 checks it, takes its lock (one writer
+    per run, held until the block returns or raises) and claims it; every process then meets
+    at a barrier, so none starts on a run dir that is not ready."""
+    main = distributed.is_main()
+    if main:
+        _prepare(run_dir, resume, overwrite)
+    with runs.RunLock(run_dir) if main else contextlib.nullcontext():
+        if main:
+            _claim(run_dir, resume, overwrite)
+        distributed.barrier("parkour: run dir claimed")
+        yield
+
+
+def check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
+    """The saved ``config.json`` of ``run_dir``, after checking that ``cfg`` differs from its
+    PPO config only in :data:`RESUMABLE_FIELDS` (a resumed run continues the same experiment)."""
+    path = run_dir / runs.CONFIG_FILE
+    saved = runs.read_json(path)
+    old = dict(runs.get_key(saved, path, "ppo", kind=dict))
+    new = json.loads(json.dumps(cfg.to_dict()))
+    for d in (old, new):
+        d.pop("derived", None)
+    changed = sorted(
+        k for k in set(old) | set(new) if k not in RESUMABLE_FIELDS and old.get(k) != new.get(k)
+    )
+    if changed:
+        detail = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
+        raise ValueError(
+            f"cannot resume {run_dir}: the config differs from the saved one in {detail} "
+            f"(only {sorted(RESUMABLE_FIELDS)} may change)"
+        )
+    return saved
+
+
+def truncate_metrics(path: Path, iteration: int) -> None:
+    """Drop metrics rows written after the checkpoint we resume from (process 0)."""
+    if not path.exists():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["iteration"] <= iteration:
+                keep.append(line)
+        except (json.JSONDecodeError, KeyError):
+            continue  # a torn last line
+    path.write_text("".join(k + "\n" for k in keep))
+
+
+def restore(run_dir: Path, cfg: PPOConfig, like: TrainState,
+            migrate: ckpt.Migrate | None) -> tuple[TrainState, int, dict[str, Any]]:
+    """Resume ``run_dir`` (every process): check the config, restore the newest complete
+    checkpoint shaped like ``like`` (an older one where the newest does not restore), and
+    drop the metrics rows after it. Returns the state, its iteration and the saved config."""
+    saved = check_resume_config(run_dir, cfg)
+    ckpt_root = run_dir / runs.CHECKPOINT_DIR
+
+    def consistent(restored: TrainState, meta: dict[str, Any]) -> None:
+        if int(restored.iteration) != meta.get("iteration"):
+            raise ckpt.CheckpointError("its meta.json and state disagree on the iteration")
+
+    if ckpt.latest_checkpoint(ckpt_root) is None:
+        raise ckpt.CheckpointError(f"resume=True but {ckpt_root} holds no complete checkpoint")
+    latest, state, meta, skipped = ckpt.restore_newest(ckpt_root, like, consistent, migrate)
+    for line in skipped:
+        print(f"{line}; resuming from {latest.name}", file=sys.stderr)
+    start = int(meta["iteration"])
+    if distributed.is_main():
+        truncate_metrics(run_dir / runs.METRICS_FILE, start)
+    return state, start, saved
+
+
+def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str, Any]:
+    """What ``config.json`` holds: the resolved PPO config, the env's type and shapes, the
+    devices, the JAX version, the policy spec and the caller's ``extra``."""
+    env = trainer.env
+    return {
+        "ppo": trainer.cfg.to_dict(),
+        "env": {
+            "type": f"{type(env).__module__}.{type(env).__qualname__}",
+            "action_size": trainer.networks.action_size,
+            "obs_layout": {k: list(v) for k, v in trainer.networks.obs_layout.items()},
+        },
+        "devices": [str(d) for d in trainer.mesh.devices.flat],
+        "jax_version": jax.__version__,
+        "policy_spec": trainer.policy_spec(),
+        "extra": extra,
+    }
+
+
+def write_config(run_dir: Path, doc: dict[str, Any]) -> None:
+    """Write ``config.json`` (process 0)."""
+    (run_dir / runs.CONFIG_FILE).write_text(json.dumps(doc, indent=1, default=str) + "\n")
+
+
+@dataclass(frozen=True)
+class Checkpoints:
+    """The run's orbax checkpoints: where, what their meta holds, how many are kept."""
+
+    root: Path  # RUN/checkpoints
+    policy_spec: dict[str, Any]
+    batch: int  # env steps per iteration
+    keep: int
+
+    def save(self, iteration: int, state: TrainState) -> None:
+        """Checkpoint ``state`` as of ``iteration`` (every process)."""
+        meta = {"policy_spec": self.policy_spec, "env_steps": iteration * self.batch}
+        ckpt.save_checkpoint(self.root, iteration, state, meta, self.keep)
+
+    def save_if_newer(self, iteration: int, state: TrainState) -> None:
+        """Checkpoint ``state`` unless the newest checkpoint is already of ``iteration`` (or
+        later): what a run that stops early keeps (every process)."""
+        latest = ckpt.latest_checkpoint(self.root)
+        if latest is None or int(ckpt.read_meta(latest)["iteration"]) < iteration:
+            self.save(iteration, state)
+
+
+def save_policy(run_dir: Path, state: TrainState, policy_spec: dict[str, Any]) -> Path:
+    """``policy.npz`` of ``state`` (replicated params: every process holds them; process 0
+    writes, every process waits at the barrier)."""
+    if distributed.is_main():
+        ckpt.save_policy(run_dir, jax.device_get(state.params), jax.device_get(state.normalizer),
+                         policy_spec)
+    distributed.barrier("parkour: policy saved")
+    return run_dir / ckpt.POLICY_FILE
