@@ -141,21 +141,14 @@ def draw_frame(renderer: SceneRenderer, robot: Any, controller: Any, cam: Camera
 def make_rollout(policy: Any, params: Any, cfg: PlayConfig,
                  mujoco_opts: dict[str, Any] | None = None) -> tuple[Any, Any]:
     """(robot, controller) at the start of an episode laid out like ``parkour sim2sim``."""
-    from parkour.deploy.controller import Controller
-    from parkour.deploy.observation import MocapHeightMap, WaypointCommander
-    from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
-    from parkour.sim2sim.sweep import episode_setup, sim_config
+    from parkour.sim2sim.robot import MujocoRobot
+    from parkour.sim2sim.sweep import episode_setup, sim_config, start_episode
 
     setup = episode_setup(np.random.default_rng(cfg.seed), cfg.box_height, cfg.orientation,
                           cfg.v_target)
     robot = MujocoRobot(setup.box, sim_cfg=sim_config(params, mujoco_opts),
                         torque_limits=params.torque_limits)
-    robot.reset(setup.start_xy, setup.yaw)
-    hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
-                          params.map_relative_to_trunk, params.lidar_offset)
-    ctl = Controller(policy, robot, SimPoseSource(robot), hmap,
-                     WaypointCommander(setup.waypoints, setup.v_target), params)
-    return robot, ctl
+    return robot, start_episode(policy, params, robot, setup)
 
 
 def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray], None],
@@ -164,7 +157,7 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
     """Run the policy for ``cfg.seconds`` and hand each frame to ``write``. The controller's
     tilt stop (damping) stays on, as on the robot; falls and box contacts (the sim2sim
     criteria) are reported, not acted on."""
-    from parkour.sim2sim.sweep import failure_events
+    from parkour.sim2sim.sweep import control_step
 
     robot, ctl = make_rollout(policy, params, cfg, mujoco_opts)
     schedule = frame_steps(cfg.seconds, cfg.fps, params.control_dt)
@@ -173,11 +166,8 @@ def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray]
     with SceneRenderer(robot.model, cfg.width, cfg.height, backend) as renderer:
         for target in schedule:
             while step < target:
-                ctl.step()
-                robot.step_time(params.control_dt)
                 step += 1
-                ctl.commander.advance(robot.base_pose().position[:2])
-                fell, box_hit = failure_events(robot, fall_tilt, fall_height)
+                _, fell, box_hit = control_step(ctl, robot, step, fall_tilt, fall_height)
                 t = step * params.control_dt
                 if box_at is None and box_hit:
                     box_at = t

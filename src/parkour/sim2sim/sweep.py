@@ -37,7 +37,13 @@ import tyro
 
 from parkour.common import runs as run_files
 from parkour.common.spec import NUM_WAYPOINTS
-from parkour.deploy.controller import Controller, ControllerConfig, ControlParams, Policy
+from parkour.deploy.controller import (
+    Controller,
+    ControllerConfig,
+    ControlParams,
+    Policy,
+    StepRecord,
+)
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
@@ -115,30 +121,53 @@ def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
     return bool(fell), bool(box_hit)
 
 
+def start_episode(policy: Policy, params: ControlParams, robot: MujocoRobot,
+                  setup: EpisodeSetup, reach_radius: float = CommandConfig.reach_radius,
+                  controller: ControllerConfig | None = None) -> Controller:
+    """Lay the episode out on ``robot`` (box, start pose) and wire the controller to it: the
+    ground-truth pose, the motion-capture height map of the known box, the waypoints."""
+    robot.set_box(setup.box)
+    robot.reset(setup.start_xy, setup.yaw)
+    hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
+                          params.map_relative_to_trunk, params.lidar_offset)
+    return Controller(policy, robot, SimPoseSource(robot), hmap,
+                      WaypointCommander(setup.waypoints, setup.v_target, reach_radius), params,
+                      controller or ControllerConfig())
+
+
+def control_step(ctl: Controller, robot: MujocoRobot, step: int, fall_tilt: float = 1.0,
+                 fall_height: float = 0.12) -> tuple[StepRecord, bool, bool]:
+    """The robot-side rollout primitive (``parkour sim2sim`` and ``parkour play``): control step
+    ``step`` (1-based) of an episode: the controller acts, the physics runs one control period,
+    a Table V push lands (only with ``--dr-scale``), then the waypoint check and the end
+    criteria on the new state, as in the env. Returns (the controller's record, fell, box
+    contact)."""
+    record = ctl.step()
+    dt = ctl.params.control_dt
+    robot.step_time(dt)
+    robot.push(step, dt)
+    fell, box_hit = failure_events(robot, fall_tilt, fall_height)
+    ctl.commander.advance(robot.base_pose().position[:2])
+    return record, fell, box_hit
+
+
 def run_episode(
     policy: Policy, params: ControlParams, robot: MujocoRobot, setup: EpisodeSetup,
     episode_s: float = 14.0, fall_tilt: float = 1.0, fall_height: float = 0.12,
     reach_radius: float = CommandConfig.reach_radius,
 ) -> EpisodeResult:
-    """Run one episode to success, failure or the time limit."""
-    robot.set_box(setup.box)
-    robot.reset(setup.start_xy, setup.yaw)
-    hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
-                          params.map_relative_to_trunk, params.lidar_offset)
-    ctl = Controller(policy, robot, SimPoseSource(robot), hmap,
-                     WaypointCommander(setup.waypoints, setup.v_target, reach_radius), params,
-                     ControllerConfig(tilt_limit=np.inf))
+    """Run one episode to success, failure or the time limit (the controller's tilt stop off:
+    a fall ends the episode here)."""
+    ctl = start_episode(policy, params, robot, setup, reach_radius,
+                        ControllerConfig(tilt_limit=np.inf))
     n_steps = int(round(episode_s / params.control_dt))
     fell = box_hit = False
     lat: list[float] = []
     steps = 0
     while steps < n_steps:
         steps += 1
-        lat.append(ctl.step().latency_s)
-        robot.step_time(params.control_dt)
-        robot.push(steps, params.control_dt)  # a Table V push (only with --dr-scale)
-        fell, box_hit = failure_events(robot, fall_tilt, fall_height)
-        ctl.commander.advance(robot.base_pose().position[:2])
+        record, fell, box_hit = control_step(ctl, robot, steps, fall_tilt, fall_height)
+        lat.append(record.latency_s)
         if fell or box_hit or ctl.commander.done:
             break
     # The waypoint check runs right after physics, as in the env. The next Controller.step
