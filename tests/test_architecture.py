@@ -176,3 +176,19 @@ def test_no_run_file_name_outside_runs():
                     and id(node) not in docs and node.value in RUN_FILES):
                 found.append(f"{m}: {node.value!r}")
     assert not found, found
+
+
+MAX_FUNCTION_LINES = 80
+"""The longest a function in src/parkour may be (def line to last line), so each reads in one
+screen; split a longer one into named steps."""
+
+
+def test_no_function_is_longer_than_the_bound():
+    long = []
+    for m, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1  # type: ignore[operator]
+                if lines > MAX_FUNCTION_LINES:
+                    long.append(f"{m}.{node.name}: {lines} lines")
+    assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {long}"
