@@ -77,6 +77,11 @@ CASES = [
     # nobody serves port 9 (discard) on this host: refused, one line after the 1 s wait
     ("train", ["--coordinator-address", "127.0.0.1:9", "--num-processes", "2", "--process-id",
                "1", "--dist-timeout-s", "1"], "--coordinator-address"),
+    ("ablate", ["--num-processes", "2"], "--coordinator-address"),
+    ("ablate", ["--coordinator-address", "h:1", "--num-processes", "2", "--process-id", "5"],
+     "--process-id"),
+    ("ablate", ["--coordinator-address", "h:1", "--num-processes", "2", "--jobs", "2"],
+     "--jobs"),
 ]
 
 

@@ -187,3 +187,42 @@ def test_the_box_task_on_two_processes_equals_two_devices(tmp_path, backend) -> 
             np.load(tmp_path / "two" / "policy.npz") as b:
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def _ablate_args(runs: Path) -> list[str]:
+    return [sys.executable, "-m", "parkour.cli", "ablate", "--preset", "cpu", "--variants",
+            "dr_rp", "--seeds", "1", "--num-envs", "8", "--unroll-length", "8",
+            "--num-minibatches", "2", "--num-updates-per-batch", "1", "--total-env-steps",
+            "128", "--episode-length-s", "1", "--eval-trials", "2", "--eval-heights", "2",
+            "--no-eval-velocity", "--eval-batch-size", "4", "--no-figures", "--no-progress",
+            "--env.sim.backend", "mujoco", "--runs-dir", str(runs)]
+
+
+@pytest.mark.slow  # three processes compile the box task's train step and its evaluation
+def test_ablate_on_two_processes_equals_two_devices(tmp_path) -> None:
+    """``parkour ablate`` with the launch flags: every run trains over both processes, both
+    evaluate (process 0 writes), and the results equal a 1 process x 2 devices ablation; a
+    second call skips the finished work in both processes."""
+    one, two = tmp_path / "one", tmp_path / "two"
+    ref = subprocess.run(_ablate_args(one), env=_env(2), capture_output=True, text=True,
+                         timeout=1500)
+    assert ref.returncode == 0, ref.stderr[-3000:]
+    for attempt in range(2):
+        port = _free_port()
+        procs = [subprocess.Popen(_ablate_args(two) + ["--coordinator-address",
+                                                       f"127.0.0.1:{port}", "--num-processes",
+                                                       "2", "--process-id", str(i)],
+                                  env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True) for i in range(2)]
+        outs = [p.communicate(timeout=1500) for p in procs]
+        for p, (_out, err) in zip(procs, outs, strict=True):
+            assert p.returncode == 0, err[-3000:]
+        if attempt == 1:  # the second call found everything done
+            assert "skipped" in outs[0][0] and "skipped eval" in outs[0][0], outs[0][0]
+    run = "dr_rp-s0"
+    assert _rows(two / run) == _rows(one / run)
+    sweep = lambda root: json.loads((root / run / "eval" / "height_sweep.json").read_text())
+    assert sweep(two)["rows"] == sweep(one)["rows"]
+    results = lambda root: json.loads((root / "results.json").read_text())["variants"]
+    assert results(two) == results(one)
+    assert outs[1][0].strip() == "", outs[1][0]  # process 1 reports nothing

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from parkour.ablation.results import collect_results, run_name, write_results
+from parkour.common import distributed
 from parkour.common import runs as run_files
 from parkour.task.config import VARIANTS, get_variant
 
@@ -109,6 +110,10 @@ def run_config(base: Any, root: str | Path, variant: str, seed: int) -> Any:
     )
 
 
+STATUSES = ("new", "done", "resume", "finished", "restart")
+"""What :func:`run_status` can answer."""
+
+
 def run_status(run_dir: Path, num_iterations: int) -> str:
     """What to do with one run directory:
 
@@ -155,7 +160,8 @@ def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
 
     run_dir = run_dir_for(cfg)
     budget = cfg.ppo.num_iterations
-    status = run_status(run_dir, budget)
+    # with several processes, process 0's reading (the others may look after it began writing)
+    status = STATUSES[distributed.main_value(STATUSES.index(run_status(run_dir, budget)))]
     if status == "done":
         log(f"skipped {run_dir}: trained ({budget} iterations)")
         return status
@@ -174,6 +180,7 @@ def train_run(cfg: Any, progress: bool, log: Callable[[str], None]) -> str:
     train_from_config(
         cfg, resume=status == "resume", overwrite=status == "restart", progress=progress
     )
+    distributed.barrier("parkour ablate: run written")  # every process may read it now
     return status
 
 
@@ -210,7 +217,10 @@ def eval_run(run_dir: Path, args: AblateArgs, log: Callable[[str], None],
             "env_steps_trained": run_files.trained_env_steps(run_dir)}
     at = "" if dr_scale is None else f" at DR scale {dr_scale:g}"
     heights_ok = _eval_current(files[0], {"heights_m": height_grid(cfg.heights)})
-    if heights_ok and all(_eval_current(f, want) for f in files):
+    current = heights_ok and all(_eval_current(f, want) for f in files)
+    # Several processes: each evaluates (the same numbers; process 0 alone writes), so all stay
+    # at the same point of the ablation; the skip decision is process 0's.
+    if distributed.main_value(int(current)):
         log(f"skipped eval of {run_dir}{at}: current")
         return "skipped"
     reached = "" if dr_scale is None else f" at its reached DR scale {dr_scale:g}"
@@ -260,6 +270,8 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
             if args.eval_reached_dr:
                 status[name]["eval_reached_dr"] = eval_reached_run(
                     root / name, cfg.env.curriculum.variant, args, log)
+    if not distributed.is_main():  # process 0 writes the results and figures
+        return {"status": status}
     res = collect_results(root, args.variants, args.thresholds, args.last_rows)
     md, _ = write_results(root, res)
     log(md.read_text())

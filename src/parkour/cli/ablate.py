@@ -10,6 +10,7 @@ from typing import Annotated
 import tyro
 
 from parkour.ablation.experiments import AblateArgs, ablate
+from parkour.cli.launch import DistFlags
 from parkour.common.cliargs import parse as parse_cli
 
 DEFAULT_ROOT = "runs/ablate"
@@ -26,12 +27,13 @@ def ablate_main(argv: list[str]) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     base = dataclasses.replace(base, runs_dir=DEFAULT_ROOT)
-    args, cfg = parse_cli(
+    args, cfg, launch = parse_cli(
         tuple[
             Annotated[AblateArgs, tyro.conf.arg(name="")],
             Annotated[TrainConfig, tyro.conf.arg(name="")],
+            Annotated[DistFlags, tyro.conf.arg(name="")],
         ],
-        default=(AblateArgs(), base),
+        default=(AblateArgs(), base, DistFlags()),
         args=expand_shorthands(rest),
         prog="parkour ablate",
         description="Train the curriculum variants (none, dr, rp, dr_rp) over seeds from one "
@@ -39,7 +41,9 @@ def ablate_main(argv: list[str]) -> int:
         "(--total-env-steps, --num-envs, --unroll-length, --episode-length-s or any --env.* / "
         "--ppo.* field), evaluate them and "
         f"write RUNS_DIR/results.md, results.json and figures/ (--runs-dir, default "
-        f"{DEFAULT_ROOT}: nothing is written outside it). Finished work is skipped.",
+        f"{DEFAULT_ROOT}: nothing is written outside it). Finished work is skipped. With "
+        "--coordinator-address / --num-processes / --process-id every run trains over all "
+        "processes (docs/distributed.md).",
     )
     for flag, given, default, instead in (
         ("--run-name", cfg.run_name, base.run_name, "runs are named <variant>-s<seed>"),
@@ -50,12 +54,27 @@ def ablate_main(argv: list[str]) -> int:
         if given != default:
             print(f"error: {flag} is not an ablate option ({instead})", file=sys.stderr)
             return 2
+    try:
+        dist = launch.config()
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    if dist.enabled and args.jobs > 1:
+        print("error: --jobs runs one process per run; with --coordinator-address every run "
+              "spans all processes: use --jobs 1", file=sys.stderr)
+        return 2
+    from parkour.common import distributed
+
+    distributed.initialize(dist)  # before any JAX computation
     from parkour.ppo.checkpoint import CheckpointError
 
+    main = distributed.is_main()
+    log = print if main else (lambda _: None)  # one process reports
     try:
-        ablate(cfg, args)
-        print(f"ablate: wrote {cfg.runs_dir}/results.md, results.json and the run directories")
+        distributed.run_or_exit(lambda: ablate(cfg, args, log=log))
     except (ValueError, FileNotFoundError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    if main:
+        print(f"ablate: wrote {cfg.runs_dir}/results.md, results.json and the run directories")
     return 0

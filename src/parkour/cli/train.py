@@ -8,6 +8,7 @@ from typing import Annotated
 
 import tyro
 
+from parkour.cli.launch import DistFlags
 from parkour.common.cliargs import parse as parse_cli
 
 
@@ -29,23 +30,15 @@ def train_main(argv: list[str]) -> int:
         """Delete an existing run directory of the same name first."""
         no_progress: bool = False
         """Hide the progress bar."""
-        coordinator_address: str | None = None
-        """Several processes (docs/distributed.md): HOST:PORT of process 0's coordinator, the
-        same in every process (``auto``: detect the cluster, e.g. under srun)."""
-        num_processes: int = 1
-        """Several processes: how many take part."""
-        process_id: int = 0
-        """Several processes: this one's index (0 writes the run directory)."""
-        dist_timeout_s: int = 120
-        """Several processes: seconds to wait for all to join, or for a silent peer."""
 
     args = expand_shorthands(rest)
-    cfg, flags = parse_cli(  # a bad value raises ValueError in the config's __post_init__
+    cfg, flags, launch = parse_cli(  # a bad value raises ValueError in the config's __post_init__
         tuple[
             Annotated[TrainConfig, tyro.conf.arg(name="")],
             Annotated[Flags, tyro.conf.arg(name="")],
+            Annotated[DistFlags, tyro.conf.arg(name="")],
         ],
-        default=(base, Flags()),
+        default=(base, Flags(), DistFlags()),
         args=args,
         prog="parkour train",
         description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
@@ -54,9 +47,7 @@ def train_main(argv: list[str]) -> int:
     )
     from parkour.common import distributed
 
-    dist = distributed.DistributedConfig(flags.coordinator_address, flags.num_processes,
-                                         flags.process_id, flags.dist_timeout_s).validate()
-    distributed.initialize(dist)  # before any JAX computation
+    distributed.initialize(launch.config())  # before any JAX computation
     from parkour.common.runs import CURVES_FILE
     from parkour.training.run import run_dir_for, train_from_config
 
@@ -64,7 +55,7 @@ def train_main(argv: list[str]) -> int:
         cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
     ))
     if not distributed.is_main():
-        print(f"process {flags.process_id}: done ({result.env_steps} env steps)")
+        print(f"process {distributed.process_index()}: done ({result.env_steps} env steps)")
         return 0
     if cfg.plot:
         print(f"curves: {run_dir_for(cfg) / CURVES_FILE}")

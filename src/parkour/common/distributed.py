@@ -196,6 +196,19 @@ def any_process(flag: bool) -> bool:
     return bool(np.asarray(multihost_utils.process_allgather(np.asarray([flag], np.int32))).any())
 
 
+def main_value(value: int) -> int:
+    """Process 0's ``value`` in every process (a collective: every process calls it at the same
+    point), so that a decision read from shared files is the same everywhere even when process
+    0 has already begun to write them."""
+    if process_count() == 1:
+        return int(value)
+    import numpy as np
+    from jax.experimental import multihost_utils
+
+    every = np.asarray(multihost_utils.process_allgather(np.asarray([value], np.int32)))
+    return int(every.reshape(-1)[0])  # [P] -> process 0's
+
+
 TRACEBACK_ENV = "PARKOUR_TRACEBACK"
 """Set (to anything) in the environment: :func:`run_or_exit` prints the whole traceback before
 its one line."""

@@ -30,7 +30,7 @@ from typing import Literal
 import jax
 import tyro
 
-from parkour.common import runs
+from parkour.common import distributed, runs
 from parkour.evaluation.policies import baseline_policy, trained_policy
 from parkour.evaluation.protocol import (
     HEIGHT_RANGE_M,
@@ -196,7 +196,8 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         proto = {**base, "sweep": "box height", "heights_m": heights, "v_target": vt,
                  "wall_s": round(time.perf_counter() - t0, 2)}
         stem = runs.HEIGHT_SWEEP
-        written[stem], _ = write_sweep(out, stem, rows, HEIGHT_COLUMNS, proto)
+        if distributed.is_main():  # several processes: process 0 writes
+            written[stem], _ = write_sweep(out, stem, rows, HEIGHT_COLUMNS, proto)
         log(format_table(rows, "height_m", f"height sweep ({cfg.policy}, {conditions})"))
     if cfg.sweeps in ("both", "velocity"):
         grid = v_grid
@@ -207,6 +208,7 @@ def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, P
         proto = {**base, "sweep": "target velocity", "velocities_mps": list(cfg.velocities),
                  "height_m": cfg.velocity_height, "wall_s": round(time.perf_counter() - t0, 2)}
         stem = runs.VELOCITY_SWEEP
-        written[stem], _ = write_sweep(out, stem, rows, VELOCITY_COLUMNS, proto)
+        if distributed.is_main():  # several processes: process 0 writes
+            written[stem], _ = write_sweep(out, stem, rows, VELOCITY_COLUMNS, proto)
         log(format_table(rows, "v_target_mps", f"velocity sweep ({cfg.policy}, {conditions})"))
     return written
