@@ -3,7 +3,7 @@ interfaces (the Unitree Go2 over DDS), pose sources and the motion-capture heigh
 
 Everything here is numpy + onnxruntime (+ MuJoCo C for ``ControlParams.default`` and the
 packaged model's lidar offset) and imports only the JAX-free foundation (``parkour.common``,
-``parkour.robot``, the task's config): tests/test_architecture.py holds it to that. The
+``parkour.robot``, the task's config): tests/project/test_architecture.py holds it to that. The
 sim-to-sim evaluation, which builds the training model and imports JAX, is
 :mod:`parkour.sim2sim`. The observation layout, the height-map grid and the waypoint count come
 from ``parkour.common.spec``, which the env, the export sidecar and this package share.

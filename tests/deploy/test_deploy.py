@@ -14,7 +14,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from test_export import make_go2_run
 
 from parkour.cli.sim2sim import sim2sim_main
 from parkour.deploy import (
@@ -47,6 +46,7 @@ from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
 from parkour.task import commands as cmd
 from parkour.task import config as tc
 from parkour.task import observations as ob
+from tests.export.test_export import make_go2_run
 
 WAYPOINTS = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]], np.float32)
 ZERO_POLICY = lambda obs: np.zeros(12, np.float32)

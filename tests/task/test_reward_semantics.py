@@ -7,7 +7,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_env import _inputs
 
 from parkour.evaluation.reward_breakdown import summarize
 from parkour.physics import terrain as tr
@@ -16,6 +15,7 @@ from parkour.task import rewards as rw
 from parkour.task import terminations as term
 from parkour.task.config import EnvConfig
 from parkour.task.env import BoxClimbEnv
+from tests.task.test_env import _inputs
 
 
 def test_clip_zeroes_a_negative_total_and_keeps_a_positive_one() -> None:

@@ -18,13 +18,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_ppo_train import _NaNRewardEnv  # NaN rewards from the 20th episode step on
 
 from parkour import cli
 from parkour.common import runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import list_checkpoints, train
 from parkour.task.toy import PointMassEnv, toy_ppo_config
+from tests.ppo.test_train import _NaNRewardEnv  # NaN rewards from the 20th episode step on
 
 ITER = 1024  # env steps per iteration of the toy config
 

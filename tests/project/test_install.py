@@ -13,7 +13,7 @@ import pytest
 
 from parkour.common import versions
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _lock() -> dict[str, str]:

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BENCH = ROOT / "benchmarks" / "gpu_bench.py"
 SCRIPT = ROOT / "benchmarks" / "gpu.sh"
 KEYS = {"bench", "backend", "num_envs", "value", "values", "units", "device", "platform",

@@ -535,9 +535,8 @@ def test_curriculum_in_the_running_env() -> None:
     promotes the env by one level; the same with v_t = 0, or on a random-height draw, leaves
     the level as it was. The episode after the auto-reset, where it draws the maximum height,
     has the box 0.02 + 0.43 beta of the new level."""
-    from test_evaluate import _Teleport
-
     from parkour.task.curriculum import beta_of
+    from tests.evaluation.test_evaluate import _Teleport
 
     env = BoxClimbEnv(EnvConfig())
     cfg = env.cfg
@@ -570,7 +569,7 @@ def test_curriculum_in_the_running_env() -> None:
 @pytest.fixture(scope="module")
 def short_stay():
     """5-step episodes with the robot held at its start (8 envs, one compiled step)."""
-    from test_evaluate import _Teleport
+    from tests.evaluation.test_evaluate import _Teleport
 
     env = BoxClimbEnv(EnvConfig(episode_length_s=0.1))
     return env, jax.jit(jax.vmap(_Teleport(env, "stay").step))

@@ -1,4 +1,4 @@
-"""One process of a distributed-training test (``tests/test_distributed.py`` starts it):
+"""One process of a distributed-training test (``tests/common/test_distributed.py`` starts it):
 ``python dist_worker.py RUN_DIR ITERATIONS [COORDINATOR NUM_PROCESSES PROCESS_ID] [--resume]``
 trains the toy point-mass task (PPO on ``toy_ppo_config``, checkpoints every iteration) into
 RUN_DIR, joining a multi-process run when a coordinator is given (``PARKOUR_DIST_MISMATCH=I``:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from PIL import Image, ImageSequence
-from test_export import make_go2_run
 
 from parkour import play
 from parkour.cli.play import play_main
@@ -14,6 +13,7 @@ from parkour.deploy import BoxPose, ControlParams, Pose, mocap_height_map
 from parkour.deploy.geometry import go2_lidar_offset, quat_from_yaw
 from parkour.deploy.observation import lidar_xy
 from parkour.export import export_policy, load_onnx_policy
+from tests.export.test_export import make_go2_run
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "parkour"
+SRC = Path(__file__).resolve().parents[2] / "src" / "parkour"
 
 def _modules() -> dict[str, Path]:
     out = {}

@@ -7,9 +7,10 @@ train's multi-process flags."""
 from pathlib import Path
 
 import pytest
-from test_run_safety import _cli, box_run  # noqa: F401  (box_run: a real run dir fixture)
 
-POLICY = Path(__file__).resolve().parents[1] / "policies" / "climb-dr_rp"  # the shipped policy
+from tests.cli.test_run_safety import _cli, box_run  # noqa: F401  (box_run: a real run dir fixture)
+
+POLICY = Path(__file__).resolve().parents[2] / "policies" / "climb-dr_rp"  # the shipped policy
 
 # (command, flags, the flag the error line must name); RUN / POLICY are filled in below
 CASES = [

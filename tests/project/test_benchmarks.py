@@ -1,8 +1,8 @@
 """The CPU benchmark scripts run and print one JSON line per case (subprocesses, tiny sizes).
 
 Both under ``-m slow`` (a subprocess that imports JAX and compiles, 1-2 min each on 2 cores).
-``gpu_bench.py`` has its own smoke test (tests/test_gpu_smoke.py); ``env_throughput.py`` is not
-run here (three MJX compiles at 1,024 envs), only by hand.
+``gpu_bench.py`` has its own smoke test (tests/project/test_gpu_smoke.py); ``env_throughput.py``
+is not run here (three MJX compiles at 1,024 envs), only by hand.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(script: str, *args: str) -> list[dict]:

@@ -5,12 +5,12 @@ Change one value in the code's defaults and the matching line here fails."""
 
 import jax.numpy as jnp
 import pytest
-from test_env import _inputs
 
 from parkour.task import config as tc
 from parkour.task import metrics as mt
 from parkour.task import rewards as rw
 from parkour.training.config import preset
+from tests.task.test_env import _inputs
 
 PAPER = preset("paper")
 
@@ -171,7 +171,7 @@ def test_paper_semantics_turn_off_exactly_the_listed_additions(name) -> None:
     a, b = _flat(to_dict(project)), _flat(to_dict(literal))
     changed = {k: (a[k], b[k]) for k in a if a[k] != b[k]}
     assert changed == ADDITIONS
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "choices.md").read_text()
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "choices.md").read_text()
     section = doc[doc.index("## Paper semantics"):]
     for path in ADDITIONS:
         if path != "semantics":
