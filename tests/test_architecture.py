@@ -1,7 +1,7 @@
 """The import rules of docs/architecture.md, read from the source (AST, no import): a lower
 layer never imports a higher one, the learner never imports the task, the JAX-free foundation
-imports only itself, nothing imports the CLI, no import circle, and no run-file name outside
-parkour.common.runs."""
+imports only itself, nothing imports the CLI, no import circle, no run-file name outside
+parkour.common.runs, and no config dataclass with a ``validate()`` method."""
 
 import ast
 from pathlib import Path
@@ -175,4 +175,27 @@ def test_no_run_file_name_outside_runs():
             if (isinstance(node, ast.Constant) and isinstance(node.value, str)
                     and id(node) not in docs and node.value in RUN_FILES):
                 found.append(f"{m}: {node.value!r}")
+    assert not found, found
+
+
+def _is_dataclass(node: ast.ClassDef) -> bool:
+    """Decorated with ``@dataclass`` / ``@dataclasses.dataclass`` (called or not)."""
+    for d in node.decorator_list:
+        f = d.func if isinstance(d, ast.Call) else d
+        if (isinstance(f, ast.Name) and f.id == "dataclass") or (
+                isinstance(f, ast.Attribute) and f.attr == "dataclass"):
+            return True
+    return False
+
+
+def test_configs_check_themselves_on_construction():
+    """The rule of parkour.common.checks: a config checks its values in ``__post_init__`` and
+    a check needing outside context is a named function; no dataclass has a ``validate()``
+    that a caller could forget."""
+    found = []
+    for m, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and _is_dataclass(node):
+                found += [f"{m}.{node.name}.{f.name}" for f in node.body
+                          if isinstance(f, ast.FunctionDef) and f.name == "validate"]
     assert not found, found

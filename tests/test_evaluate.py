@@ -122,8 +122,11 @@ def test_bad_input_returns_2(tmp_path, capsys) -> None:
     assert "error:" in capsys.readouterr().err
     assert eval_main([str(tmp_path / "missing")]) == 2
     assert "error:" in capsys.readouterr().err
-    assert eval_main(["--policy", "zero", "--trials", "0"]) == 2
-    assert eval_main(["--policy", "zero", "--heights", "0"]) == 2
+    for flag in ("--trials", "--heights"):  # EvalConfig.__post_init__, in tyro's parse: one line
+        with pytest.raises(SystemExit) as exit_info:
+            eval_main(["--policy", "zero", flag, "0"])
+        assert exit_info.value.code == 2
+        assert f"error: {flag} must be >= 1, got 0" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:  # tyro rejects the choice in one line
         eval_main(["--policy", "zero", "--backend", "physx"])
     assert exit_info.value.code == 2

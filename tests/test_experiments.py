@@ -182,7 +182,9 @@ def test_argv_handling(capsys) -> None:
     assert split_preset(["--preset=cpu"]) == ("cpu", [])
     assert ablate_main(["--preset", "gpu"]) == 2
     assert "error: unknown preset" in capsys.readouterr().err
-    assert ablate_main(["--variants", "none", "bogus", "--no-eval"]) == 2
+    with pytest.raises(SystemExit) as stop:  # AblateArgs.__post_init__, in tyro's parse
+        ablate_main(["--variants", "none", "bogus", "--no-eval"])
+    assert stop.value.code == 2
     assert "unknown curriculum variant" in capsys.readouterr().err
 
 

@@ -8,7 +8,7 @@ from parkour.ppo import NetworkConfig, PPOConfig, ppo_cpu, ppo_paper
 
 
 def test_ppo_paper_is_table_ii():
-    c = ppo_paper().validate(num_devices=1)
+    c = ppo_paper().check_devices(1)
     assert (c.num_envs, c.unroll_length) == (8000, 60)
     assert c.batch_size == 480_000  # 8000 * 60
     assert c.minibatch_size == 48_000 and c.num_minibatches == 10
@@ -22,7 +22,7 @@ def test_ppo_paper_is_table_ii():
 
 
 def test_ppo_cpu_is_valid_and_small():
-    c = ppo_cpu().validate(num_devices=2)
+    c = ppo_cpu().check_devices(2)
     assert c.num_envs <= 128 and c.batch_size % c.num_minibatches == 0
 
 
@@ -32,20 +32,35 @@ def test_round_trip_dict():
 
 
 @pytest.mark.parametrize(
-    "changes, devices, message",
+    "changes, message",
     [
-        (dict(num_envs=10, unroll_length=3, num_minibatches=4), 1, "not divisible by num_min"),
-        (dict(num_envs=8000), 3, "not divisible by the number of devices"),
-        (dict(num_envs=4, unroll_length=3, num_minibatches=4), 2, "per-device batch"),
-        (dict(gamma=1.5), 1, "gamma"),
-        (dict(num_envs=0), 1, r"num_envs must be an integer in \[1, "),
-        (dict(network=NetworkConfig(actor_hidden=())), 1, "non-empty"),
+        (dict(num_envs=10, unroll_length=3, num_minibatches=4), "not divisible by num_min"),
+        (dict(gamma=1.5), "gamma"),
+        (dict(num_envs=0), r"num_envs must be an integer in \[1, "),
     ],
 )
-def test_validation_errors(changes, devices, message):
-    cfg = dataclasses.replace(PPOConfig(), **changes)
+def test_an_invalid_config_cannot_be_built(changes, message):
     with pytest.raises(ValueError, match=message):
-        cfg.validate(num_devices=devices)
+        dataclasses.replace(PPOConfig(), **changes)
+
+
+def test_an_invalid_network_cannot_be_built():
+    with pytest.raises(ValueError, match="non-empty"):
+        NetworkConfig(actor_hidden=())
+
+
+@pytest.mark.parametrize(
+    "changes, devices, message",
+    [
+        (dict(num_envs=8000), 3, "not divisible by the number of devices"),
+        (dict(num_envs=4, unroll_length=3, num_minibatches=4), 2, "per-device batch"),
+        (dict(), 0, "num_devices must be >= 1"),
+    ],
+)
+def test_device_count_errors(changes, devices, message):
+    cfg = dataclasses.replace(PPOConfig(), **changes)  # a valid config: only the split fails
+    with pytest.raises(ValueError, match=message):
+        cfg.check_devices(devices)
 
 
 def test_the_presets():
@@ -53,7 +68,7 @@ def test_the_presets():
     2 minibatches, 4 epochs), 300k env steps, and the lineages' entropy bonus 0.01."""
     from parkour.training.config import CPU_ENTROPY_COST, preset
 
-    paper, cpu = preset("paper").ppo, preset("cpu").ppo.validate(num_devices=1)
+    paper, cpu = preset("paper").ppo, preset("cpu").ppo.check_devices(1)
     assert paper.entropy_cost == 7e-4 and paper == ppo_paper()
     assert (cpu.num_envs, cpu.unroll_length, cpu.batch_size) == (64, 24, 1536)
     assert (cpu.num_minibatches, cpu.num_updates_per_batch) == (2, 4)

@@ -234,4 +234,4 @@ def test_several_iterations_per_dispatch_log_every_iteration(tmp_path) -> None:
     lines = (tmp_path / "two" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 3
     with pytest.raises(ValueError, match="multiple of iterations_per_dispatch"):
-        toy_ppo_config(iterations_per_dispatch=4, checkpoint_every=6).validate()
+        toy_ppo_config(iterations_per_dispatch=4, checkpoint_every=6)

@@ -77,8 +77,9 @@ class AblateArgs:
     2-core machine 2 jobs give 2.09x the env steps per hour of one run at the ``climb`` preset
     (``benchmarks/jobs_pinning.py``, docs/results.md)."""
 
-    def validate(self) -> None:
-        """Every setting checked before any training (one ValueError naming the flag)."""
+    def __post_init__(self) -> None:
+        """Every setting checked on construction, so before any training (one ValueError naming
+        the flag)."""
         if not self.variants:
             raise ValueError("--variants: give at least one variant")
         for v in self.variants:
@@ -241,8 +242,6 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     """Train, evaluate and summarise every variant / seed under ``base.runs_dir`` (the
     ablation's root: nothing is written outside it); returns the results dict with a
     ``status`` entry ``{run name: {"train": ..., "eval": ...}}``."""
-    args.validate()
-    base.ppo.validate()
     root = Path(base.runs_dir)
     status: dict[str, dict[str, str]] = {}
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants

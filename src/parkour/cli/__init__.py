@@ -78,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     except user_errors as err:
         # a bad value or file, an existing / locked / missing run, a non-finite loss (the last
         # good state saved), mismatched MuJoCo / MJX: one line, no traceback
-        message = " ".join(str(err).split("\n")[0].split()) or type(err).__name__
-        print(f"error: {message}", file=sys.stderr)
+        from parkour.common.cliargs import first_line
+
+        print(f"error: {first_line(err)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"parkour {cmd}: interrupted", file=sys.stderr)

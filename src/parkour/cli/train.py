@@ -55,7 +55,7 @@ def train_main(argv: list[str]) -> int:
     from parkour.common import distributed
 
     dist = distributed.DistributedConfig(flags.coordinator_address, flags.num_processes,
-                                         flags.process_id, flags.dist_timeout_s).validate()
+                                         flags.process_id, flags.dist_timeout_s)
     distributed.initialize(dist)  # before any JAX computation
     from parkour.common.runs import CURVES_FILE
     from parkour.training.run import run_dir_for, train_from_config

@@ -1,5 +1,13 @@
 """Validation helpers for the config dataclasses (JAX-free): every field is checked where it is
-defined, and a bad value raises one ``ValueError`` that names the field and the value."""
+defined, and a bad value raises one ``ValueError`` that names the field and the value.
+
+The rule of every config in ``parkour``: a config checks its own values on construction, in
+``__post_init__``, so an invalid config cannot exist (tyro, ``dataclasses.replace`` and
+``parkour.common.runs.config_from_dict`` all construct, so all are checked). A check that
+needs context the config does not hold (the number of devices, what the command was given to
+act on, a file on disk) is a named function or method taking that context
+(``PPOConfig.check_devices(num_devices)``, ``EvalConfig.check_run_given()``), called where
+that context is known. No config has a ``validate()`` method."""
 
 from __future__ import annotations
 

@@ -3,7 +3,9 @@
 tyro answers a bad flag or a value that a config's ``__post_init__`` rejects (``ValueError``)
 with a framed, multi-line box and exit code 2. :func:`parse` keeps tyro's help as it is and
 turns such a box into ``error: <message>`` on stderr (exit code 2), like every other error of
-the CLI.
+the CLI. tyro frames only the errors of nested configs: the ``ValueError`` of a config parsed
+at the top level of a tuple (``parkour train`` / ``ablate``) reaches :func:`parse` as it is,
+which answers it with the same line and exit code.
 """
 
 from __future__ import annotations
@@ -43,3 +45,12 @@ def parse(cls: Any, **kwargs: Any) -> Any:
             raise
         print(f"error: {one_line(out.getvalue())}", file=sys.stderr)
         raise SystemExit(2) from None
+    except ValueError as err:  # a top-level config's __post_init__ (tyro frames nested ones)
+        print(f"error: {first_line(err)}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def first_line(err: BaseException) -> str:
+    """An exception's message as the CLI prints it: its first line, spaces collapsed (the
+    exception's type name when it has no message)."""
+    return " ".join(str(err).split("\n")[0].split()) or type(err).__name__

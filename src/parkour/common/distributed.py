@@ -46,8 +46,8 @@ class DistributedConfig:
     timeout_s: int = 120
     """Seconds to wait for all processes to join, and for a silent peer before giving up."""
 
-    def validate(self) -> DistributedConfig:
-        """Raise ValueError (naming the flag) for a bad combination; returns self."""
+    def __post_init__(self) -> None:
+        """Raise ValueError (naming the flag) for a bad value or combination, on construction."""
         if isinstance(self.timeout_s, bool) or not (
                 isinstance(self.timeout_s, int) and self.timeout_s >= 1):
             raise ValueError(f"--dist-timeout-s must be an integer >= 1, got {self.timeout_s}")
@@ -55,9 +55,9 @@ class DistributedConfig:
             if self.num_processes != 1 or self.process_id != 0:
                 raise ValueError("--num-processes / --process-id need --coordinator-address "
                                  "HOST:PORT (or auto)")
-            return self
+            return
         if self.coordinator_address == AUTO:
-            return self
+            return
         host, sep, port = self.coordinator_address.rpartition(":")
         if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
             raise ValueError(f"--coordinator-address must be HOST:PORT with a port in 1..65535 "
@@ -67,7 +67,6 @@ class DistributedConfig:
         if not 0 <= self.process_id < self.num_processes:
             raise ValueError(f"--process-id must be in 0..{self.num_processes - 1} "
                              f"(--num-processes {self.num_processes}), got {self.process_id}")
-        return self
 
     @property
     def enabled(self) -> bool:
@@ -78,7 +77,6 @@ def initialize(cfg: DistributedConfig) -> None:
     """Join the run (a no-op for a single process). Call before any JAX computation. A
     coordinator that cannot be reached, or peers that do not join, within ``timeout_s`` is a
     :class:`DistributedError` with one line naming the address."""
-    cfg.validate()
     address = cfg.coordinator_address
     if address is None:
         return

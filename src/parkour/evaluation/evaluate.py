@@ -100,8 +100,9 @@ class EvalConfig:
     """Physics backend (``SimConfig.backend``); default: the one the run trained with ('auto'
     picks for this machine: MuJoCo C on a CPU, MJX on a GPU)."""
 
-    def validate(self) -> None:
-        """Every flag checked before any work; one ValueError naming the flag."""
+    def __post_init__(self) -> None:
+        """Every flag checked on construction, so before any work; one ValueError naming the
+        flag. Whether the trained policy has a run to load is :meth:`check_run_given`."""
         for flag, n in (("--trials", self.trials), ("--batch-size", self.batch_size),
                         ("--heights", self.heights)):
             if n < 1:
@@ -126,12 +127,18 @@ class EvalConfig:
             raise ValueError(f"--height-v-target must be >= 0, got {self.height_v_target}")
         if self.velocity_height <= 0:
             raise ValueError(f"--velocity-height must be > 0, got {self.velocity_height}")
-        if self.policy == "trained" and self.run is None:
-            raise ValueError("--policy trained needs a RUN_OR_CHECKPOINT argument")
         if self.episode_length_s is not None and not self.episode_length_s > 0:
             raise ValueError(f"--episode-length-s must be > 0, got {self.episode_length_s}")
         if self.dr_scale is not None and not 0.0 <= self.dr_scale <= 1.0:
             raise ValueError(f"--dr-scale must lie in [0, 1], got {self.dr_scale}")
+
+    def check_run_given(self) -> None:
+        """``--policy trained`` has a RUN_OR_CHECKPOINT to load: a check of what the command
+        acts on, made where it starts (:func:`evaluate`), not on construction, so that the
+        defaults ``EvalConfig()`` (the trained policy, its run still to be named) stay a
+        value."""
+        if self.policy == "trained" and self.run is None:
+            raise ValueError("--policy trained needs a RUN_OR_CHECKPOINT argument")
 
 
 def default_out_dir(cfg: EvalConfig) -> Path:
@@ -147,14 +154,14 @@ def default_out_dir(cfg: EvalConfig) -> Path:
 
 def evaluate(cfg: EvalConfig, log: Callable[[str], None] = print) -> dict[str, Path]:
     """Run the configured sweeps and write their files; returns {stem: json path}."""
-    cfg.validate()
+    cfg.check_run_given()
     env_cfg = load_env_config(runs.run_dir_of(cfg.run)) if cfg.run is not None else EnvConfig()
     if cfg.backend is not None:
         env_cfg = dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim,
                                                                        backend=cfg.backend))
     env = BoxClimbEnv(eval_env_config(env_cfg, cfg.episode_length_s, cfg.dr_scale))
     if cfg.policy == "trained":
-        assert cfg.run is not None  # EvalConfig.__post_init__
+        assert cfg.run is not None  # EvalConfig.check_run_given
         policy = trained_policy(cfg.run, deterministic=not cfg.stochastic)
     else:
         policy = baseline_policy(cfg.policy, env.action_size)

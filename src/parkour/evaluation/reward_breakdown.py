@@ -69,8 +69,10 @@ class RewardsConfig:
     out: str | None = None
     """Output folder (default RUN/rewards, or runs/rewards without a run)."""
 
-    def validate(self) -> None:
-        """Every flag checked before any work; one ValueError naming the flag."""
+    def __post_init__(self) -> None:
+        """Every flag checked on construction, so before any work; one ValueError naming the
+        flag (a trained policy without RUN is :func:`run_breakdown`'s check: it is skipped when
+        other policies are named)."""
         for flag, n in (("--envs", self.envs), ("--steps", self.steps)):
             if n < 1:
                 raise ValueError(f"{flag} must be >= 1, got {n}")
@@ -187,7 +189,6 @@ def run_breakdown(cfg: RewardsConfig, log: Callable[[str], None] = print) -> Pat
     from parkour.evaluation.policies import baseline_policy, trained_policy
     from parkour.training.config import load_env_config
 
-    cfg.validate()
     run_dir = run_dir_of(cfg.run) if cfg.run is not None else None
     base = load_env_config(run_dir) if run_dir is not None else EnvConfig()
     env_cfg = breakdown_env_config(base, cfg.level, cfg.dr_scale)

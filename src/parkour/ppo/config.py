@@ -45,7 +45,8 @@ class NetworkConfig:
     within +- 0.3 rad at s = 0.3, which caps a front foot's lift at 10.6 cm (docs/results.md);
     the ``climb`` preset uses 4.0 (+- 1.2 rad, Extreme Parkour's bound)."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
+        """Every value checked on construction (``parkour.common.checks``)."""
         checks.require_finite(self)
         checks.positive(self, "min_scale", "action_bound")
         checks.non_negative(self, "policy_head_init_scale")
@@ -165,9 +166,9 @@ class PPOConfig:
         """Iterations needed to reach ``total_env_steps`` (rounded up)."""
         return -(-self.total_env_steps // self.batch_size)
 
-    def validate(self, num_devices: int = 1) -> PPOConfig:
-        """Raise ``ValueError`` with a clear message if the config cannot run on
-        ``num_devices`` devices; returns self."""
+    def __post_init__(self) -> None:
+        """Every value checked on construction (``parkour.common.checks``); what also needs
+        the device count is :meth:`check_devices`."""
         checks.require_finite(self)
         checks.int_between(self, "num_envs", 1, MAX_ENVS)
         checks.int_between(self, "unroll_length", 1, 1_000_000)
@@ -227,6 +228,10 @@ class PPOConfig:
                 f"{self.unroll_length} = {self.batch_size} is not divisible by "
                 f"num_minibatches = {self.num_minibatches}"
             )
+
+    def check_devices(self, num_devices: int) -> PPOConfig:
+        """Raise ``ValueError`` with a clear message if the config cannot be split evenly over
+        ``num_devices`` devices (known only where the trainer is built); returns self."""
         if num_devices <= 0:
             raise ValueError(f"num_devices must be >= 1, got {num_devices}")
         if self.num_envs % num_devices:
@@ -240,7 +245,6 @@ class PPOConfig:
                 f"the per-device batch (num_envs / devices * unroll_length = {local_batch}) is not "
                 f"divisible by num_minibatches = {self.num_minibatches}"
             )
-        self.network.validate()
         return self
 
     def to_dict(self) -> dict[str, Any]:

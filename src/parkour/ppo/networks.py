@@ -126,7 +126,6 @@ def make_networks(
     obs_layout: dict[str, tuple[int, int]], action_size: int, config: NetworkConfig
 ) -> PPONetworks:
     """Build the Table I actor/critic for an env's ``obs_layout`` and ``action_size``."""
-    config.validate()
     a_p, a_h = obs_layout["actor"]
     c_p, c_h = obs_layout["critic"]
     actor = ObsMLP(

@@ -599,10 +599,10 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
 
 
 def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
-    """Validate ``cfg`` for ``devices`` (default: all devices, of every process when several
-    run: :mod:`parkour.common.distributed`) and build the Trainer."""
+    """Check that ``cfg`` splits over ``devices`` (default: all devices, of every process when
+    several run: :mod:`parkour.common.distributed`) and build the Trainer."""
     devices = list(jax.devices() if devices is None else devices)
-    cfg.validate(len(devices))
+    cfg.check_devices(len(devices))
     layout = check_obs_layout(env.obs_layout)
     networks = make_networks(layout, int(env.action_size), cfg.network)
     mesh = Mesh(np.array(devices), (AXIS,))
