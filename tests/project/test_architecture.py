@@ -1,7 +1,7 @@
 """The import rules of docs/architecture.md, read from the source (AST, no import): a lower
 layer never imports a higher one, the learner never imports the task, the JAX-free foundation
-imports only itself, nothing imports the CLI, no import circle, and no run-file name outside
-parkour.common.runs."""
+imports only itself, nothing imports the CLI, no import circle, no run-file name outside
+parkour.common.runs, and no config dataclass with a ``validate()`` method."""
 
 import ast
 from pathlib import Path
@@ -192,3 +192,26 @@ def test_no_function_is_longer_than_the_bound():
                 if lines > MAX_FUNCTION_LINES:
                     long.append(f"{m}.{node.name}: {lines} lines")
     assert not long, f"functions over {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def _is_dataclass(node: ast.ClassDef) -> bool:
+    """Decorated with ``@dataclass`` / ``@dataclasses.dataclass`` (called or not)."""
+    for d in node.decorator_list:
+        f = d.func if isinstance(d, ast.Call) else d
+        if (isinstance(f, ast.Name) and f.id == "dataclass") or (
+                isinstance(f, ast.Attribute) and f.attr == "dataclass"):
+            return True
+    return False
+
+
+def test_configs_check_themselves_on_construction():
+    """The rule of parkour.common.checks: a config checks its values in ``__post_init__`` and
+    a check needing outside context is a named function; no dataclass has a ``validate()``
+    that a caller could forget."""
+    found = []
+    for m, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ClassDef) and _is_dataclass(node):
+                found += [f"{m}.{node.name}.{f.name}" for f in node.body
+                          if isinstance(f, ast.FunctionDef) and f.name == "validate"]
+    assert not found, found

@@ -24,4 +24,4 @@ class DistFlags:
     def config(self) -> DistributedConfig:
         """The checked :class:`DistributedConfig` (ValueError naming the flag)."""
         return DistributedConfig(self.coordinator_address, self.num_processes, self.process_id,
-                                 self.dist_timeout_s).validate()
+                                 self.dist_timeout_s)
