@@ -1,6 +1,6 @@
 """Full BoxClimbEnv step vs physics-only step, env-steps/s at N envs on this machine.
 
-The physics-only case runs ``Sim.step`` on the same per-env model fields the env carries; the
+The physics-only case runs ``MjxSim.step`` on the same per-env model fields the env carries; the
 full case runs ``BoxClimbEnv.step`` (DR-delayed action, physics, pushes, contacts, commands,
 rewards, terminations, curriculum, observations with noise and both height maps, auto-reset)
 vmapped (a new episode drawn for every env every step), and ``BoxClimbEnv.step_batch`` (the

@@ -14,7 +14,7 @@ Cases (in this order, so that a run cut short by a timeout still has the most im
   Goal: >= 300,000 env steps/s on one H100 (3e9 env steps in < 3 h).
 * ``rollout`` (only with ``--rollout``): the trainer's rollout alone (policy + env, no update).
 * ``physics`` / ``env`` per MJX backend (``jax``; ``warp`` when MJX's warp backend is usable, else
-  one ``skipped`` line saying why) and per env count: ``physics`` is the vmapped ``Sim.step``
+  one ``skipped`` line saying why) and per env count: ``physics`` is the vmapped ``MjxSim.step``
   (4 substeps of the PD law) on the env's per-env model fields, ``env`` is the full
   ``BoxClimbEnv.step_batch`` as the trainer runs it (delay, physics, pushes, rewards,
   curriculum, observations, batched auto-reset).

@@ -231,6 +231,13 @@ def test_ablate_on_two_processes_equals_two_devices(tmp_path) -> None:
     assert _rows(two / run) == _rows(one / run)
     sweep = lambda root: json.loads((root / run / "eval" / "height_sweep.json").read_text())
     assert sweep(two)["rows"] == sweep(one)["rows"]
-    results = lambda root: json.loads((root / "results.json").read_text())["variants"]
+    def results(root: Path) -> dict:
+        variants = json.loads((root / "results.json").read_text())["variants"]
+        for seeds in (v["seeds"].values() for v in variants.values()):
+            for seed in seeds:
+                assert seed.pop("run_dir").startswith(str(root))  # differs by construction
+        return variants
+
     assert results(two) == results(one)
-    assert outs[1][0].strip() == "", outs[1][0]  # process 1 reports nothing
+    ours = [x for x in outs[1][0].splitlines() if not x.startswith("[Gloo]")]  # gloo's own
+    assert ours == [], outs[1][0]  # process 1 reports nothing
