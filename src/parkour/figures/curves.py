@@ -134,8 +134,11 @@ def plot_curves(run_dir: str | Path, out: str | Path | None = None, window: int 
     x, h = beta_histogram_over_time(rows)
     if x.size:
         nb = h.shape[0]
+        lo, hi = float(x[0]), float(x[-1])
+        if hi <= lo:  # one logged row: a column of unit width instead of a singular axis
+            lo, hi = lo - 0.5, hi + 0.5
         a_hist.imshow(h, aspect="auto", origin="lower", cmap="viridis", vmin=0.0, vmax=1.0,
-                      extent=(float(x[0]), float(x[-1]), 0.0, 1.0), interpolation="nearest")
+                      extent=(lo, hi, 0.0, 1.0), interpolation="nearest")
         a_hist.set_ylabel(f"beta ({nb} bins)")
     panels.append((a_hist, "share of envs per beta bin", bool(x.size)))
     for ax, title, drawn in panels:
