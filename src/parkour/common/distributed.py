@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 T = TypeVar("T")
 
@@ -173,10 +173,9 @@ def agree(name: str, text: str) -> None:
     import hashlib
 
     import numpy as np
-    from jax.experimental import multihost_utils
 
     digest = np.frombuffer(hashlib.sha256(text.encode()).digest()[:8], np.uint32)  # [2]
-    every = np.asarray(multihost_utils.process_allgather(digest))  # [P, 2]
+    every = _gather(digest)  # [P, 2]
     if not (every == every[0]).all():
         bad = sorted({int(i) for i in np.nonzero((every != every[0]).any(axis=1))[0]})
         raise ValueError(f"the {name} of process(es) {bad} differs from process 0's; start "
@@ -189,9 +188,8 @@ def any_process(flag: bool) -> bool:
     if process_count() == 1:
         return bool(flag)
     import numpy as np
-    from jax.experimental import multihost_utils
 
-    return bool(np.asarray(multihost_utils.process_allgather(np.asarray([flag], np.int32))).any())
+    return bool(_gather(np.asarray([flag], np.int32)).any())
 
 
 def main_value(value: int) -> int:
@@ -201,10 +199,18 @@ def main_value(value: int) -> int:
     if process_count() == 1:
         return int(value)
     import numpy as np
+
+    return int(_gather(np.asarray([value], np.int32))[0, 0])  # [P, 1] -> process 0's
+
+
+def _gather(values: Any) -> Any:
+    """Every process's ``values`` (a small numpy array [k], the same shape and dtype
+    everywhere), stacked by process index: an np.ndarray [P, k] (a collective)."""
+    import numpy as np
     from jax.experimental import multihost_utils
 
-    every = np.asarray(multihost_utils.process_allgather(np.asarray([value], np.int32)))
-    return int(every.reshape(-1)[0])  # [P] -> process 0's
+    every = np.asarray(multihost_utils.process_allgather(values))
+    return every.reshape(process_count(), -1)
 
 
 TRACEBACK_ENV = "PARKOUR_TRACEBACK"
