@@ -149,6 +149,14 @@ class PPOConfig:
     iterations_per_dispatch: int = 1
     """Iterations run by one call of the compiled train step (a scan; metrics still logged per
     iteration): fewer host round trips. checkpoint_every and eval_every must be multiples."""
+    overlap: bool = False
+    """Run the rollout of iteration k + 1 beside the update of iteration k, on two host threads
+    (one-iteration policy lag: batch k + 1 is collected with the parameters that batch k is
+    still updating, and PPO's ratio starts from that older policy). On a CPU the physics and
+    the update then use both cores (``benchmarks/iteration_profile.py``); the pipeline is
+    drained (the pending update run alone) before every checkpoint, evaluation and the end, so
+    a checkpoint holds a plain TrainState. Needs ``iterations_per_dispatch`` 1
+    (docs/choices.md, "Overlapped rollout and update")."""
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
@@ -183,6 +191,9 @@ class PPOConfig:
             if getattr(self, name) % self.iterations_per_dispatch:
                 raise ValueError(f"{name} ({getattr(self, name)}) must be a multiple of "
                                  f"iterations_per_dispatch ({self.iterations_per_dispatch})")
+        if self.overlap and self.iterations_per_dispatch != 1:
+            raise ValueError(f"overlap needs iterations_per_dispatch 1, got "
+                             f"{self.iterations_per_dispatch}")
         if self.batch_size > checks.INT32_MAX:
             raise ValueError(f"batch_size = num_envs * unroll_length = {self.batch_size} exceeds "
                              f"2^31 - 1")

@@ -110,7 +110,11 @@ def _train_claimed(
     batch = cfg.batch_size
     sinks = MetricsSinks(run_dir, main, purge_step=start * batch if resume else None)
     bar = ProgressBar(progress and main, cfg.num_iterations * batch, start * batch, show)
-    loop = _HostLoop(trainer, run_dir, state, start, sinks, bar, eval_fn)
+    loop_type = _HostLoop
+    if cfg.overlap:
+        from parkour.ppo.overlap import OverlapLoop  # imports this module
+        loop_type = OverlapLoop
+    loop = loop_type(trainer, run_dir, state, start, sinks, bar, eval_fn)
     loop.run()
 
     state = loop.state

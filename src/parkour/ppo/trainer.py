@@ -121,6 +121,19 @@ class Transition(struct.PyTreeNode):
     truncation: jax.Array  # [B]
 
 
+class Pending(struct.PyTreeNode):
+    """A collected batch whose update has not run yet (``cfg.overlap``): the update's data
+    [N_l, ...] (sharded), the normalizer the rollout used and the update's key (replicated)."""
+
+    data: dict[str, jax.Array]
+    normalizer: dict[str, RunningStats]
+    key: jax.Array  # [2] uint32, folded with the device index inside the update
+
+
+_EPISODE_SPECS = EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P())
+_PENDING_SPECS = Pending(data=P(AXIS), normalizer=P(), key=P())  # type: ignore[arg-type]
+
+
 def _state_specs() -> TrainState:
     """PartitionSpec prefix tree of a TrainState (env axis sharded, the rest replicated)."""
     rep: Any = P()  # a spec stands where the state holds a subtree
@@ -528,6 +541,77 @@ class Trainer:
             learning_rate=lr,
         )
         return new_state, metrics
+
+    # --- the overlapped iteration (cfg.overlap): the rollout and the update as two programs --
+    def _local_collect(self, params: Any, normalizer: dict[str, RunningStats], env_state: Any,
+                       episode: EpisodeStats, key: jax.Array) -> tuple[Any, ...]:
+        """The rollout half of an iteration with the same keys as ``_local_train_step``:
+        returns (env_state, episode, normalizer merged with the rollout, key, Pending,
+        normalizer finite [], metrics {name: []}); the update of the Pending batch is
+        :meth:`_local_learn`."""
+        key, k_roll, k_update = jax.random.split(key, 3)
+        env_state, ep_ret, ep_len, traj, last_value, stats = self._rollout(
+            params, normalizer, env_state, episode, k_roll)
+        pending = Pending(data=self._batch(traj, last_value), normalizer=normalizer,
+                          key=k_update)
+        merged = self._merged_normalizer(normalizer, traj)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(merged)]))
+        merged = jax.tree.map(lambda new, old: jnp.where(finite, new, old), merged, normalizer)
+        episodes, last_return, last_length = self._episode_means(stats, episode)
+        metrics = {
+            "train/episode_return": last_return,
+            "train/episode_length": last_length,
+            "train/episodes": episodes,
+            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+            **self._env_metrics(stats, env_state),
+        }
+        episode = EpisodeStats(ret=ep_ret, length=ep_len, last_return=last_return,
+                               last_length=last_length)
+        return env_state, episode, merged, key, pending, finite, metrics
+
+    def _local_learn(self, params: Any, opt_state: Any, lr: jax.Array,
+                     pending: Pending) -> tuple[Any, ...]:
+        """The update half: the epochs over a Pending batch under the normalization its rollout
+        used; a non-finite result is not applied. Returns (params, opt_state, learning rate,
+        finite [], metrics {name: []})."""
+        k_update = jax.random.fold_in(pending.key, jax.lax.axis_index(AXIS))
+        new = self._update(params, opt_state, lr, pending.normalizer, pending.data, k_update)
+        learner, loss_metrics = new[:3], new[3]
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
+            (learner, loss_metrics))]))
+        params, opt_state, lr = jax.tree.map(lambda n, o: jnp.where(finite, n, o), learner,
+                                             (params, opt_state, lr))
+        return params, opt_state, lr, finite, {"train/learning_rate": lr, **loss_metrics}
+
+    def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
+        named = lambda spec: NamedSharding(self.mesh, spec)
+        out = jax.tree.map(named, out_specs, is_leaf=lambda x: isinstance(x, P))
+        return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs,
+                                     check_vma=_CHECK_VMA), out_shardings=out)
+
+    def make_collect(self) -> jax.stages.Wrapped:
+        """``collect(params, normalizer, env_state, episode, key) -> (env_state, episode,
+        normalizer, key, Pending, finite, metrics)`` (:meth:`_local_collect`), jitted; donates
+        nothing, so an update may read the same params at the same time."""
+        rep = P()
+        return self._sharded(self._local_collect, (rep, rep, P(AXIS), _EPISODE_SPECS, rep),
+                             (P(AXIS), _EPISODE_SPECS, rep, rep, _PENDING_SPECS, rep, rep))
+
+    def make_learn(self) -> jax.stages.Wrapped:
+        """``learn(params, opt_state, lr, pending) -> (params, opt_state, lr, finite,
+        metrics)`` (:meth:`_local_learn`), jitted."""
+        rep = P()
+        return self._sharded(self._local_learn, (rep, rep, rep, _PENDING_SPECS),
+                             (rep, rep, rep, rep, rep))
+
+    def pending_like(self, state: TrainState) -> Pending:
+        """The shapes and shardings of the Pending batch ``collect`` makes from ``state`` (for
+        compiling ``learn`` before the first batch exists)."""
+        out = jax.eval_shape(self.make_collect(), state.params, state.normalizer,
+                             state.env_state, state.episode, state.key)
+        specs = _expand_prefix(_PENDING_SPECS, out[4])
+        return jax.tree.map(lambda x, spec: jax.ShapeDtypeStruct(
+            x.shape, x.dtype, sharding=NamedSharding(self.mesh, spec)), out[4], specs)
 
     # --- public jitted functions ---------------------------------------------------------------
     def make_train_step(
