@@ -66,6 +66,7 @@ from parkour.play.video import (
     open_video,
     partial_path,
 )
+from parkour.task.config import EnvConfig
 
 __all__ = [
     "GL_BACKENDS", "MAP_POINT_RADIUS", "RGBA_CURRENT", "RGBA_MAP_BOX", "RGBA_MAP_FLOOR",
@@ -153,7 +154,8 @@ def make_rollout(policy: Any, params: Any, cfg: PlayConfig,
 
 def play(policy: Any, params: Any, cfg: PlayConfig, write: Callable[[np.ndarray], None],
          mujoco_opts: dict[str, Any] | None = None, backend: str | None = None,
-         fall_tilt: float = 1.0, fall_height: float = 0.12) -> PlayResult:
+         fall_tilt: float = EnvConfig.fall_tilt,
+         fall_height: float = EnvConfig.fall_height) -> PlayResult:
     """Run the policy for ``cfg.seconds`` and hand each frame to ``write``. The controller's
     tilt stop (damping) stays on, as on the robot; falls and box contacts (the sim2sim
     criteria) are reported, not acted on."""

@@ -53,7 +53,7 @@ from parkour.evaluation.tables import summarize_arrays as summarize
 from parkour.physics.config import SimConfig, TerrainConfig
 from parkour.sim2sim.randomize import EpisodeDR
 from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
-from parkour.task.config import CommandConfig
+from parkour.task.config import CommandConfig, EnvConfig
 from parkour.task.dr_config import DRConfig
 from parkour.task.randomization import nominal_from_model
 
@@ -107,8 +107,8 @@ def episode_setup(
     return EpisodeSetup(BoxPose((0.0, 0.0), (sx, sy, height)), start, yaw, wps, v)
 
 
-def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
-                   fall_height: float = 0.12) -> tuple[bool, bool]:
+def failure_events(robot: MujocoRobot, fall_tilt: float = EnvConfig.fall_tilt,
+                   fall_height: float = EnvConfig.fall_height) -> tuple[bool, bool]:
     """(fell, box contact) of the robot's current state, the env's criteria: a fall is tilt >
     ``fall_tilt`` rad, the trunk < ``fall_height`` m above the lowest terrain under the trunk
     (the default ``EnvConfig.fall_reference = 'footprint'``), or trunk/lidar on the floor; box
@@ -135,8 +135,9 @@ def start_episode(policy: Policy, params: ControlParams, robot: MujocoRobot,
                       controller or ControllerConfig())
 
 
-def control_step(ctl: Controller, robot: MujocoRobot, step: int, fall_tilt: float = 1.0,
-                 fall_height: float = 0.12) -> tuple[StepRecord, bool, bool]:
+def control_step(ctl: Controller, robot: MujocoRobot, step: int,
+                 fall_tilt: float = EnvConfig.fall_tilt,
+                 fall_height: float = EnvConfig.fall_height) -> tuple[StepRecord, bool, bool]:
     """The robot-side rollout primitive (``parkour sim2sim`` and ``parkour play``): control step
     ``step`` (1-based) of an episode: the controller acts, the physics runs one control period,
     a Table V push lands (only with ``--dr-scale``), then the waypoint check and the end
@@ -153,7 +154,8 @@ def control_step(ctl: Controller, robot: MujocoRobot, step: int, fall_tilt: floa
 
 def run_episode(
     policy: Policy, params: ControlParams, robot: MujocoRobot, setup: EpisodeSetup,
-    episode_s: float = 14.0, fall_tilt: float = 1.0, fall_height: float = 0.12,
+    episode_s: float = EnvConfig.episode_length_s, fall_tilt: float = EnvConfig.fall_tilt,
+    fall_height: float = EnvConfig.fall_height,
     reach_radius: float = CommandConfig.reach_radius,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the time limit (the controller's tilt stop off:
@@ -302,7 +304,7 @@ class Sim2SimConfig:
     trials: int = 3
     """Episodes per cell."""
     seed: int = 0
-    episode_s: float = 14.0
+    episode_s: float = EnvConfig.episode_length_s
     """Time limit of an episode (s)."""
     no_height_sweep: bool = False
     no_velocity_sweep: bool = False
