@@ -177,6 +177,59 @@ def test_waypoint_commander():
     np.testing.assert_allclose(h, [d[1], -d[0]], atol=1e-6)
 
 
+def test_waypoint_commander_counts_at_0_24_m_not_at_0_26_m_one_per_tick():
+    """The robot side of the reach rule (documented radius 0.25 m), with the commander's
+    default radius (the task's ``CommandConfig``, the env's one owner): 0.24 m from the current
+    waypoint in any of 8 directions reaches it, 0.26 m does not; three waypoints all within
+    0.24 m of the trunk take three ticks, one each, and the commander then stays done."""
+    for a in np.linspace(0.0, 2 * np.pi, 8, endpoint=False):
+        u = np.array([np.cos(a), np.sin(a)])
+        for r, want in ((0.24, True), (0.26, False)):
+            c = WaypointCommander(WAYPOINTS, 0.5, index=1)
+            assert c.advance(WAYPOINTS[1] + r * u) is want and c.index == 1 + want, (r, a)
+    # w1, w2, w3 at (0, 0), (0.1, 0), (0.2, 0); the trunk at (0.1, 0.2): 0.224 m from w1 and w3
+    c = WaypointCommander(np.array([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]]), 0.5)
+    got = [(c.advance(np.array([0.1, 0.2])), c.index) for _ in range(4)]
+    assert got == [(True, 1), (True, 2), (True, 3), (False, 3)] and c.done
+
+
+@pytest.mark.parametrize("r, reached", [(0.24, 1), (0.26, 0)])
+def test_sim2sim_reaches_a_waypoint_at_0_24_m_not_at_0_26_m(params, r, reached):
+    """``parkour sim2sim``'s episode (``start_episode`` with its default radius, one
+    ``control_step``: the controller, 20 ms of MuJoCo, the waypoint check on the trunk's new
+    position): the robot standing 0.24 m before waypoint 1 on the box top reaches it, at
+    0.26 m it does not; standing still, it neither falls nor touches the box."""
+    from parkour.sim2sim.sweep import control_step, episode_setup, start_episode
+
+    setup = episode_setup(np.random.default_rng(0), 0.2, "length", 0.5)
+    robot = MujocoRobot(setup.box)
+    ctl = start_episode(ZERO_POLICY, params, robot, setup)
+    xy = setup.waypoints[0] - (r, 0.0)
+    robot.reset((float(xy[0]), float(xy[1])), 0.0, z=0.2 + 0.33)
+    _, fell, box_hit = control_step(ctl, robot, 1)
+    moved = np.linalg.norm(robot.data.qpos[:2] - xy)
+    assert moved < 2e-3 and not fell and not box_hit
+    assert ctl.commander.index == reached
+
+
+def test_sim2sim_falls_at_the_documented_tilt_and_height():
+    """sim2sim's fall test with its defaults (the env's ``EnvConfig`` values): rolled 0.98 rad
+    in the air no fall, 1.02 rad a fall; upright over the floor, the trunk 0.121 m high no
+    fall, 0.119 m a fall (the rule is kinematic: the pose is not stepped)."""
+    from parkour.sim2sim.sweep import failure_events
+
+    robot = MujocoRobot(BoxPose((0.0, 0.0), (0.8, 1.4, 0.3)))
+
+    def fell(z: float, roll: float = 0.0) -> bool:
+        robot.reset((-2.0, 0.0), 0.0, z=z)
+        robot.data.qpos[3:7] = ob.euler_to_quat(roll, 0.0, 0.0)
+        mujoco.mj_forward(robot.model, robot.data)
+        return failure_events(robot)[0]
+
+    assert (fell(0.8, 0.98), fell(0.8, 1.02)) == (False, True)
+    assert (fell(0.121), fell(0.119)) == (False, True)
+
+
 # ------------------------------------------------------------------------------------------------
 # Plain MuJoCo loop
 # ------------------------------------------------------------------------------------------------

@@ -166,6 +166,40 @@ def test_waypoints_advance_and_progress() -> None:
     np.testing.assert_allclose(h, [2**-0.5, -(2**-0.5)], atol=1e-6)
 
 
+# The reach rule's documented radius (docs/evaluation.md "Protocol", docs/paper_map.md): a
+# waypoint counts within 0.25 m. The boundary tests below write 0.24 / 0.26 m as literals.
+INSIDE_M, OUTSIDE_M = 0.24, 0.26
+_ANGLES = np.linspace(0.0, 2 * np.pi, 8, endpoint=False)
+DIRECTIONS = np.stack([np.cos(_ANGLES), np.sin(_ANGLES)], -1)
+"""8 unit vectors [8, 2]: the rule is a radius, so every approach direction is checked."""
+
+
+def _commands(waypoints, index: int = 0) -> cmd.Commands:
+    wp = jnp.asarray(waypoints, jnp.float32)
+    c = cmd.Commands(start=jnp.array([-1.0, 0.0]), waypoints=wp,
+                     index=jnp.asarray(index, jnp.int32), v_target=jnp.asarray(0.6),
+                     path_length=jnp.zeros(()), progress=jnp.zeros(()))
+    return c.replace(path_length=cmd.segment_lengths(c).sum())
+
+
+def test_a_waypoint_counts_at_0_24_m_not_at_0_26_m_one_per_step() -> None:
+    """``commands.advance`` with the env's ``CommandConfig()`` (the function and config
+    ``BoxClimbEnv`` steps with): the trunk 0.24 m from the current waypoint in any of 8
+    directions reaches it, 0.26 m does not. Three waypoints all within 0.24 m of the trunk
+    take three steps, one per step, and nothing moves past the last."""
+    cfg = EnvConfig().commands
+    w = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    for u in DIRECTIONS:
+        for r, want in ((INSIDE_M, 1), (OUTSIDE_M, 0)):
+            c, reached = cmd.advance(_commands(w, 1), jnp.asarray(w[1] + r * u), cfg)
+            assert (bool(reached), int(c.index)) == (bool(want), 1 + want), (r, u)
+    # w1, w2, w3 at (0, 0), (0.1, 0), (0.2, 0); the trunk at (0.1, 0.2): 0.224 m from w1 and w3
+    c, at = _commands([[0.0, 0.0], [0.1, 0.0], [0.2, 0.0]]), jnp.array([0.1, 0.2])
+    for want in ((1, True), (2, True), (3, True), (3, False)):
+        c, reached = cmd.advance(c, at, cfg)
+        assert (int(c.index), bool(reached)) == want
+
+
 def test_proprio_noise_magnitudes_match_table_iv() -> None:
     zero = ob.Proprio(
         joint_pos=jnp.zeros(12), joint_vel=jnp.zeros(12), last_action=jnp.zeros(12),
@@ -350,6 +384,38 @@ def test_waypoint_reached_in_sim_gives_goal_reward_once(env, step4) -> None:
     assert float(out.metrics["reward/goal_reached"][0]) == pytest.approx(60 * 0.02)
     out2 = step4(out, jnp.zeros((4, 12)))
     assert float(out2.metrics["reward/goal_reached"][0]) == 0.0  # once per reach
+
+
+def test_reach_radius_in_the_running_env(env, step4) -> None:
+    """The reach rule through ``BoxClimbEnv.step`` (real physics, the trunk read after it):
+    each env heads for waypoint 2 (index 1, on the floor past the box) with waypoint 3 moved
+    onto it. Placed upright at rest 0.24 m from it (envs 0, 2; along +x and diagonally) the
+    trunk reaches waypoint 2 only, though waypoint 3 lies as close (one per step), and the next
+    step waypoint 3: success. At 0.26 m (envs 1, 3) neither step reaches anything."""
+    s = _batch(env, seed=11)
+    w2 = np.asarray(s.commands.waypoints[:, 1])
+    r = np.array([INSIDE_M, OUTSIDE_M, INSIDE_M, OUTSIDE_M])
+    u = DIRECTIONS[[0, 0, 1, 1]]  # +x, +x, 45 degrees, 45 degrees
+    xy = w2 + r[:, None] * u
+    wp = s.commands.waypoints.at[:, 2].set(s.commands.waypoints[:, 1])
+    s = s.replace(commands=s.commands.replace(index=jnp.ones(4, jnp.int32), waypoints=wp))
+
+    def place(s):  # upright, at rest, 0.30 m over the floor at xy
+        q = s.data.qpos.at[:, :2].set(xy).at[:, 2].set(0.30).at[:, 3:7].set(
+            jnp.array([1.0, 0.0, 0.0, 0.0]))
+        return s.replace(data=s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel)))
+
+    out = step4(place(s), jnp.zeros((4, 12)))
+    moved = np.linalg.norm(np.asarray(out.data.qpos[:, :2]) - xy, axis=-1)
+    assert moved.max() < 2e-3  # the physics left the trunk where it was put
+    np.testing.assert_array_equal(np.asarray(out.commands.index), [2, 1, 2, 1])
+    np.testing.assert_allclose(np.asarray(out.metrics["reward/goal_reached"]),
+                               [60 * 0.02, 0, 60 * 0.02, 0], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(out.done), 0)
+    out = step4(place(out), jnp.zeros((4, 12)))
+    np.testing.assert_array_equal(np.asarray(out.metrics["episode/success"]), [1, 0, 1, 0])
+    np.testing.assert_array_equal(np.asarray(out.carry.last_waypoints), [3, 0, 3, 0])
+    np.testing.assert_array_equal(np.asarray(out.commands.index)[[1, 3]], [1, 1])
 
 
 @pytest.mark.slow

@@ -93,6 +93,11 @@ def test_footprint_reference_is_the_box_top_when_the_trunk_is_on_it() -> None:
     ((0.1, 0.30, False, False, True, False, 20), (0, 0, 0, 1, 1)),  # time-out: truncation
     ((0.1, 0.30, False, False, True, True, 20), (0, 0, 0, 0, 1)),  # success at the limit
     ((1.2, 0.30, False, False, True, False, 20), (1, 0, 1, 0, 1)),  # a fall is not a time-out
+    # the documented boundaries (tilt > 1 rad, trunk < 0.12 m): 2 mrad / 1 mm either side
+    ((0.998, 0.30, False, False, True, False, 10), (0, 0, 0, 0, 0)),
+    ((1.002, 0.30, False, False, True, False, 10), (1, 0, 1, 0, 1)),
+    ((0.1, 0.121, False, False, True, False, 10), (0, 0, 0, 0, 0)),
+    ((0.1, 0.119, False, False, True, False, 10), (1, 0, 1, 0, 1)),
 ])
 def test_episode_ends_by_hand(case, expect) -> None:
     tilt, z, floor, box, finite, success, step = case
