@@ -406,12 +406,12 @@ def test_reach_radius_in_the_running_env(env, step4) -> None:
         return s.replace(data=s.data.replace(qpos=q, qvel=jnp.zeros_like(s.data.qvel)))
 
     out = step4(place(s), jnp.zeros((4, 12)))
-    moved = np.linalg.norm(np.asarray(out.data.qpos[:, :2]) - xy, axis=-1)
-    assert moved.max() < 2e-3  # the physics left the trunk where it was put
     np.testing.assert_array_equal(np.asarray(out.commands.index), [2, 1, 2, 1])
     np.testing.assert_allclose(np.asarray(out.metrics["reward/goal_reached"]),
                                [60 * 0.02, 0, 60 * 0.02, 0], rtol=1e-6)
     np.testing.assert_array_equal(np.asarray(out.done), 0)
+    moved = np.linalg.norm(np.asarray(out.data.qpos[:, :2]) - xy, axis=-1)
+    assert moved.max() < 2e-3  # the physics left the trunk where it was put
     out = step4(place(out), jnp.zeros((4, 12)))
     np.testing.assert_array_equal(np.asarray(out.metrics["episode/success"]), [1, 0, 1, 0])
     np.testing.assert_array_equal(np.asarray(out.carry.last_waypoints), [3, 0, 3, 0])
