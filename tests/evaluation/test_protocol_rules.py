@@ -88,13 +88,13 @@ def test_a_trial_reaching_waypoint_3_at_13_98_s_succeeds_at_14_02_s_not(protocol
     run = jax.jit(lambda s: jax.lax.fori_loop(1, 704, body, (s, empty_record(N))))
     s, rec = run(s)
     got = {k: np.asarray(v) for k, v in dataclasses.asdict(jax.device_get(rec)).items()}
-    np.testing.assert_array_equal(got["finished"], True)
     np.testing.assert_array_equal(got["success"], [1, 1, 1, 1, 0, 0, 0, 0])
     np.testing.assert_array_equal(got["timeout"], [0, 0, 0, 0, 1, 1, 1, 1])
     np.testing.assert_array_equal(got["waypoints"], [3, 3, 3, 3, 2, 1, 0, 0])
     np.testing.assert_allclose(got["steps"] * dt, [13.94, 13.96, 13.98, 14.0, 14.0, 14.0,
                                                     14.0, 14.0], atol=1e-9)
     np.testing.assert_array_equal(got["fell"] + got["box_contact"], 0)
+    np.testing.assert_array_equal(got["finished"], True)
     # every trial's later episodes: successes by step 703 (the env's last record), ignored
     np.testing.assert_array_equal(np.asarray(s.carry.episodes), [3, 2, 2, 2, 2, 2, 2, 2])
     np.testing.assert_array_equal(np.asarray(s.carry.last_success), 1)
