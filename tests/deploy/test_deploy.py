@@ -38,6 +38,7 @@ from parkour.deploy.dds import (
     to_sdk_order,
 )
 from parkour.deploy.geometry import go2_lidar_offset
+from parkour.deploy.safety import DAMPING_KD
 from parkour.export import export_policy, load_onnx_policy
 from parkour.physics import config as pc
 from parkour.physics import terrain as tr
@@ -417,7 +418,7 @@ def test_dds_tilt_stop_latches_damping(params):
     assert recs[1].tilt == pytest.approx(1.2, abs=1e-5) and "tilt" in ctl.stop_reason
     for c in tr_.written[1:]:
         np.testing.assert_array_equal(c.kp, np.zeros(12))
-        np.testing.assert_array_equal(c.kd, np.full(12, 1.0))
+        np.testing.assert_array_equal(c.kd, np.full(12, DAMPING_KD))
         np.testing.assert_array_equal(c.tau, np.zeros(12))
         np.testing.assert_allclose(from_sdk_order(c.q), go2.Q_NOM)  # hold where it is
     ctl.reset()
@@ -472,7 +473,7 @@ def test_stale_lowstate_stops_with_damping(params):
     assert len(tr_.written) == 12  # a command every step, the stop included
     for c in tr_.written[first:]:
         np.testing.assert_array_equal(c.kp, np.zeros(12))
-        np.testing.assert_array_equal(c.kd, np.full(12, 1.0))
+        np.testing.assert_array_equal(c.kd, np.full(12, DAMPING_KD))
         np.testing.assert_allclose(from_sdk_order(c.q), q)  # the last known q
     assert not np.all(tr_.written[first - 1].kp == 0)  # the policy ran until then
 

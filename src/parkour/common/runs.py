@@ -12,6 +12,8 @@ Layout of a run dir ``RUN`` (every other module takes these names from here)::
     RUN/tb/                    TB_DIR            TensorBoard events
     RUN/eval/height_sweep.json EVAL_DIR, HEIGHT_SWEEP / VELOCITY_SWEEP (.json, .csv): parkour eval
     RUN/curves.png             CURVES_FILE       training curves
+    RUN/deploy/<stamp>/deploy.jsonl  DEPLOY_DIR, DEPLOY_LOG: one ``parkour deploy`` session
+    RUN/deploy/<stamp>/deploy.png    DEPLOY_PLOT: ``parkour plot`` of that log
     RUN/.parkour-run, RUN/.lock                  marker and one-writer lock (below)
 
 Safety rules (users' folders are never touched outside the run they named):
@@ -63,6 +65,12 @@ VELOCITY_SWEEP = "velocity_sweep"
 """Stem of the velocity sweep's files in an eval folder."""
 CURVES_FILE = "curves.png"
 """The training curves ``parkour train`` / ``parkour plot RUN`` draw."""
+DEPLOY_DIR = "deploy"
+"""``parkour deploy``'s folder inside the policy's folder: one sub-folder per session."""
+DEPLOY_LOG = "deploy.jsonl"
+"""The step-by-step log of one ``parkour deploy`` session (``parkour.deploy.log``)."""
+DEPLOY_PLOT = "deploy.png"
+"""``parkour plot`` of a deploy log: joint tracking, pose age, loop timing."""
 ENV_CONFIG_KEYS = ("extra", "train", "env")
 """Where the env config sits inside :data:`CONFIG_FILE`."""
 

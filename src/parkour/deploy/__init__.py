@@ -1,8 +1,9 @@
 """The robot runtime of an exported (ONNX) policy: the 50 Hz controller loop, the robot
 interfaces (the Unitree Go2 over DDS), pose sources and the motion-capture height map.
 
-Everything here is numpy + onnxruntime (+ MuJoCo C for ``ControlParams.default`` and the
-packaged model's lidar offset) and imports only the JAX-free foundation (``parkour.common``,
+Everything here is numpy + onnxruntime (no JAX, flax, optax, orbax or MuJoCo: the
+``deploy`` extra installs it; tests/deploy import it with those blocked) and imports only the
+JAX-free foundation (``parkour.common``,
 ``parkour.robot``, the task's config): tests/project/test_architecture.py holds it to that. The
 sim-to-sim evaluation, which builds the training model and imports JAX, is
 :mod:`parkour.sim2sim`. The observation layout, the height-map grid and the waypoint count come

@@ -30,12 +30,13 @@ from parkour.deploy.geometry import projected_gravity, tilt_angle
 from parkour.deploy.interfaces import (
     HeightMapSource,
     JointCommand,
+    Pose,
     PoseSource,
     RobotInterface,
     RobotState,
 )
 from parkour.deploy.observation import WaypointCommander, actor_observation
-from parkour.deploy.safety import clamp_targets, damping_command
+from parkour.deploy.safety import DAMPING_KD, clamp_targets, damping_command
 
 Policy = Callable[[np.ndarray], np.ndarray]
 
@@ -90,20 +91,15 @@ class ControlParams:
 
     @staticmethod
     def default() -> ControlParams:
-        """The training defaults (``SimConfig()``, ``go2`` constants)."""
-        import mujoco
-
+        """The training defaults (``SimConfig()``, ``go2`` constants; no MuJoCo needed)."""
         from parkour.physics.config import SimConfig
         from parkour.robot import go2
 
         s = SimConfig()
-        m = mujoco.MjModel.from_xml_path(go2.model_path())
-        jr = np.array([m.jnt_range[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)]
-                       for n in go2.JOINT_NAMES], np.float32)
         return ControlParams(
             q_nom=go2.Q_NOM.copy(), action_scale=s.action_scale, kp=s.kp, kd=s.kd,
             torque_limits=go2.TORQUE_LIMITS.copy(), qd_max=go2.VELOCITY_LIMITS.copy(),
-            joint_range=jr, control_dt=s.ctrl_dt, physics_dt=s.sim_dt,
+            joint_range=go2.JOINT_RANGE.copy(), control_dt=s.ctrl_dt, physics_dt=s.sim_dt,
         )
 
 
@@ -114,8 +110,8 @@ class ControllerConfig:
     tilt_limit: float = 1.0
     """Stop (damping mode) when the trunk tilt exceeds this angle (rad); training ends an
     episode at the same angle."""
-    damping_kd: float = 1.0
-    """Joint damping (N m s / rad) of the stop command."""
+    damping_kd: float = DAMPING_KD
+    """Joint damping (N m s / rad) of the stop command (unitree_rl_gym's damping mode)."""
     joint_margin: float = 0.0
     """Keep targets this far (rad) inside the joint ranges."""
 
@@ -169,8 +165,9 @@ class Controller:
         return JointCommand(q_target=target, kp=np.full(n, p.kp, np.float32),
                             kd=np.full(n, p.kd, np.float32))
 
-    def observe(self, state: RobotState) -> np.ndarray:
-        pose = self.pose_source.read_pose()
+    def observe(self, state: RobotState, pose: Pose | None = None) -> np.ndarray:
+        """The actor observation at ``state`` and ``pose`` (None: read the pose source)."""
+        pose = self.pose_source.read_pose() if pose is None else pose
         self.commander.advance(pose.position[:2])
         return actor_observation(
             state, self.last_action, self.commander.heading_yaw(pose), self.commander.v_target,
@@ -231,11 +228,19 @@ class Controller:
 
     def run(self, duration_s: float, on_step: Callable[[StepRecord], bool] | None = None) -> int:
         """Step for ``duration_s`` of robot time (``robot.step_time`` paces it); ``on_step``
-        returning True ends early. Returns the number of steps."""
+        returning True ends early. Returns the number of steps. Any exception (Ctrl-C
+        included) latches the stop and sends one damping command before it propagates, so the
+        last command the robot holds is never a policy target (``parkour deploy``,
+        :mod:`parkour.deploy.session`, keeps sending damping until the process ends)."""
         n = int(round(duration_s / self.params.control_dt))
-        for i in range(n):
-            rec = self.step()
-            self.robot.step_time(self.params.control_dt)
-            if on_step is not None and on_step(rec):
-                return i + 1
+        try:
+            for i in range(n):
+                rec = self.step()
+                self.robot.step_time(self.params.control_dt)
+                if on_step is not None and on_step(rec):
+                    return i + 1
+        except BaseException as err:
+            self.stop(f"interrupted: {type(err).__name__}")
+            self._send_stop(time.perf_counter())
+            raise
         return n

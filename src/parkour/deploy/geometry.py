@@ -4,8 +4,6 @@ formulas are :mod:`parkour.common.rotations`' (the task runs the same ones in JA
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from parkour.common import rotations as rot
@@ -42,14 +40,9 @@ def to_yaw_frame(v_xy: np.ndarray, yaw: float) -> np.ndarray:
     return rot.to_yaw_frame(np, np.asarray(v_xy, np.float64), float(yaw)).astype(F32)
 
 
-@functools.lru_cache(maxsize=1)
 def go2_lidar_offset() -> tuple[float, float, float]:
-    """Position of the 'lidar' site in the base frame, read from the packaged Go2 model."""
-    import mujoco
-
+    """Position of the 'lidar' site in the base frame (``go2.LIDAR_OFFSET``, the packaged
+    model's; tests/deploy check it against the compiled model)."""
     from parkour.robot import go2
 
-    m = mujoco.MjModel.from_xml_path(go2.model_path())
-    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "lidar")
-    x, y, z = (float(v) for v in m.site_pos[sid])
-    return x, y, z
+    return go2.LIDAR_OFFSET

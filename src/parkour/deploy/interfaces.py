@@ -40,11 +40,14 @@ class JointCommand:
 
 @dataclass(frozen=True)
 class Pose:
-    """Trunk (base body origin) pose in the world frame, z up."""
+    """Trunk (base body origin) pose in the world frame, z up. ``frame_id``: the motion
+    capture's frame number when the source has one (NatNet); None: freshness is judged by
+    ``time`` (a new frame is a new time stamp)."""
 
     position: np.ndarray  # [3] m
     quat: np.ndarray  # [4] (w, x, y, z)
     time: float = 0.0  # s
+    frame_id: int | None = None
 
 
 @dataclass(frozen=True)

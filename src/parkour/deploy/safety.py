@@ -7,6 +7,10 @@ import numpy as np
 from parkour.deploy.interfaces import JointCommand
 from parkour.robot import pd as eq1
 
+DAMPING_KD = 8.0
+"""Joint damping (N m s / rad) of the stop command: unitree_rl_gym's damping mode (kp 0, kd 8),
+what its deploy_real sends on the remote's select button."""
+
 
 def clamp_targets(target: np.ndarray, joint_range: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """Clip joint targets [12] into [lo + margin, hi - margin] of ``joint_range`` [12, 2]."""

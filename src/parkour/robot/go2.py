@@ -8,9 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from importlib import resources
+from typing import TYPE_CHECKING
 
-import mujoco
 import numpy as np
+
+if TYPE_CHECKING:  # MuJoCo is imported where a model is read: the robot runtime runs without it
+    import mujoco
 
 LEGS: tuple[str, ...] = ("FL", "FR", "RL", "RR")
 JOINT_KINDS: tuple[str, ...] = ("hip", "thigh", "calf")
@@ -34,6 +37,20 @@ TORQUE_LIMITS: np.ndarray = np.tile(np.array([23.7, 23.7, 45.43], dtype=np.float
 # Joint velocity limits [12] in rad/s (URDF): hip/thigh 30.1, calf 15.70. Used to normalize the
 # joint-velocity observation (paper, Table IV note 1) and the joint-velocity penalty.
 VELOCITY_LIMITS: np.ndarray = np.tile(np.array([30.1, 30.1, 15.70], dtype=np.float32), 4)
+
+# Joint ranges [12, 2] in rad (go2.xml, from the URDF): hip +-1.0472, thigh front -1.5708..3.4907,
+# thigh rear -0.5236..4.5379, calf -2.7227..-0.83776. The robot runtime clamps targets into them
+# without reading the model; tests/deploy check them against the compiled model.
+_FRONT = [[-1.0472, 1.0472], [-1.5708, 3.4907], [-2.7227, -0.83776]]
+_REAR = [[-1.0472, 1.0472], [-0.5236, 4.5379], [-2.7227, -0.83776]]
+JOINT_RANGE: np.ndarray = np.array(_FRONT * 2 + _REAR * 2, dtype=np.float32)
+
+# Position (m) of the 'lidar' site in the base frame (go2.xml): the centre of the height map.
+LIDAR_OFFSET: tuple[float, float, float] = (0.28945, 0.0, -0.046825)
+
+# Lying pose [12] (Unitree's go2_stand_example start pose: thigh 1.36, calf -2.65): where
+# `parkour deploy` lies the robot down at the end.
+Q_LIE: np.ndarray = np.tile(np.array([0.0, 1.36, -2.65], dtype=np.float32), 4)
 
 TOTAL_MASS = 15.206  # kg, menagerie mass distribution
 NOMINAL_TRUNK_MASS = 6.921  # kg
@@ -70,6 +87,7 @@ class Go2Ids:
 
 def lookup_ids(m: mujoco.MjModel) -> Go2Ids:
     """Look every named element up; raises KeyError naming the missing element."""
+    import mujoco
 
     def get(kind: mujoco.mjtObj, name: str, required: bool = True) -> int:
         i = mujoco.mj_name2id(m, kind, name)
