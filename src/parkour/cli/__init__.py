@@ -1,5 +1,5 @@
 """The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play,
-rewards. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
+rewards, deploy. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
 library functions; this one dispatches and turns user errors into one ``error:`` line.
 
 ``parkour train --preset cpu|climb|paper [--variant none|dr|rp|dr_rp] [--seed N] [any field]``
@@ -11,8 +11,11 @@ import importlib
 import sys
 
 
-def _user_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions the CLI answers with one ``error:`` line and exit code 2."""
+def _user_errors(light: bool = False) -> tuple[type[BaseException], ...]:
+    """Exceptions the CLI answers with one ``error:`` line and exit code 2 (``light``: those
+    of a command that runs without JAX)."""
+    if light:
+        return ValueError, FileNotFoundError, FileExistsError, NotADirectoryError
     from parkour.common.distributed import DistributedError
     from parkour.common.runs import RunLockedError
     from parkour.common.versions import VersionMismatch
@@ -45,7 +48,12 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "rewards": ("parkour.cli.rewards", "rewards_main",
                 "Per-term reward breakdown (zero / random / trained policy, RP scales, clip on / "
                 "off)."),
+    "deploy": ("parkour.cli.deploy", "deploy_main",
+               "Run an exported policy on the Go2 (or --sim): stand up, climb, lie down, e-stop."),
 }
+
+JAX_FREE = frozenset({"deploy"})
+"""Commands that run without JAX (the robot's computer has none): no JAX import on the way."""
 
 
 def _run(cmd: str, argv: list[str]) -> int:
@@ -69,10 +77,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}",
               file=sys.stderr)
         return 2
-    user_errors = _user_errors()
-    from parkour import cpu_dispatch_inline
+    user_errors = _user_errors(light=cmd in JAX_FREE)
+    if cmd not in JAX_FREE:
+        from parkour import cpu_dispatch_inline
 
-    cpu_dispatch_inline()  # before any JAX work (see parkour.CPU_ASYNC_DISPATCH_FLAG)
+        cpu_dispatch_inline()  # before any JAX work (see parkour.CPU_ASYNC_DISPATCH_FLAG)
     try:
         return _run(cmd, rest)
     except user_errors as err:

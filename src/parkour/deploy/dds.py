@@ -60,6 +60,7 @@ class Go2LowState:
     quat: np.ndarray  # [4] IMU (w, x, y, z)
     gyro: np.ndarray  # [3] IMU, body frame (rad/s)
     tick: int = 0  # ms
+    wireless_remote: bytes = b""  # the remote's 40 bytes (parkour.deploy.operator.RemoteButtons)
 
 
 @dataclass(frozen=True)
@@ -230,7 +231,7 @@ class UnitreeSdkTransport:
             dq=np.array([m[i].dq for i in range(12)], np.float32),
             quat=np.array(msg.imu_state.quaternion, np.float32),
             gyro=np.array(msg.imu_state.gyroscope, np.float32),
-            tick=int(msg.tick),
+            tick=int(msg.tick), wireless_remote=bytes(msg.wireless_remote),
         )
         self.received_at = time.monotonic()
 
