@@ -1,5 +1,6 @@
 """``parkour plot``: training curves of one run, or several overlaid
-(:mod:`parkour.figures.curves`)."""
+(:mod:`parkour.figures.curves`); or a ``parkour deploy`` log (its folder or its
+``deploy.jsonl``): joint tracking, pose age, loop timing (:mod:`parkour.figures.deploy`)."""
 
 from __future__ import annotations
 
@@ -12,13 +13,16 @@ from parkour.common.cliargs import parse as parse_cli
 
 
 def plot_main(argv: list[str]) -> int:
-    """Plot a run's training curves (PNG in the run directory), or several runs overlaid."""
+    """Plot a run's training curves (PNG in the run directory), or several runs overlaid, or
+    a deploy log."""
     from parkour.figures.curves import plot_beta_study, plot_compare, plot_curves
+    from parkour.figures.deploy import is_deploy_log, plot_deploy_log
 
     @dataclasses.dataclass(frozen=True)
     class Args:
         runs: tyro.conf.Positional[tuple[str, ...]]
-        """One run directory (holding metrics.jsonl), or several to compare."""
+        """One run directory (holding metrics.jsonl), or several to compare; or one deploy
+        log (a parkour deploy session's folder or its deploy.jsonl)."""
         out: str | None = None
         """Output PNG (default RUN/curves.png for one run; needed for several)."""
         window: int = 20
@@ -35,7 +39,9 @@ def plot_main(argv: list[str]) -> int:
         print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
         return 2
     try:
-        if a.beta:
+        if len(a.runs) == 1 and not a.beta and is_deploy_log(a.runs[0]):
+            print(plot_deploy_log(a.runs[0], a.out))
+        elif a.beta:
             print(plot_beta_study(a.runs, a.out))
         elif len(a.runs) == 1:
             print(plot_curves(a.runs[0], a.out))

@@ -81,8 +81,11 @@ class KeyboardInput:
         threading.Thread(target=self._read, daemon=True, name="parkour-keyboard").start()
 
     def _read(self) -> None:
-        for line in self._stream:
-            self._lines.put(line.strip().lower())
+        try:
+            for line in self._stream:
+                self._lines.put(line.strip().lower())
+        except (OSError, ValueError):  # no terminal (closed or captured stdin): no keyboard
+            return
 
     def poll(self) -> set[str]:
         out: set[str] = set()

@@ -454,6 +454,7 @@ class DeploySession:
         fault = self.monitor.check_timing(late)
         self.steps += 1
         row = {k: v for k, v in self._row.items() if k not in ("pose_obj", "pose_fault")}
+        row["phase"] = self.phase.value  # the phase that made the command (RUN -> HOLD ...)
         self.log.write("step", **row, q=state.q, qd=state.qd, q_target=cmd.q_target,
                        kp=cmd.kp, kd=cmd.kd, sent=not self.cfg.dry_run,
                        work_ms=1e3 * work_s, overrun=late)
