@@ -46,7 +46,8 @@ def test_installed_packages_are_the_locked_ones() -> None:
 
 def test_mujoco_pins_are_one_release_in_pyproject_and_lock() -> None:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    pins = dict(re.match(r"([a-z\-]+)==(.+)", d).groups() for d in project["dependencies"]
+    train = project["optional-dependencies"][versions.TRAIN_EXTRA]
+    pins = dict(re.match(r"([a-z\-]+)==(.+)", d).groups() for d in train
                 if d.startswith("mujoco"))
     lock = _lock()
     assert pins["mujoco"] == pins["mujoco-mjx"] == lock["mujoco"] == lock["mujoco-mjx"]
@@ -57,6 +58,19 @@ def test_mujoco_pins_are_one_release_in_pyproject_and_lock() -> None:
         needs = metadata.metadata(name)["Requires-Python"]
         assert needs == project["requires-python"] == ">=3.11", (name, needs)
     assert versions.pinned_versions()["mujoco-mjx"] == pins["mujoco-mjx"]
+
+
+def test_the_deploy_extra_is_light_and_dev_holds_everything() -> None:
+    """The robot's install (``.[deploy]``, on top of the base) names no training package;
+    the README's ``.[dev]`` install brings the training stack and the deploy extra."""
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
+    names = lambda reqs: {_norm(re.split(r"[<>=\[;~! ]", r, maxsplit=1)[0]) for r in reqs}
+    robot = names(project["dependencies"]) | names(extras["deploy"])
+    heavy = {"jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "mujoco", "mujoco-mjx"}
+    assert not robot & heavy and {"numpy", "onnxruntime"} <= robot
+    assert heavy - {"jaxlib"} <= names(extras[versions.TRAIN_EXTRA])
+    assert f"curriculum-parkour[{versions.TRAIN_EXTRA},deploy]" in extras["dev"]
 
 
 def test_guard_accepts_matched_pairs() -> None:

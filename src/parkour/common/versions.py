@@ -15,6 +15,9 @@ from importlib import metadata
 
 DIST = "curriculum-parkour"
 """This project's distribution name (pyproject ``[project] name``)."""
+TRAIN_EXTRA = "train"
+"""The extra of pyproject.toml that holds the training stack (JAX, MuJoCo, MJX, ...); the base
+install is JAX-free, for the robot's computer (extra ``deploy``)."""
 LOCK_FILE = "requirements-lock.txt"
 """The pip constraints file with every package of the resolved environment (repository root)."""
 
@@ -45,15 +48,16 @@ def major_minor(version: str) -> tuple[int, int]:
 
 
 def pinned_versions() -> dict[str, str]:
-    """{name: version} of the ``==`` pins among this project's own requirements (from the
-    installed metadata of pyproject.toml; {} when the project is not installed)."""
+    """{name: version} of the ``==`` pins among this project's own requirements and its
+    :data:`TRAIN_EXTRA` (where MuJoCo / MJX are pinned; from the installed metadata of
+    pyproject.toml; {} when the project is not installed)."""
     try:
         reqs = metadata.requires(DIST) or []
     except metadata.PackageNotFoundError:
         return {}
     out = {}
     for req in reqs:
-        if "extra ==" in req:
+        if "extra ==" in req and f'extra == "{TRAIN_EXTRA}"' not in req:
             continue
         m = re.match(r"^\s*([A-Za-z0-9_.\-]+)(?:\[[^\]]*\])?\s*==\s*([^\s;,]+)", req)
         if m:
