@@ -22,7 +22,6 @@ from parkour.deploy.log import DeployLog, read_deploy_log
 from parkour.deploy.monitor import SafetyConfig
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.deploy.operator import ESTOP, START, NoSportMode
-from parkour.deploy.safety import DAMPING_KD
 from parkour.deploy.session import (
     EXIT_FAULT,
     EXIT_INTERRUPT,
@@ -127,8 +126,8 @@ def _ends_in_damping(robot: MujocoRobot, rec, phase="DAMP"):
     cmd = robot.command
     assert cmd is not None and cmd.damping
     np.testing.assert_array_equal(cmd.kp, np.zeros(12))
-    np.testing.assert_array_equal(cmd.kd, np.full(12, DAMPING_KD))
-    assert rec.phases[-1] == phase and rec.steps["kd"][-1, 0] == DAMPING_KD
+    np.testing.assert_array_equal(cmd.kd, np.full(12, 8.0))  # unitree_rl_gym's damping mode
+    assert rec.phases[-1] == phase and rec.steps["kd"][-1, 0] == 8.0
 
 
 def test_the_whole_sequence_stands_runs_and_lies_down(params, tmp_path):
@@ -347,7 +346,7 @@ def test_controller_run_sends_damping_when_interrupted(params):
                      WaypointCommander(np.array([[0, 0], [1, 0], [2, 0]]), 0.5), params)
     with pytest.raises(KeyboardInterrupt):
         ctl.run(1.0)
-    assert robot.command.damping and (robot.command.kd == DAMPING_KD).all()
+    assert robot.command.damping and (robot.command.kd == 8.0).all()
 
 
 # --- the command line ----------------------------------------------------------------------
