@@ -11,27 +11,23 @@ same iteration boundary."""
 from __future__ import annotations
 
 import json
-import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
-from parkour.common import distributed, runs
+from parkour.common import distributed
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import rundir
 from parkour.ppo.config import PPOConfig
-from parkour.ppo.interrupts import DeferredInterrupts, save_interrupted
-from parkour.ppo.progress import ProgressBar, UpdateHealth
+from parkour.ppo.hostloop import EvalFn, HostLoop
+from parkour.ppo.overlap import OverlapLoop
+from parkour.ppo.progress import ProgressBar
 from parkour.ppo.protocol import Env, MigrateStateEnv
-from parkour.ppo.sinks import MetricsSinks, json_value
+from parkour.ppo.sinks import MetricsSinks
 from parkour.ppo.trainer import Trainer, TrainState, make_trainer
-
-EvalFn = Callable[[TrainState, int], dict[str, float]]
-"""``eval_fn(state, iteration) -> {name: value}``, logged with the iteration's metrics."""
 
 
 @dataclass
@@ -110,10 +106,7 @@ def _train_claimed(
     batch = cfg.batch_size
     sinks = MetricsSinks(run_dir, main, purge_step=start * batch if resume else None)
     bar = ProgressBar(progress and main, cfg.num_iterations * batch, start * batch, show)
-    loop_type = _HostLoop
-    if cfg.overlap:
-        from parkour.ppo.overlap import OverlapLoop  # imports this module
-        loop_type = OverlapLoop
+    loop_type = OverlapLoop if cfg.overlap else HostLoop
     loop = loop_type(trainer, run_dir, state, start, sinks, bar, eval_fn)
     loop.run()
 
@@ -130,136 +123,3 @@ def _train_claimed(
         iterations=done_iters,
         env_steps=done_iters * batch,
     )
-
-
-def _per_iteration(out: dict[str, Any], k: int) -> list[dict[str, Any]]:
-    """The metrics of one dispatch of ``k`` iterations ({name: [k]}, or {name: []} when
-    ``k == 1``) as one {name: value} per iteration."""
-    return [out] if k == 1 else [{name: v[i] for name, v in out.items()} for i in range(k)]
-
-
-def _non_finite(metrics: dict[str, Any]) -> dict[str, float]:
-    """The losses of one iteration that are NaN or infinite."""
-    return {
-        name: float(v)
-        for name, v in metrics.items()
-        if name.startswith("losses/") and not np.isfinite(v)
-    }
-
-
-class _HostLoop:
-    """The iterations of one :func:`train` call: dispatch the compiled train step, write each
-    iteration's metrics row, checkpoint, and stop at a non-finite iteration or a stop signal
-    keeping the newest good state. ``state`` is always the newest state on the host side (the
-    one handed to the jitted step is donated)."""
-
-    def __init__(self, trainer: Trainer, run_dir: Path, state: TrainState, start: int,
-                 sinks: MetricsSinks, bar: ProgressBar, eval_fn: EvalFn | None):
-        self.trainer, self.cfg = trainer, trainer.cfg
-        self.run_dir = run_dir
-        self.state = state
-        self.start = start  # completed iterations before this call
-        self.sinks, self.bar = sinks, bar
-        self.eval_fn = eval_fn
-        self.history: list[dict[str, Any]] = []
-        self.health = UpdateHealth(self.cfg)
-        self.policy_spec = trainer.policy_spec()
-        self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
-                                              self.cfg.batch_size, self.cfg.keep_checkpoints)
-        self._programs: dict[int, Callable] = {}
-
-    def _program(self, k: int) -> Callable:
-        """The compiled train step of k iterations (one per dispatch size: at most two)."""
-        if k not in self._programs:
-            self._programs[k] = self.trainer.make_train_step(k).lower(self.state).compile()
-        return self._programs[k]
-
-    def run(self) -> None:
-        """Train up to ``cfg.num_iterations``. A stop signal keeps the newest state (checkpoint
-        and policy) and raises KeyboardInterrupt; the sinks and the bar are closed either way."""
-        interrupts = DeferredInterrupts(self.bar.log)
-        try:
-            self._iterate(interrupts)
-        except KeyboardInterrupt:
-            self.bar.close()
-            save_interrupted(self.state, self.start, self.run_dir, self.checkpoints,
-                             self.policy_spec)
-            raise
-        finally:
-            interrupts.restore()
-            self.bar.close()
-            self.sinks.close()
-
-    def _iterate(self, interrupts: DeferredInterrupts) -> None:
-        """Dispatches of ``cfg.iterations_per_dispatch`` iterations (the last one shorter);
-        after each: flush the rows, update the bar, checkpoint every ``cfg.checkpoint_every``
-        iterations and at the end, and stop here if a signal came."""
-        cfg = self.cfg
-        total, per, batch = cfg.num_iterations, cfg.iterations_per_dispatch, cfg.batch_size
-        if self.start < total:
-            self._program(min(per, total - self.start))  # compile before the clock starts
-        interrupts.check()
-        t_start = time.perf_counter()
-        with self.sinks.rows():
-            it = self.start
-            while it < total:
-                k = min(per, total - it)
-                t0 = time.perf_counter()
-                self.state, out = self._program(k)(self.state)
-                out = jax.device_get(out)
-                dt = (time.perf_counter() - t0) / k  # seconds per iteration
-                for i, metrics in enumerate(_per_iteration(out, k)):
-                    # row i of k ends dt * (k - 1 - i) before the dispatch does
-                    self._record(it + i + 1, metrics, i == k - 1, t_start, dt * (k - 1 - i),
-                                 batch / dt)
-                self.sinks.flush_rows()
-                it += k
-                self.bar.update(it * batch, self.history[-1])
-                if it == total or (cfg.checkpoint_every and it % cfg.checkpoint_every == 0):
-                    self.checkpoints.save(it, self.state)
-                    self.sinks.flush()
-                interrupts.check()
-
-    def _record(self, n_done: int, metrics: dict[str, Any], last: bool, t_start: float,
-                lag: float, sps: float) -> None:
-        """The metrics row of iteration ``n_done`` (``last``: the dispatch's last, the one
-        ``state`` is of): raise FloatingPointError when it is not finite, else write it, run
-        ``eval_fn`` when due and log the update-health warning."""
-        cfg, batch = self.cfg, self.cfg.batch_size
-        bad = _non_finite(metrics)
-        if last and int(self.state.iteration) != n_done and not bad:
-            bad["parameters"] = float("nan")  # the guard rejected an update
-        if bad:
-            raise FloatingPointError(self._save_last_good(n_done, bad))
-        row: dict[str, Any] = {
-            "iteration": n_done,
-            "env_steps": n_done * batch,
-            "time_s": time.perf_counter() - t_start - lag,
-        }
-        row.update({name: json_value(v) for name, v in metrics.items()})
-        row["perf/sps"] = sps
-        if (last and self.eval_fn is not None and cfg.eval_every
-                and n_done % cfg.eval_every == 0):
-            evaluated = self.eval_fn(self.state, n_done)
-            row.update({name: json_value(v) for name, v in evaluated.items()})
-        self.sinks.write(row, step=n_done * batch)
-        self.history.append(row)
-        warning = self.health.check(n_done, metrics)
-        if warning is not None:
-            self.bar.log(warning)
-
-    def _save_last_good(self, n_done: int, bad: dict[str, float]) -> str:
-        """After a non-finite iteration: ``state`` holds the last good networks (the jitted step
-        did not apply the bad update); keep them as a checkpoint (unless the newest one is
-        already of that iteration) and ``policy.npz``. Returns the one-line error message."""
-        good = int(self.state.iteration)
-        names = ", ".join(f"{k} = {v}" for k, v in sorted(bad.items()))
-        env_steps = n_done * self.cfg.batch_size
-        head = f"non-finite {names} at iteration {n_done} (env steps {env_steps})"
-        if good == 0:
-            return f"{head}; no iteration finished before it, nothing saved"
-        self.checkpoints.save_if_newer(good, self.state)
-        latest = ckpt.latest_checkpoint(self.checkpoints.root)
-        rundir.save_policy(self.run_dir, self.state, self.policy_spec)
-        return (f"{head}; the last good state (iteration {good}) is saved as {latest} and "
-                f"{ckpt.POLICY_FILE}; continue with --resume")

@@ -33,16 +33,16 @@ from typing import Any
 
 import jax
 
+from parkour.ppo.hostloop import HostLoop
 from parkour.ppo.interrupts import DeferredInterrupts
-from parkour.ppo.loop import _HostLoop
 from parkour.ppo.trainer import Pending, TrainState
 
 Collected = tuple[TrainState, Pending, dict[str, Any]]
 """The state after a rollout (its params not yet updated), the batch, rollout k's metrics."""
 
 
-class OverlapLoop(_HostLoop):
-    """:class:`parkour.ppo.loop._HostLoop` with the rollout of the next iteration beside the
+class OverlapLoop(HostLoop):
+    """:class:`parkour.ppo.hostloop.HostLoop` with the rollout of the next iteration beside the
     update of this one (module docstring)."""
 
     def _compile(self) -> tuple[Callable, Callable]:

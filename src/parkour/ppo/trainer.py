@@ -130,8 +130,11 @@ class Pending(struct.PyTreeNode):
     key: jax.Array  # [2] uint32, folded with the device index inside the update
 
 
-_EPISODE_SPECS = EpisodeStats(ret=P(AXIS), length=P(AXIS), last_return=P(), last_length=P())
-_PENDING_SPECS = Pending(data=P(AXIS), normalizer=P(), key=P())  # type: ignore[arg-type]
+_SHARDED: Any = P(AXIS)  # a spec stands where the pytree holds an array or a subtree
+_REPLICATED: Any = P()
+_EPISODE_SPECS = EpisodeStats(ret=_SHARDED, length=_SHARDED, last_return=_REPLICATED,
+                              last_length=_REPLICATED)
+_PENDING_SPECS = Pending(data=_SHARDED, normalizer=_REPLICATED, key=_REPLICATED)
 
 
 def _state_specs() -> TrainState:
