@@ -45,6 +45,7 @@ class Pose:
     position: np.ndarray  # [3] m
     quat: np.ndarray  # [4] (w, x, y, z)
     time: float = 0.0  # s
+    frame_id: int | None = None
 
 
 @dataclass(frozen=True)

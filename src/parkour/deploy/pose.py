@@ -19,11 +19,14 @@ CSV_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 
 
 def _pose(t: float, pos: Sequence[float], quat: Sequence[float]) -> Pose:
+    p = np.asarray(pos, np.float64)
+    if p.shape != (3,) or not np.all(np.isfinite(p)):
+        raise ValueError(f"pose at t={t}: invalid position {list(np.ravel(p))}")
     q = np.asarray(quat, np.float64)
     n = np.linalg.norm(q)
     if not np.isfinite(n) or n < 1e-6:
         raise ValueError(f"pose at t={t}: invalid quaternion {list(quat)}")
-    return Pose(position=np.asarray(pos, np.float32), quat=(q / n).astype(np.float32), time=t)
+    return Pose(position=p.astype(np.float32), quat=(q / n).astype(np.float32), time=t)
 
 
 def load_poses(path: str | Path) -> list[Pose]:
