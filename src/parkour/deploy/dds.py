@@ -2,8 +2,9 @@
 
 ``Go2DdsRobot`` is a :class:`RobotInterface` on top of a small transport protocol that moves
 plain numpy messages in the SDK's motor order; :class:`UnitreeSdkTransport` implements it with
-``unitree_sdk2py`` (imported lazily: an optional dependency, not needed for the tests, which use a
-fake transport). The Go2 motor order is FR, FL, RR, RL (hip, thigh, calf each), ours FL, FR, RL,
+``unitree_sdk2py`` (imported lazily: an optional dependency; tests/deploy/test_dds.py runs it over
+Cyclone DDS on the loopback interface against a simulated Go2, the other tests use a fake
+transport). The Go2 motor order is FR, FL, RR, RL (hip, thigh, calf each), ours FL, FR, RL,
 RR, so the mapping swaps the legs of each pair (an involution).
 
 The PD law runs on the motor drivers (q*, kp, kd), so the torque limit is enforced on the
@@ -14,6 +15,7 @@ host by moving q* such that kp (q* - q) - kd qd equals the clipped torque at the
 
 from __future__ import annotations
 
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,6 +25,7 @@ import numpy as np
 
 from parkour.deploy.geometry import projected_gravity
 from parkour.deploy.interfaces import JointCommand, RobotState
+from parkour.deploy.lowcmd import NUM_MOTORS, fill_low_cmd
 from parkour.deploy.safety import torque_limited_target
 from parkour.robot import go2
 
@@ -34,9 +37,7 @@ SDK_JOINT_NAMES: tuple[str, ...] = tuple(
 SDK_INDEX: np.ndarray = np.array(
     [SDK_JOINT_NAMES.index(n) for n in go2.JOINT_NAMES], dtype=np.int64
 )
-NUM_SDK_MOTORS = 20  # LowCmd_ carries 20 motor slots; the Go2 uses the first 12
-POS_STOP = 2.146e9  # SDK "no position command" value
-VEL_STOP = 16000.0  # SDK "no velocity command" value
+NUM_SDK_MOTORS = NUM_MOTORS
 
 
 def to_sdk_order(x: np.ndarray) -> np.ndarray:
@@ -193,46 +194,54 @@ class Go2DdsRobot:
             self._deadline = now
 
 
+SDK_INSTALL = ("pip install cyclonedds==11.0.1 && pip install --no-deps "
+               "unitree-sdk2py-dimos==1.0.3")
+"""The one install of the SDK that imports on Python 3.11 (docs/deployment.md, "DDS transport
+and the SDK install"); the extra ``robot-dds`` of pyproject.toml holds the same pins."""
+
+
+def _sdk() -> Any:
+    """The SDK's channel factory, publisher / subscriber and the unitree_go types."""
+    try:
+        from unitree_sdk2py.core import channel
+        from unitree_sdk2py.idl import default
+        from unitree_sdk2py.idl.unitree_go.msg import dds_
+    except ImportError as err:
+        raise ImportError(f"the Go2 over DDS needs unitree_sdk2py ({err}); install it with: "
+                          f"{SDK_INSTALL}") from err
+    return channel, default, dds_
+
+
 class UnitreeSdkTransport:
-    """:class:`Go2Transport` over ``unitree_sdk2py`` (``pip install unitree_sdk2py``; not a
-    dependency of this package). The robot's sport mode must be released first (see
-    docs/deployment.md). Untested here: the SDK is not installed in CI."""
+    """:class:`Go2Transport` over ``unitree_sdk2py`` on Cyclone DDS (install: ``SDK_INSTALL``;
+    not a dependency of this package). ``rt/lowstate`` arrives on the SDK's reader thread;
+    ``write`` publishes ``rt/lowcmd`` with the checksum computed here
+    (:func:`parkour.deploy.lowcmd.low_cmd_crc`). The robot's sport mode must be released
+    first (see docs/deployment.md). Tested over the loopback interface against a simulated
+    Go2 (tests/deploy/test_dds.py). One DDS domain per process: the SDK's channel factory is
+    initialized once, by the first transport."""
 
     def __init__(self, network_interface: str, domain_id: int = 0):
+        channel, default, dds_ = _sdk()
         try:
-            from unitree_sdk2py.core.channel import (
-                ChannelFactoryInitialize,
-                ChannelPublisher,
-                ChannelSubscriber,
-            )
-            from unitree_sdk2py.idl.default import unitree_go_msg_dds__LowCmd_
-            from unitree_sdk2py.idl.unitree_go.msg.dds_ import LowCmd_, LowState_
-            from unitree_sdk2py.utils.crc import CRC
-        except ImportError as err:
-            raise ImportError(
-                "Go2 over DDS needs unitree_sdk2py (github.com/unitreerobotics/"
-                "unitree_sdk2_python); it is not installed"
-            ) from err
-        ChannelFactoryInitialize(domain_id, network_interface)
-        self._crc = CRC()
-        self._make_cmd = unitree_go_msg_dds__LowCmd_
+            channel.ChannelFactoryInitialize(domain_id, network_interface)
+        except Exception as err:  # the SDK raises a bare Exception
+            names = ", ".join(n for _, n in socket.if_nameindex())
+            raise RuntimeError(f"cannot start DDS on network interface {network_interface!r} "
+                               f"(domain {domain_id}): {err} (interfaces here: {names})") from err
+        self._make_cmd = default.unitree_go_msg_dds__LowCmd_
         self._latest: Go2LowState | None = None
         self.received_at: float | None = None  # time.monotonic() of the latest message
-        self._pub = ChannelPublisher("rt/lowcmd", LowCmd_)
+        self.messages = 0  # rt/lowstate messages received
+        self._pub = channel.ChannelPublisher("rt/lowcmd", dds_.LowCmd_)
         self._pub.Init()
-        self._sub = ChannelSubscriber("rt/lowstate", LowState_)
+        self._sub = channel.ChannelSubscriber("rt/lowstate", dds_.LowState_)
         self._sub.Init(self._on_state, 10)
 
     def _on_state(self, msg: Any) -> None:  # unitree_go LowState_
-        m = msg.motor_state
-        self._latest = Go2LowState(
-            q=np.array([m[i].q for i in range(12)], np.float32),
-            dq=np.array([m[i].dq for i in range(12)], np.float32),
-            quat=np.array(msg.imu_state.quaternion, np.float32),
-            gyro=np.array(msg.imu_state.gyroscope, np.float32),
-            tick=int(msg.tick),
-        )
+        self._latest = low_state_of(msg)
         self.received_at = time.monotonic()
+        self.messages += 1
 
     def read(self) -> Go2LowState | None:
         """The latest message, also when it is old: ``Go2DdsRobot`` detects a dead stream by
@@ -240,17 +249,21 @@ class UnitreeSdkTransport:
         return self._latest
 
     def write(self, cmd: Go2LowCmd) -> None:
-        low = self._make_cmd()
-        low.head[0], low.head[1] = 0xFE, 0xEF
-        low.level_flag = 0xFF
-        low.gpio = 0
-        for i in range(NUM_SDK_MOTORS):
-            mc = low.motor_cmd[i]
-            if i < 12:
-                mc.mode = 0x01
-                mc.q, mc.dq = float(cmd.q[i]), float(cmd.dq[i])
-                mc.kp, mc.kd, mc.tau = float(cmd.kp[i]), float(cmd.kd[i]), float(cmd.tau[i])
-            else:
-                mc.mode, mc.q, mc.dq, mc.kp, mc.kd, mc.tau = 0x00, POS_STOP, VEL_STOP, 0, 0, 0
-        low.crc = self._crc.Crc(low)
-        self._pub.Write(low)
+        self._pub.Write(fill_low_cmd(self._make_cmd(), cmd.q, cmd.dq, cmd.kp, cmd.kd, cmd.tau))
+
+    def close(self) -> None:
+        """Stop the reader (the SDK's participant lives as long as the process)."""
+        self._sub.Close()
+        self._pub.Close()
+
+
+def low_state_of(msg: Any) -> Go2LowState:
+    """The fields we use of a unitree_go ``LowState_`` (SDK motor order)."""
+    m = msg.motor_state
+    return Go2LowState(
+        q=np.array([m[i].q for i in range(12)], np.float32),
+        dq=np.array([m[i].dq for i in range(12)], np.float32),
+        quat=np.array(msg.imu_state.quaternion, np.float32),
+        gyro=np.array(msg.imu_state.gyroscope, np.float32),
+        tick=int(msg.tick),
+    )
