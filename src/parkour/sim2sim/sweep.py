@@ -45,12 +45,13 @@ from parkour.deploy.controller import (
     StepRecord,
 )
 from parkour.deploy.geometry import tilt_angle
-from parkour.deploy.interfaces import BoxPose
+from parkour.deploy.interfaces import BoxPose, PoseSource
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.evaluation.protocol import ORIENTATIONS, VELOCITIES_MPS, VELOCITY_SWEEP_HEIGHT_M
 from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS, write_sweep
 from parkour.evaluation.tables import summarize_arrays as summarize
 from parkour.physics.config import SimConfig, TerrainConfig
+from parkour.sim2sim.mocap import FaultyPoseSource, MocapFaults
 from parkour.sim2sim.randomize import EpisodeDR
 from parkour.sim2sim.robot import MujocoRobot, SimPoseSource
 from parkour.task.config import CommandConfig
@@ -79,6 +80,7 @@ class EpisodeResult:
     box_contact: bool
     timeout: bool
     mean_latency_ms: float
+    stop_reason: str = ""  # the controller's stop (e.g. a mocap pose too old), "" if none
 
 
 def episode_setup(
@@ -123,14 +125,16 @@ def failure_events(robot: MujocoRobot, fall_tilt: float = 1.0,
 
 def start_episode(policy: Policy, params: ControlParams, robot: MujocoRobot,
                   setup: EpisodeSetup, reach_radius: float = CommandConfig.reach_radius,
-                  controller: ControllerConfig | None = None) -> Controller:
+                  controller: ControllerConfig | None = None,
+                  pose_source: PoseSource | None = None) -> Controller:
     """Lay the episode out on ``robot`` (box, start pose) and wire the controller to it: the
-    ground-truth pose, the motion-capture height map of the known box, the waypoints."""
+    ground-truth pose (or ``pose_source``, e.g. a :class:`FaultyPoseSource` over it), the
+    motion-capture height map of the known box, the waypoints."""
     robot.set_box(setup.box)
     robot.reset(setup.start_xy, setup.yaw)
     hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
                           params.map_relative_to_trunk, params.lidar_offset)
-    return Controller(policy, robot, SimPoseSource(robot), hmap,
+    return Controller(policy, robot, pose_source or SimPoseSource(robot), hmap,
                       WaypointCommander(setup.waypoints, setup.v_target, reach_radius), params,
                       controller or ControllerConfig())
 
@@ -154,12 +158,18 @@ def control_step(ctl: Controller, robot: MujocoRobot, step: int, fall_tilt: floa
 def run_episode(
     policy: Policy, params: ControlParams, robot: MujocoRobot, setup: EpisodeSetup,
     episode_s: float = 14.0, fall_tilt: float = 1.0, fall_height: float = 0.12,
-    reach_radius: float = CommandConfig.reach_radius,
+    reach_radius: float = CommandConfig.reach_radius, faults: MocapFaults | None = None,
+    fault_rng: np.random.Generator | None = None,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the time limit (the controller's tilt stop off:
-    a fall ends the episode here)."""
+    a fall ends the episode here); with ``faults``, the controller reads the trunk pose through
+    a :class:`FaultyPoseSource` (its draws from ``fault_rng``)."""
+    source = None
+    if faults is not None and faults.any:
+        source = FaultyPoseSource(SimPoseSource(robot), faults,
+                                  fault_rng or np.random.default_rng(0))
     ctl = start_episode(policy, params, robot, setup, reach_radius,
-                        ControllerConfig(tilt_limit=np.inf))
+                        ControllerConfig(tilt_limit=np.inf), source)
     n_steps = int(round(episode_s / params.control_dt))
     fell = box_hit = False
     lat: list[float] = []
@@ -178,6 +188,7 @@ def run_episode(
         success=bool(done), waypoints=int(min(ctl.commander.index, NUM_WAYPOINTS)),
         steps=steps, fell=bool(fell), box_contact=bool(box_hit),
         timeout=not (done or fell or box_hit), mean_latency_ms=1e3 * float(np.mean(lat)),
+        stop_reason=ctl.stop_reason,
     )
 
 
@@ -227,12 +238,12 @@ def layout_of(run: Path) -> Layout:
 def sweep(
     policy: Policy, params: ControlParams, cells: Sequence[dict[str, Any]], trials: int,
     seed: int, episode_s: float, mujoco_opts: dict[str, Any] | None = None,
-    layout: Layout | None = None, dr_scale: float = 0.0,
+    layout: Layout | None = None, dr_scale: float = 0.0, faults: MocapFaults | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run ``trials`` episodes per cell {height_m, orientation, v_target (None: sampled)};
     returns (table rows, episode records). Episode k of a cell uses seed (seed, cell, k) for
-    its layout and (seed, cell, k, 1) for its Table V sample at scale ``dr_scale`` (0: the
-    nominal robot)."""
+    its layout, (seed, cell, k, 1) for its Table V sample at scale ``dr_scale`` (0: the
+    nominal robot) and (seed, cell, k, 2) for its mocap faults."""
     lay = layout or Layout()
     robot = MujocoRobot(sim_cfg=sim_config(params, mujoco_opts), terrain_cfg=lay.terrain,
                         torque_limits=params.torque_limits)
@@ -248,7 +259,8 @@ def sweep(
             robot.randomize(EpisodeDR.draw(np.random.default_rng([seed, ci, k, 1]), lay.dr,
                                            nominal, dr_scale) if dr_scale > 0 else None)
             res = run_episode(policy, params, robot, setup, episode_s,
-                              reach_radius=lay.commands.reach_radius)
+                              reach_radius=lay.commands.reach_radius, faults=faults,
+                              fault_rng=np.random.default_rng([seed, ci, k, 2]))
             results.append(res)
             episodes.append({**cell, "trial": k, "v_target": setup.v_target,
                              "box_size": list(setup.box.size), **dataclasses.asdict(res)})
@@ -310,6 +322,18 @@ class Sim2SimConfig:
     """Table V randomization at this scale in [0, 1] (model, PD hooks, action delay,
     pushes, initial state; the run's ranges), as ``parkour eval --dr-scale``; default 0,
     the nominal robot."""
+    mocap_delay_ms: float = 0.0
+    """Motion-capture latency: the controller sees the trunk pose of this long ago."""
+    mocap_dropout: float = 0.0
+    """Probability in [0, 1) that a control step gets no new mocap frame (the last is held;
+    older than --mocap-max-age-ms it stops the controller, as on the robot)."""
+    mocap_jitter_mm: float = 0.0
+    """Gaussian noise (std, mm) on each axis of each mocap position."""
+    pivot_offset_mm: float = 0.0
+    """Distance (mm) of the robot rigid body's pivot from the base origin (a direction fixed
+    in the body, drawn per episode)."""
+    mocap_max_age_ms: float = 100.0
+    """A held mocap pose older than this stops the controller (NatNetPoseSource's max_age_s)."""
 
 
 
@@ -323,6 +347,7 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
         problem = f"--dr-scale must lie in [0, 1], got {cfg.dr_scale}"
     if problem:
         raise ValueError(problem)
+    faults = mocap_faults(cfg)
     run = Path(cfg.run)
     if not run.exists():
         raise FileNotFoundError(f"{run} does not exist")
@@ -336,23 +361,25 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
     layout = layout_of(run)
     proto = {"policy": str(policy.path), "simulator": "plain MuJoCo (parkour sim2sim)",
              "trials": cfg.trials, "seed": cfg.seed, "episode_length_s": cfg.episode_s,
-             "dr_scale": cfg.dr_scale, "domain_randomization": (
+             "dr_scale": cfg.dr_scale, "mocap_faults": dataclasses.asdict(faults),
+             "domain_randomization": (
                  "none (the nominal robot)" if cfg.dr_scale == 0 else
                  f"scale {cfg.dr_scale:g} of the run's Table V ranges")}
     if not cfg.no_height_sweep:
         cells = [{"height_m": h, "orientation": o, "v_target": cfg.v_target}
                  for h in cfg.heights for o in cfg.orientations]
         rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed, cfg.episode_s, opts,
-                          layout, cfg.dr_scale)
+                          layout, cfg.dr_scale, faults)
         write_sweep(out, run_files.HEIGHT_SWEEP, rows, HEIGHT_COLUMNS,
                     {**proto, "sweep": "box height", "heights_m": list(cfg.heights)})
         doc[run_files.HEIGHT_SWEEP], doc["height_episodes"] = rows, eps
         _print_table(f"box height sweep (DR scale {cfg.dr_scale:g})", rows, HEIGHT_COLUMNS)
+        _print_stops(faults, eps)
     if not cfg.no_velocity_sweep:
         cells = [{"height_m": cfg.velocity_height, "orientation": o, "v_target": v}
                  for v in cfg.velocities for o in cfg.orientations]
         rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed + 1, cfg.episode_s, opts,
-                          layout, cfg.dr_scale)
+                          layout, cfg.dr_scale, faults)
         rows = [_velocity_row(r) for r in rows]
         write_sweep(out, run_files.VELOCITY_SWEEP, rows, VELOCITY_COLUMNS,
                     {**proto, "sweep": "target velocity",
@@ -365,6 +392,24 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
     return out
 
 
+
+
+def mocap_faults(cfg: Sim2SimConfig) -> MocapFaults:
+    """The mocap faults of the flags (a ValueError names a bad one)."""
+    try:
+        return MocapFaults(delay_s=cfg.mocap_delay_ms / 1e3, dropout=cfg.mocap_dropout,
+                           jitter_m=cfg.mocap_jitter_mm / 1e3,
+                           pivot_offset_m=cfg.pivot_offset_mm / 1e3,
+                           max_age_s=cfg.mocap_max_age_ms / 1e3)
+    except ValueError as err:
+        raise ValueError(f"--mocap-* / --pivot-offset-mm: {err}") from None
+
+
+def _print_stops(faults: MocapFaults, episodes: list[dict[str, Any]]) -> None:
+    if faults.any:
+        n = sum(bool(e["stop_reason"]) for e in episodes)
+        print(f"mocap faults {dataclasses.asdict(faults)}: the controller stopped in {n} of "
+              f"{len(episodes)} episodes")
 
 
 def _velocity_row(row: dict[str, Any]) -> dict[str, Any]:
