@@ -56,6 +56,9 @@ def test_a_source_that_raises_is_a_mocap_loss():
     m.check_pose(_pose(t=0.0), 0.0)
     f = m.check_pose(None, 0.1, "tracking lost")
     assert f.response is Response.HOLD and "tracking lost" in f.message
+    m.check_pose(_pose(t=0.2), 0.2)
+    f = m.check_pose(None, 0.21, "a bad packet")  # fresh a moment ago: still no pose to use
+    assert (f.rule, f.response) == ("mocap_frozen", Response.HOLD) and "a bad packet" in f.message
 
 
 def test_a_pose_jump_damps():

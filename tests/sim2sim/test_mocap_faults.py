@@ -97,22 +97,71 @@ def test_bad_fault_flag_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
                                  "in [0, 1), got 1.5"]
 
 
-def test_a_long_mocap_loss_stops_the_controller_in_sim2sim() -> None:
-    """Through the controller path with the shipped policy in real MuJoCo: every frame after the
-    first dropped, so the pose passes 40 ms of age at the third step and the controller latches
-    its stop (the episode then fails); with no faults the same episode runs without a stop."""
+def _shipped():  # type: ignore[no-untyped-def]
     from parkour.deploy.controller import ControlParams
     from parkour.export import load_onnx_policy
     from parkour.sim2sim.robot import MujocoRobot
-    from parkour.sim2sim.sweep import episode_setup, run_episode, sim_config
+    from parkour.sim2sim.sweep import sim_config
 
     policy = load_onnx_policy(POLICY)
     params = ControlParams.from_sidecar(policy.meta)
     robot = MujocoRobot(sim_cfg=sim_config(params, (policy.robot or {}).get("mujoco")),
                         torque_limits=params.torque_limits)
+    return policy, params, robot
+
+
+def test_a_long_mocap_loss_damps_after_holding_in_sim2sim() -> None:
+    """parkour deploy's rules in sim2sim, with the shipped policy in real MuJoCo: every frame
+    after the first dropped, so the pose is 20 k ms old at step k; it holds from 60 ms (past
+    frozen_ms 50) to 140 ms (5 steps) and damps at 160 ms (past lost_ms 150, off the 20 ms
+    grid), kp 0 / kd 8; with no faults the same episode runs without a hold or a stop."""
+    from parkour.deploy.monitor import SafetyConfig
+    from parkour.sim2sim.sweep import episode_setup, run_episode
+
+    policy, params, robot = _shipped()
     setup = episode_setup(np.random.default_rng(0), 0.1, "width", 0.6)
-    faults = MocapFaults(dropout=0.999999, max_age_s=0.04)
-    bad = run_episode(policy, params, robot, setup, episode_s=1.0, faults=faults)
-    assert bad.stop_reason.startswith("no observation: mocap dropout") and not bad.success
+    faults = MocapFaults(dropout=0.999999, max_age_s=0.05)
+    bad = run_episode(policy, params, robot, setup, episode_s=1.0, faults=faults,
+                      safety=SafetyConfig(lost_ms=150.0))
+    assert bad.stop_reason.startswith("FAULT mocap_lost (damp): no new mocap frame for 160 ms")
+    assert bad.hold_steps == 5 and not bad.success
+    cmd = robot.command
+    assert cmd is not None and cmd.damping and (cmd.kd == 8.0).all() and (cmd.kp == 0).all()
     good = run_episode(policy, params, robot, setup, episode_s=1.0)
-    assert good.stop_reason == "" and not good.fell
+    assert good.stop_reason == "" and good.hold_steps == 0 and not good.fell
+
+
+class _Freezing:
+    """The ground truth, its frame repeated on control steps [start, start + n)."""
+
+    def __init__(self, robot, start: int, n: int) -> None:  # type: ignore[no-untyped-def]
+        from parkour.sim2sim.robot import SimPoseSource
+
+        self.src, self.start, self.n, self.k = SimPoseSource(robot), start, n, 0
+        self.last: Pose | None = None
+
+    def read_pose(self) -> Pose:
+        self.k += 1
+        if self.last is None or not self.start <= self.k < self.start + self.n:
+            self.last = self.src.read_pose()
+        return self.last
+
+
+def test_a_short_mocap_loss_holds_the_last_policy_target_in_sim2sim() -> None:
+    """Frozen for 6 steps (ages 20-120 ms): the steps at 60-120 ms of age hold the last policy
+    command exactly (the policy's kp / kd, not damping), then the policy resumes."""
+    from parkour.deploy.monitor import SafetyMonitor
+    from parkour.sim2sim.sweep import control_step, episode_setup, start_episode
+
+    policy, params, robot = _shipped()
+    setup = episode_setup(np.random.default_rng(0), 0.1, "width", 0.6)
+    src = _Freezing(robot, start=5, n=6)
+    ctl = start_episode(policy, params, robot, setup, pose_source=src, monitor=SafetyMonitor())
+    recs = [control_step(ctl, robot, k + 1)[0] for k in range(15)]
+    held = [r.held for r in recs]
+    assert held == [False] * 6 + [True] * 4 + [False] * 5, held  # ages 60, 80, 100, 120 ms
+    for r in recs[6:10]:
+        np.testing.assert_array_equal(r.command.q_target, recs[5].command.q_target)
+        assert (r.command.kp == params.kp).all() and r.fault.rule == "mocap_frozen"
+    assert not ctl.stopped and recs[10].obs.size == 829
+    assert not np.array_equal(recs[10].command.q_target, recs[5].command.q_target)

@@ -13,6 +13,13 @@ One :meth:`Controller.step`:
        policy's action bound, ``robot.action_bound`` of the sidecar);
     6. send (kp, kd, q*) unless ``dry_run`` (the command is still computed and returned).
 
+With a ``monitor`` (:class:`~parkour.deploy.monitor.SafetyMonitor`) step 3's pose rule is
+``parkour deploy``'s instead of the latch: the pose goes through
+:meth:`SafetyMonitor.read_pose` on ``clock``; a hold fault (a short mocap loss) sends the last
+policy target at the policy's gains (PD at q_nom before the first), a damp fault latches the
+stop, and a non-finite observation or action latches it too (:meth:`policy_command`, the code
+the deploy session runs in RUN). sim2sim's mocap faults run this path.
+
 The robot evaluates tau = clip(kp (q* - q) - kd qd, +-limit): the simulator at every physics
 substep (as in training), the Go2 motor drivers on board (see ``Go2DdsRobot``).
 """
@@ -35,6 +42,7 @@ from parkour.deploy.interfaces import (
     RobotInterface,
     RobotState,
 )
+from parkour.deploy.monitor import Fault, Response, SafetyMonitor
 from parkour.deploy.observation import WaypointCommander, actor_observation
 from parkour.deploy.safety import DAMPING_KD, clamp_targets, damping_command
 
@@ -126,6 +134,15 @@ class StepRecord:
     tilt: float
     waypoint: int
     latency_s: float  # observation + policy + command
+    fault: Fault | None = None  # the monitor's fault of this tick (with a monitor)
+    held: bool = False  # the last policy target held (a hold fault)
+
+
+@dataclass(frozen=True)
+class PolicyOutput:
+    obs: np.ndarray
+    action: np.ndarray  # clipped to the action bound
+    command: JointCommand
 
 
 @dataclass
@@ -144,10 +161,17 @@ class Controller:
     stop_reason: str = ""
     sent_commands: int = 0
     last_state: RobotState | None = None
+    monitor: SafetyMonitor | None = None
+    """``parkour deploy``'s pose rules and responses (see the module docstring)."""
+    clock: Callable[[], float] = time.monotonic
+    """The monitor's clock (a simulator: its time)."""
+    hold_command: JointCommand | None = None
+    """The last policy command: what a hold fault sends."""
 
     def reset(self, commander: WaypointCommander | None = None) -> None:
         self.last_action = np.zeros(12, np.float32)
         self.stopped, self.stop_reason, self.sent_commands = False, "", 0
+        self.hold_command = None
         if commander is not None:
             self.commander = commander
 
@@ -185,6 +209,23 @@ class Controller:
         self.last_state = state
         return state
 
+    def policy_command(self, state: RobotState, pose: Pose, monitor: SafetyMonitor
+                       ) -> PolicyOutput | Fault:
+        """Observe at ``state`` / ``pose``, run the policy, check both (a non-finite
+        observation or action is the monitor's damp fault) and make the target command."""
+        obs = self.observe(state, pose)
+        bad = monitor.check_observation(obs)
+        if bad is not None:
+            return bad
+        raw = np.asarray(self.policy(obs), np.float32).reshape(-1)
+        bad = monitor.check_action(raw)
+        if bad is not None:
+            return bad
+        c = self.params.action_bound
+        action = np.clip(raw, -c, c)
+        self.last_action = action
+        return PolicyOutput(obs, action, self.target_command(action))
+
     def step(self) -> StepRecord:
         t0 = time.perf_counter()
         state = self.read_state()
@@ -193,6 +234,8 @@ class Controller:
         tilt = tilt_angle(state_gravity(state))
         if tilt > self.cfg.tilt_limit:
             self.stop(f"tilt {tilt:.2f} rad > {self.cfg.tilt_limit:.2f} rad")
+        if self.monitor is not None:
+            return self._monitored_step(state, self.monitor, tilt, t0)
         try:
             obs = self.observe(state)
         except RuntimeError as err:  # e.g. the pose stream dropped
@@ -208,6 +251,32 @@ class Controller:
             self.last_action = action
         return self._send(cmd, obs, action, tilt, t0)
 
+    def _monitored_step(self, state: RobotState, monitor: SafetyMonitor, tilt: float,
+                        t0: float) -> StepRecord:
+        obs, action = np.zeros(0, np.float32), np.zeros(12, np.float32)
+        fault: Fault | None = None
+        if not self.stopped:
+            pose, fault = monitor.read_pose(self.pose_source, self.clock())
+            if fault is None and pose is not None:
+                out = self.policy_command(state, pose, monitor)
+                if isinstance(out, Fault):
+                    fault = out
+                else:
+                    obs, action, self.hold_command = out.obs, out.action, out.command
+            if fault is not None and fault.response is Response.DAMP:
+                self.stop(fault.line())
+        if self.stopped:
+            return self._send(damping_command(state.q, self.cfg.damping_kd), obs, action, tilt,
+                              t0, fault)
+        if fault is not None:  # hold: the last policy target at the policy's gains
+            p = self.params
+            held = self.hold_command or JointCommand(
+                q_target=clamp_targets(p.q_nom, p.joint_range, self.cfg.joint_margin),
+                kp=np.full(12, p.kp, np.float32), kd=np.full(12, p.kd, np.float32))
+            return self._send(held, obs, action, tilt, t0, fault, held=True)
+        assert self.hold_command is not None  # a tick without a fault ran the policy
+        return self._send(self.hold_command, obs, action, tilt, t0)
+
     def _send_stop(self, t0: float) -> StepRecord:
         """The damping command at the last known q (q_nom before any state: kp = 0, so the
         target only matters for logging)."""
@@ -217,14 +286,14 @@ class Controller:
                           t0)
 
     def _send(self, cmd: JointCommand, obs: np.ndarray, action: np.ndarray, tilt: float,
-              t0: float) -> StepRecord:
+              t0: float, fault: Fault | None = None, held: bool = False) -> StepRecord:
         sent = not self.cfg.dry_run
         if sent:
             self.robot.send_command(cmd)
             self.sent_commands += 1
         return StepRecord(obs=obs, action=action, command=cmd, stopped=self.stopped, sent=sent,
                           tilt=tilt, waypoint=self.commander.index,
-                          latency_s=time.perf_counter() - t0)
+                          latency_s=time.perf_counter() - t0, fault=fault, held=held)
 
     def run(self, duration_s: float, on_step: Callable[[StepRecord], bool] | None = None) -> int:
         """Step for ``duration_s`` of robot time (``robot.step_time`` paces it); ``on_step``

@@ -40,7 +40,7 @@ import numpy as np
 
 from parkour.common import checks
 from parkour.deploy.geometry import tilt_angle
-from parkour.deploy.interfaces import Pose, RobotState
+from parkour.deploy.interfaces import Pose, PoseSource, RobotState
 
 
 class Response(enum.Enum):
@@ -106,6 +106,19 @@ class SafetyMonitor:
         """Seconds since the last fresh frame (inf before the first)."""
         return now - self._fresh_at
 
+    def read_pose(self, source: PoseSource, now: float) -> tuple[Pose | None, Fault | None]:
+        """Read ``source`` at clock time ``now`` and check what it gave: (pose, fault); a
+        source that raises RuntimeError gives no pose and its message goes into the fault.
+        ``parkour deploy`` (:mod:`parkour.deploy.session`) and sim2sim's mocap faults
+        (:class:`parkour.deploy.controller.Controller` with a monitor) both read it here."""
+        pose: Pose | None = None
+        error = ""
+        try:
+            pose = source.read_pose()
+        except RuntimeError as err:
+            error = " ".join(str(err).split())
+        return pose, self.check_pose(pose, now, error)
+
     def check_pose(self, pose: Pose | None, now: float, error: str = "") -> Fault | None:
         """``pose``: what the source gave at clock time ``now`` (None: it raised ``error``)."""
         if pose is not None:
@@ -122,6 +135,9 @@ class SafetyMonitor:
             return Fault("mocap_frozen", Response.HOLD,
                          f"no new mocap frame for {_ms(age_ms)} (> {self.cfg.frozen_ms:g} ms)"
                          f"{why}; holding the last target")
+        if pose is None:  # the source failed on a fresh stream: no pose to act on this tick
+            return Fault("mocap_frozen", Response.HOLD,
+                         f"no mocap pose{why}; holding the last target")
         return None
 
     def _new_frame(self, pose: Pose, now: float) -> Fault | None:

@@ -51,7 +51,6 @@ from parkour.deploy.interfaces import (
     BoxPose,
     HeightMapSource,
     JointCommand,
-    Pose,
     PoseSource,
     RobotInterface,
     RobotState,
@@ -385,14 +384,8 @@ class DeploySession:
 
     def _check_pose(self) -> None:
         """The mocap rules; a damp fault raises, a hold fault is kept for the command."""
-        pose: Pose | None = None
-        error = ""
-        try:
-            pose = self.side.pose_source.read_pose()
-        except RuntimeError as err:
-            error = first_line(err)
         now = self.side.clock()
-        fault = self.monitor.check_pose(pose, now, error)
+        pose, fault = self.monitor.read_pose(self.side.pose_source, now)
         age = self.monitor.pose_age_s(now)
         self._row.update(pose_obj=pose, pose_fault=fault,
                          pose_age_ms=1e3 * age if np.isfinite(age) else None,
@@ -413,19 +406,11 @@ class DeploySession:
         if self.phase is Phase.HOLD:
             self.enter(Phase.RUN, "mocap back; the policy resumes")
         ctl = self.controller
-        obs = ctl.observe(state, self._row["pose_obj"])
-        bad = self.monitor.check_observation(obs)
-        if bad is not None:
-            raise Estop(bad)
-        raw = np.asarray(self.policy(obs), np.float32).reshape(-1)
-        bad = self.monitor.check_action(raw)
-        if bad is not None:
-            raise Estop(bad)
-        c = self.params.action_bound
-        action = np.clip(raw, -c, c)
-        ctl.last_action = action
-        self.hold_target = ctl.target_command(action)
-        self._row.update(obs=obs, action=action, waypoint=ctl.commander.index)
+        out = ctl.policy_command(state, self._row["pose_obj"], self.monitor)
+        if isinstance(out, Fault):
+            raise Estop(out)
+        self.hold_target = out.command
+        self._row.update(obs=out.obs, action=out.action, waypoint=ctl.commander.index)
         return self.hold_target
 
     def _pd_to(self, target: np.ndarray, kp: float | None = None, kd: float | None = None

@@ -12,8 +12,10 @@ At each read (one a control step), at simulator time t:
 - jitter j: N(0, j^2) added to each position axis of each delivered frame;
 - dropout p: with probability p (independently each control step) no new frame arrives; the last
   delivered one is held, with its frame id, as ``NatNetPoseSource`` holds it, and once it is
-  older than ``max_age_s`` the read raises RuntimeError, as on the robot (the controller then
-  latches its damping stop).
+  older than ``max_age_s`` the read raises RuntimeError, as on the robot (``parkour deploy``
+  builds its NatNetPoseSource with ``max_age_s`` = ``--frozen-ms``). sim2sim answers it with
+  the robot's rules (``parkour.deploy.monitor``): the last target is held, and the robot is
+  damped once no new frame came for ``lost_ms``.
 """
 
 from __future__ import annotations

@@ -46,6 +46,7 @@ from parkour.deploy.controller import (
 )
 from parkour.deploy.geometry import tilt_angle
 from parkour.deploy.interfaces import BoxPose, PoseSource
+from parkour.deploy.monitor import SafetyConfig, SafetyMonitor
 from parkour.deploy.observation import MocapHeightMap, WaypointCommander
 from parkour.evaluation.protocol import ORIENTATIONS, VELOCITIES_MPS, VELOCITY_SWEEP_HEIGHT_M
 from parkour.evaluation.tables import HEIGHT_COLUMNS, VELOCITY_COLUMNS, write_sweep
@@ -81,6 +82,7 @@ class EpisodeResult:
     timeout: bool
     mean_latency_ms: float
     stop_reason: str = ""  # the controller's stop (e.g. a mocap pose too old), "" if none
+    hold_steps: int = 0  # control steps that held the last target (a short mocap loss)
 
 
 def episode_setup(
@@ -126,17 +128,20 @@ def failure_events(robot: MujocoRobot, fall_tilt: float = EnvConfig.fall_tilt,
 def start_episode(policy: Policy, params: ControlParams, robot: MujocoRobot,
                   setup: EpisodeSetup, reach_radius: float = CommandConfig.reach_radius,
                   controller: ControllerConfig | None = None,
-                  pose_source: PoseSource | None = None) -> Controller:
+                  pose_source: PoseSource | None = None,
+                  monitor: SafetyMonitor | None = None) -> Controller:
     """Lay the episode out on ``robot`` (box, start pose) and wire the controller to it: the
     ground-truth pose (or ``pose_source``, e.g. a :class:`FaultyPoseSource` over it), the
-    motion-capture height map of the known box, the waypoints."""
+    motion-capture height map of the known box, the waypoints; with ``monitor``, the pose
+    rules and responses of ``parkour deploy`` on the simulator's clock."""
     robot.set_box(setup.box)
     robot.reset(setup.start_xy, setup.yaw)
     hmap = MocapHeightMap(setup.box, params.map_size, params.map_spacing,
                           params.map_relative_to_trunk, params.lidar_offset)
     return Controller(policy, robot, pose_source or SimPoseSource(robot), hmap,
                       WaypointCommander(setup.waypoints, setup.v_target, reach_radius), params,
-                      controller or ControllerConfig())
+                      controller or ControllerConfig(), monitor=monitor,
+                      clock=lambda: float(robot.data.time))
 
 
 def control_step(ctl: Controller, robot: MujocoRobot, step: int,
@@ -161,25 +166,29 @@ def run_episode(
     episode_s: float = EnvConfig.episode_length_s, fall_tilt: float = EnvConfig.fall_tilt,
     fall_height: float = EnvConfig.fall_height,
     reach_radius: float = CommandConfig.reach_radius, faults: MocapFaults | None = None,
-    fault_rng: np.random.Generator | None = None,
+    fault_rng: np.random.Generator | None = None, safety: SafetyConfig | None = None,
 ) -> EpisodeResult:
     """Run one episode to success, failure or the time limit (the controller's tilt stop off:
     a fall ends the episode here); with ``faults``, the controller reads the trunk pose through
-    a :class:`FaultyPoseSource` (its draws from ``fault_rng``)."""
-    source = None
+    a :class:`FaultyPoseSource` (its draws from ``fault_rng``) and answers it with the rules of
+    ``parkour deploy`` (a :class:`SafetyMonitor` of ``safety``: a short loss holds the last
+    target, a long one damps)."""
+    source = monitor = None
     if faults is not None and faults.any:
         source = FaultyPoseSource(SimPoseSource(robot), faults,
                                   fault_rng or np.random.default_rng(0))
+        monitor = SafetyMonitor(safety or SafetyConfig())
     ctl = start_episode(policy, params, robot, setup, reach_radius,
-                        ControllerConfig(tilt_limit=np.inf), source)
+                        ControllerConfig(tilt_limit=np.inf), source, monitor)
     n_steps = int(round(episode_s / params.control_dt))
     fell = box_hit = False
     lat: list[float] = []
-    steps = 0
+    steps = holds = 0
     while steps < n_steps:
         steps += 1
         record, fell, box_hit = control_step(ctl, robot, steps, fall_tilt, fall_height)
         lat.append(record.latency_s)
+        holds += record.held
         if fell or box_hit or ctl.commander.done:
             break
     # The waypoint check runs right after physics, as in the env. The next Controller.step
@@ -190,7 +199,7 @@ def run_episode(
         success=bool(done), waypoints=int(min(ctl.commander.index, NUM_WAYPOINTS)),
         steps=steps, fell=bool(fell), box_contact=bool(box_hit),
         timeout=not (done or fell or box_hit), mean_latency_ms=1e3 * float(np.mean(lat)),
-        stop_reason=ctl.stop_reason,
+        stop_reason=ctl.stop_reason, hold_steps=holds,
     )
 
 
@@ -241,6 +250,7 @@ def sweep(
     policy: Policy, params: ControlParams, cells: Sequence[dict[str, Any]], trials: int,
     seed: int, episode_s: float, mujoco_opts: dict[str, Any] | None = None,
     layout: Layout | None = None, dr_scale: float = 0.0, faults: MocapFaults | None = None,
+    safety: SafetyConfig | None = None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """Run ``trials`` episodes per cell {height_m, orientation, v_target (None: sampled)};
     returns (table rows, episode records). Episode k of a cell uses seed (seed, cell, k) for
@@ -262,7 +272,7 @@ def sweep(
                                            nominal, dr_scale) if dr_scale > 0 else None)
             res = run_episode(policy, params, robot, setup, episode_s,
                               reach_radius=lay.commands.reach_radius, faults=faults,
-                              fault_rng=np.random.default_rng([seed, ci, k, 2]))
+                              fault_rng=np.random.default_rng([seed, ci, k, 2]), safety=safety)
             results.append(res)
             episodes.append({**cell, "trial": k, "v_target": setup.v_target,
                              "box_size": list(setup.box.size), **dataclasses.asdict(res)})
@@ -327,15 +337,20 @@ class Sim2SimConfig:
     mocap_delay_ms: float = 0.0
     """Motion-capture latency: the controller sees the trunk pose of this long ago."""
     mocap_dropout: float = 0.0
-    """Probability in [0, 1) that a control step gets no new mocap frame (the last is held;
-    older than --mocap-max-age-ms it stops the controller, as on the robot)."""
+    """Probability in [0, 1) that a control step gets no new mocap frame (the last frame is
+    repeated; the rules of parkour deploy answer: older than --frozen-ms the last target is
+    held, older than --lost-ms the robot is damped)."""
     mocap_jitter_mm: float = 0.0
     """Gaussian noise (std, mm) on each axis of each mocap position."""
     pivot_offset_mm: float = 0.0
     """Distance (mm) of the robot rigid body's pivot from the base origin (a direction fixed
     in the body, drawn per episode)."""
-    mocap_max_age_ms: float = 100.0
-    """A held mocap pose older than this stops the controller (NatNetPoseSource's max_age_s)."""
+    frozen_ms: float = SafetyConfig.frozen_ms
+    """With mocap faults: parkour deploy's --frozen-ms (no new frame this long: hold)."""
+    lost_ms: float = SafetyConfig.lost_ms
+    """With mocap faults: parkour deploy's --lost-ms (no new frame this long: damp)."""
+    jump_m: float = SafetyConfig.jump_m
+    """With mocap faults: parkour deploy's --jump-m (a frame this far from the last: damp)."""
 
 
 
@@ -349,7 +364,7 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
         problem = f"--dr-scale must lie in [0, 1], got {cfg.dr_scale}"
     if problem:
         raise ValueError(problem)
-    faults = mocap_faults(cfg)
+    faults, safety = mocap_faults(cfg), safety_config(cfg)
     run = Path(cfg.run)
     if not run.exists():
         raise FileNotFoundError(f"{run} does not exist")
@@ -364,6 +379,7 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
     proto = {"policy": str(policy.path), "simulator": "plain MuJoCo (parkour sim2sim)",
              "trials": cfg.trials, "seed": cfg.seed, "episode_length_s": cfg.episode_s,
              "dr_scale": cfg.dr_scale, "mocap_faults": dataclasses.asdict(faults),
+             "mocap_rules": dataclasses.asdict(safety),
              "domain_randomization": (
                  "none (the nominal robot)" if cfg.dr_scale == 0 else
                  f"scale {cfg.dr_scale:g} of the run's Table V ranges")}
@@ -371,7 +387,7 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
         cells = [{"height_m": h, "orientation": o, "v_target": cfg.v_target}
                  for h in cfg.heights for o in cfg.orientations]
         rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed, cfg.episode_s, opts,
-                          layout, cfg.dr_scale, faults)
+                          layout, cfg.dr_scale, faults, safety)
         write_sweep(out, run_files.HEIGHT_SWEEP, rows, HEIGHT_COLUMNS,
                     {**proto, "sweep": "box height", "heights_m": list(cfg.heights)})
         doc[run_files.HEIGHT_SWEEP], doc["height_episodes"] = rows, eps
@@ -381,7 +397,7 @@ def run_sim2sim(cfg: Sim2SimConfig) -> Path:
         cells = [{"height_m": cfg.velocity_height, "orientation": o, "v_target": v}
                  for v in cfg.velocities for o in cfg.orientations]
         rows, eps = sweep(policy, params, cells, cfg.trials, cfg.seed + 1, cfg.episode_s, opts,
-                          layout, cfg.dr_scale, faults)
+                          layout, cfg.dr_scale, faults, safety)
         rows = [_velocity_row(r) for r in rows]
         write_sweep(out, run_files.VELOCITY_SWEEP, rows, VELOCITY_COLUMNS,
                     {**proto, "sweep": "target velocity",
@@ -402,16 +418,25 @@ def mocap_faults(cfg: Sim2SimConfig) -> MocapFaults:
         return MocapFaults(delay_s=cfg.mocap_delay_ms / 1e3, dropout=cfg.mocap_dropout,
                            jitter_m=cfg.mocap_jitter_mm / 1e3,
                            pivot_offset_m=cfg.pivot_offset_mm / 1e3,
-                           max_age_s=cfg.mocap_max_age_ms / 1e3)
+                           max_age_s=cfg.frozen_ms / 1e3)
     except ValueError as err:
         raise ValueError(f"--mocap-* / --pivot-offset-mm: {err}") from None
+
+
+def safety_config(cfg: Sim2SimConfig) -> SafetyConfig:
+    """parkour deploy's pose thresholds of the flags (a ValueError names a bad one)."""
+    try:
+        return SafetyConfig(frozen_ms=cfg.frozen_ms, lost_ms=cfg.lost_ms, jump_m=cfg.jump_m)
+    except ValueError as err:
+        raise ValueError(f"--frozen-ms / --lost-ms / --jump-m: {err}") from None
 
 
 def _print_stops(faults: MocapFaults, episodes: list[dict[str, Any]]) -> None:
     if faults.any:
         n = sum(bool(e["stop_reason"]) for e in episodes)
-        print(f"mocap faults {dataclasses.asdict(faults)}: the controller stopped in {n} of "
-              f"{len(episodes)} episodes")
+        held = sum(e["hold_steps"] > 0 for e in episodes)
+        print(f"mocap faults {dataclasses.asdict(faults)}: the last target was held in {held} "
+              f"and the robot damped in {n} of {len(episodes)} episodes")
 
 
 def _velocity_row(row: dict[str, Any]) -> dict[str, Any]:
