@@ -7,8 +7,15 @@ that streams the trunk and the box as rigid bodies "Go2" (id 1) and "box" (id 2)
 A command whose crc is wrong (checked with the SDK's own CRC) is counted and dropped, as the
 Go2 drops it. The physics starts
 with the first valid command (until then the robot hangs in its start pose, the state stream
-already running). Run as ``python -m tests.deploy.sim_go2 --domain D --out summary.json``; it
-prints ``natnet_port=P`` once ready, stops after ``--max-s`` seconds of wall time or on
+already running). ``--lying``: the robot starts lying (go2.Q_LIE, settled on the floor), as
+before a stand-up. ``--sport-mode``: a sport mode is active, as on a Go2 that was just
+switched on: the ``motion_switcher`` RPC service answers CheckMode / ReleaseMode (what
+``parkour deploy`` calls through the SDK's MotionSwitcherClient) and low-level commands are
+ignored (counted) until it is released. ``--natnet-fault nan|freeze|kill`` spoils the robot's
+NatNet stream ``--fault-after-s`` after the first command (NaN positions, the same frame
+re-sent, no frames at all).
+
+Run as ``python -m tests.deploy.sim_go2 --domain D --out summary.json``; it prints ``natnet_port=P`` once ready, stops after ``--max-s`` seconds of wall time or on
 SIGTERM, and then writes its summary (commands, bad crc, trunk height and tilt, the last
 command received, our joint order) to ``--out``.
 """
@@ -54,15 +61,20 @@ def to_slots(x: np.ndarray) -> np.ndarray:
 class _Commands:
     """The latest valid ``rt/lowcmd`` (the SDK's reader thread writes, the loop reads)."""
 
-    def __init__(self, crc: Callable[[Any], int]) -> None:
+    def __init__(self, crc: Callable[[Any], int], sport_mode: str = "") -> None:
         self.crc = crc
         self.lock = threading.Lock()
         self.latest: JointCommand | None = None
-        self.received = self.bad_crc = 0
+        self.received = self.bad_crc = self.ignored_in_sport = self.damping = 0
+        self.sport_mode = sport_mode  # "": released (low-level commands act)
+        self.first_at: float | None = None  # time.monotonic() of the first command applied
 
     def on_cmd(self, msg: Any) -> None:
         if msg.crc != self.crc(msg):
             self.bad_crc += 1
+            return
+        if self.sport_mode:
+            self.ignored_in_sport += 1
             return
         m = [msg.motor_cmd[i] for i in range(12)]
         f = lambda k: from_slots(np.array([getattr(x, k) for x in m], np.float32))
@@ -70,6 +82,30 @@ class _Commands:
                            tau_ff=f("tau"), damping=not np.any(f("kp") > 0))
         with self.lock:
             self.latest, self.received = cmd, self.received + 1
+            self.damping += cmd.damping
+            if self.first_at is None:
+                self.first_at = time.monotonic()
+
+
+def _motion_switcher(cmds: _Commands) -> Any:
+    """The Go2's ``motion_switcher`` RPC service (CheckMode 1001, ReleaseMode 1003)."""
+    import contextlib
+
+    from unitree_sdk2py.rpc.server import Server
+
+    server = Server("motion_switcher")
+    with contextlib.redirect_stdout(sys.stderr):  # the SDK prints; stdout is the handshake
+        server._SetApiVersion("1.0.0.1")
+    server._RegistHandler(1001, lambda p: (0, json.dumps({"form": "0",
+                                                          "name": cmds.sport_mode})), False)
+
+    def release(parameter: str) -> tuple[int, str]:
+        cmds.sport_mode = ""
+        return 0, ""
+
+    server._RegistHandler(1003, release, False)
+    server.Start()
+    return server
 
 
 def _sdk_crc() -> Callable[[Any], int]:
@@ -102,9 +138,10 @@ def _low_state(factory: Any, robot: MujocoRobot, tick_ms: int) -> Any:
     return msg
 
 
-def _natnet_frame(robot: MujocoRobot, box: BoxPose, number: int) -> bytes:
+def _natnet_frame(robot: MujocoRobot, box: BoxPose, number: int, nan: bool = False) -> bytes:
     p = robot.data.qpos
-    body = spec.Body(1, (float(p[0]), float(p[1]), float(p[2])),
+    x = float("nan") if nan else float(p[0])
+    body = spec.Body(1, (x, float(p[1]), float(p[2])),
                      (float(p[4]), float(p[5]), float(p[6]), float(p[3])))
     half = box.yaw / 2
     box_body = spec.Body(2, (box.center[0], box.center[1], 0.0),
@@ -118,7 +155,7 @@ def _loop(args: argparse.Namespace, robot: MujocoRobot, box: BoxPose, cmds: _Com
           ) -> dict[str, Any]:
     t0 = time.monotonic()
     steps = frames = loops = 0
-    min_z, max_tilt = np.inf, 0.0
+    min_z, max_tilt, max_x = np.inf, 0.0, -np.inf
     while not stop.is_set() and time.monotonic() - t0 < args.max_s:
         with cmds.lock:
             cmd = cmds.latest
@@ -126,19 +163,25 @@ def _loop(args: argparse.Namespace, robot: MujocoRobot, box: BoxPose, cmds: _Com
             robot.send_command(cmd)
             robot.step_time(PHYSICS_DT)
             steps += 1
-        if cmd is not None and not cmd.damping:  # while position-controlled
-            min_z = min(min_z, float(robot.data.qpos[2]))
+        if cmd is not None and not cmd.damping and (
+                time.monotonic() - (cmds.first_at or 0.0) > args.stand_grace_s):
+            min_z = min(min_z, float(robot.data.qpos[2]))  # position-controlled, stood up
             max_tilt = max(max_tilt, tilt_angle(projected_gravity(robot.data.qpos[3:7])))
         tick = int((time.monotonic() - t0) * 1000)
         pub.Write(_low_state(factory, robot, tick))
         loops += 1
-        if motive.client is not None and loops % 2 == 0:
-            frames += 1
-            motive.send(_natnet_frame(robot, box, frames))
+        max_x = max(max_x, float(robot.data.qpos[0]))
+        fault = args.natnet_fault if cmds.first_at is not None and (
+            time.monotonic() - cmds.first_at > args.fault_after_s) else "none"
+        if motive.client is not None and loops % 2 == 0 and fault != "kill":
+            frames += fault != "freeze"
+            motive.send(_natnet_frame(robot, box, frames, nan=fault == "nan"))
         next_t = t0 + (int((time.monotonic() - t0) / PHYSICS_DT) + 1) * PHYSICS_DT
         time.sleep(max(0.0, next_t - time.monotonic()))
     last = cmds.latest
     return {"commands": cmds.received, "bad_crc": cmds.bad_crc, "physics_steps": steps,
+            "ignored_in_sport": cmds.ignored_in_sport, "sport_mode": cmds.sport_mode,
+            "damping_commands": cmds.damping, "max_trunk_x": max_x,
             "natnet_frames": frames, "min_trunk_z": float(min_z), "max_tilt": max_tilt,
             "trunk_xyz": [float(v) for v in robot.data.qpos[:3]],
             "last_command": None if last is None else {
@@ -156,6 +199,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--height", type=float, default=0.10)
     ap.add_argument("--start", type=float, nargs=3, default=(-1.6, 0.0, 0.0),
                     metavar=("X", "Y", "YAW"))
+    ap.add_argument("--lying", action="store_true")
+    ap.add_argument("--sport-mode", action="store_true")
+    ap.add_argument("--natnet-fault", choices=("none", "nan", "freeze", "kill"),
+                    default="none")
+    ap.add_argument("--fault-after-s", type=float, default=0.0)
+    ap.add_argument("--stand-grace-s", type=float, default=0.0,
+                    help="min_trunk_z counts from this long after the first command")
     args = ap.parse_args(argv)
     from unitree_sdk2py.core.channel import (
         ChannelFactoryInitialize,
@@ -167,9 +217,18 @@ def main(argv: list[str] | None = None) -> int:
 
     ChannelFactoryInitialize(args.domain, "lo")
     box = BoxPose((args.box[0], args.box[1]), (args.box[2], args.box[3], args.height))
-    robot = MujocoRobot(box=box)
-    robot.reset((args.start[0], args.start[1]), args.start[2])
-    cmds = _Commands(_sdk_crc())
+    if args.lying:
+        from parkour.deploy.controller import ControlParams
+        from parkour.sim2sim.bringup import lying_robot
+
+        robot = lying_robot(box, (args.start[0], args.start[1]), args.start[2],
+                            ControlParams.default())
+    else:
+        robot = MujocoRobot(box=box)
+        robot.reset((args.start[0], args.start[1]), args.start[2])
+    cmds = _Commands(_sdk_crc(), "normal" if args.sport_mode else "")
+    if args.sport_mode:
+        server = _motion_switcher(cmds)  # noqa: F841 (kept alive for the run)
     sub = ChannelSubscriber("rt/lowcmd", LowCmd_)
     sub.Init(cmds.on_cmd, 10)
     pub = ChannelPublisher("rt/lowstate", LowState_)

@@ -62,11 +62,25 @@ def test_a_source_that_raises_is_a_mocap_loss():
 
 
 def test_a_pose_jump_damps():
-    m = SafetyMonitor(SafetyConfig(jump_m=0.15))
+    m = SafetyMonitor(SafetyConfig(jump_m=0.15, max_speed_mps=0.0))
     m.check_pose(_pose(0.0, t=0.0), 0.0)
     assert m.check_pose(_pose(0.14, t=0.01), 0.01) is None
     f = m.check_pose(_pose(0.34, t=0.02), 0.02)
     assert (f.rule, f.response) == ("pose_jump", Response.DAMP) and "0.200 m" in f.message
+
+
+def test_after_a_gap_the_jump_limit_grows_with_the_speed():
+    """jump_m 0.15 + 2 m/s: 10 ms after the last fresh frame 0.17 m, after a 200 ms loss
+    0.55 m. A trunk at 1 m/s that comes back after 200 ms (0.2 m away) is no jump."""
+    m = SafetyMonitor(SafetyConfig(jump_m=0.15, max_speed_mps=2.0))
+    m.check_pose(_pose(0.0, frame=1), 0.0)
+    f = m.check_pose(_pose(0.18, frame=2), 0.01)
+    assert f.rule == "pose_jump" and "> 0.170 m" in f.message
+    m = SafetyMonitor(SafetyConfig(jump_m=0.15, max_speed_mps=2.0))
+    m.check_pose(_pose(0.0, frame=1), 0.0)
+    assert m.check_pose(_pose(0.0, frame=1), 0.1).rule == "mocap_frozen"
+    assert m.check_pose(_pose(0.2, frame=2), 0.2) is None
+    assert m.check_pose(_pose(0.76, frame=3), 0.4).rule == "pose_jump"  # > 0.15 + 0.4
 
 
 @pytest.mark.parametrize("field, value", [("position", [np.nan, 0, 0.28]),

@@ -213,6 +213,12 @@ def _sdk() -> Any:
     return channel, default, dds_
 
 
+def require_sdk() -> None:
+    """ImportError (one line, with :data:`SDK_INSTALL`) where ``unitree_sdk2py`` cannot be
+    imported: ``parkour deploy`` asks before it connects anything."""
+    _sdk()
+
+
 class UnitreeSdkTransport:
     """:class:`Go2Transport` over ``unitree_sdk2py`` on Cyclone DDS (install: ``SDK_INSTALL``;
     not a dependency of this package). ``rt/lowstate`` arrives on the SDK's reader thread;

@@ -12,6 +12,8 @@ Line kinds (key ``kind``):
   of a fault this tick, else "");
 - ``transition``: ``t``, ``from``, ``to``, ``message``;
 - ``fault``: ``t``, ``rule``, ``response`` (hold / damp), ``message``;
+- ``box``: ``t``, ``center`` [2], ``size`` [3], ``yaw``: the box of the run (``--box``, or
+  the box rigid body read at START);
 - ``summary`` (last line): ``exit_code``, ``reason``, ``steps``, ``overruns``.
 
 Non-finite numbers are written as null (strict JSON); :func:`read_deploy_log` reads them back

@@ -17,7 +17,8 @@ rule               trigger                                                     r
                    is None) for more than ``frozen_ms``, or the source raises
 ``mocap_lost``     the same for more than ``lost_ms``                          damp
 ``pose_nonfinite`` NaN / inf in the pose's position or quaternion              damp
-``pose_jump``      a new frame more than ``jump_m`` from the previous one      damp
+``pose_jump``      a new frame more than ``jump_m`` + ``max_speed_mps`` x the  damp
+                   time since the previous fresh one from that frame
 ``state_nonfinite`` NaN / inf in q, qd, the gyro or the IMU orientation        damp
 ``tilt``           arccos(-g_z) above ``tilt_limit``                           damp
 ``obs_nonfinite``  NaN / inf in the observation                                damp
@@ -70,8 +71,12 @@ class SafetyConfig:
     lost_ms: float = 300.0
     """No new mocap frame for longer than this: damp."""
     jump_m: float = 0.15
-    """A new frame farther than this from the previous one (m) is a fault (a swapped or
-    mislabelled rigid body); a 1 m/s trunk moves 0.02 m per tick, 0.3 m in ``lost_ms``."""
+    """A new frame farther than this from the previous one (m), plus ``max_speed_mps`` times
+    the time between the two, is a fault (a swapped or mislabelled rigid body)."""
+    max_speed_mps: float = 2.0
+    """The trunk speed the jump rule allows after a gap: a 1 m/s trunk (training's fastest
+    target) moves 0.3 m during a 300 ms mocap loss, and the first frame after it is no jump
+    (without this term sim2sim's dropout damped healthy runs, docs/deployment.md)."""
     tilt_limit: float = 1.0
     """rad; training ends an episode at the same tilt."""
     max_overruns: int = 5
@@ -80,6 +85,7 @@ class SafetyConfig:
     def __post_init__(self) -> None:
         checks.require_finite(self)
         checks.positive(self, "frozen_ms", "lost_ms", "jump_m", "tilt_limit")
+        checks.non_negative(self, "max_speed_mps")
         checks.require(self, "lost_ms", self.lost_ms > self.frozen_ms,
                        f"exceed frozen_ms ({self.frozen_ms:g})")
         checks.int_between(self, "max_overruns", 1)
@@ -151,10 +157,13 @@ class SafetyMonitor:
         p = np.asarray(pose.position, np.float64)
         if self._position is not None:
             step = float(np.linalg.norm(p - self._position))
-            if step > self.cfg.jump_m:
+            gap = max(0.0, now - self._fresh_at)
+            limit = self.cfg.jump_m + self.cfg.max_speed_mps * gap
+            if step > limit:
                 return Fault("pose_jump", Response.DAMP,
-                             f"the mocap pose moved {step:.3f} m in one frame "
-                             f"(> {self.cfg.jump_m:g} m)")
+                             f"the mocap pose moved {step:.3f} m in one frame, "
+                             f"{1e3 * gap:.0f} ms after the last (> {limit:.3f} m: "
+                             f"{self.cfg.jump_m:g} m + {self.cfg.max_speed_mps:g} m/s)")
         self._frame, self._fresh_at, self._position = key, now, p
         return None
 

@@ -557,7 +557,10 @@ class NatNetPoseSource:
             raise RuntimeError(f"no tracked pose of {label} received yet")
         age = self.client._clock() - s.received_at
         if age > self.max_age_s:
+            c = self.client
             raise RuntimeError(f"{label}: the latest pose (frame {s.frame_number}) is "
-                               f"{age:.3f} s old (> {self.max_age_s} s)")
+                               f"{age:.3f} s old (> {self.max_age_s} s; {c.frames} frames, "
+                               f"{c.invalid_samples} untracked or non-finite samples, "
+                               f"{c.bad_packets} bad packets received)")
         return Pose(position=s.position.astype(np.float32), quat=s.quat.astype(np.float32),
                     time=s.received_at, frame_id=s.frame_number)

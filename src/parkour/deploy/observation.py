@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from parkour.deploy.geometry import (
     go2_lidar_offset,
     projected_gravity,
     quat_to_mat,
+    tilt_angle,
     to_yaw_frame,
     yaw_of,
 )
@@ -135,6 +137,53 @@ class MocapHeightMap:
             robot_pose, box, size=self.size, spacing=self.spacing,
             relative_to_trunk=self.relative_to_trunk, lidar_offset=self.lidar_offset,
         )
+
+
+BOX_PIVOT_MAX_Z = 0.05
+"""m: a box rigid body whose pivot is farther from the floor is refused (its pivot must sit at
+the centre of the footprint, on the floor: docs/deployment.md, "Motive settings")."""
+BOX_MAX_TILT = 0.1
+"""rad: a box rigid body tilted more than this is refused (a box is read as standing level)."""
+
+
+def box_from_pose(pose: Pose, size: tuple[float, float, float]) -> BoxPose:
+    """The box of a tracked rigid body (pivot at the footprint centre on the floor, x along
+    ``size[0]``): centre xy and yaw from ``pose``; ValueError when the pivot is not on the
+    floor or the body is tilted (a pivot or ground plane set wrong in Motive)."""
+    p = np.asarray(pose.position, np.float64)
+    if not np.all(np.isfinite(p)) or not np.all(np.isfinite(pose.quat)):
+        raise ValueError(f"the box pose is not finite ({p})")
+    if abs(p[2]) > BOX_PIVOT_MAX_Z:
+        raise ValueError(f"the box rigid body's pivot is at z = {p[2]:.3f} m, not on the floor "
+                         f"(|z| <= {BOX_PIVOT_MAX_Z} m): put it at the footprint centre")
+    tilt = tilt_angle(projected_gravity(pose.quat))
+    if tilt > BOX_MAX_TILT:
+        raise ValueError(f"the box rigid body is tilted {tilt:.2f} rad (> {BOX_MAX_TILT} rad): "
+                         "re-create it with the box standing level")
+    return BoxPose(center=(float(p[0]), float(p[1])), size=size, yaw=yaw_of(pose.quat))
+
+
+class MocapBox:
+    """A box tracked by motion capture, read once when the run starts (:meth:`read`, the
+    session's ``box``: the robot on top would hide its markers later) and held for the height
+    map (:meth:`height_map`, a :class:`MocapHeightMap` of that box)."""
+
+    def __init__(self, source: PoseSource, size: tuple[float, float, float],
+                 map_args: dict[str, Any] | None = None):
+        self.source, self.size, self.map_args = source, size, map_args or {}
+        self.box: BoxPose | None = None
+        self._map: MocapHeightMap | None = None
+
+    def read(self) -> BoxPose:
+        """The box now (RuntimeError: no fresh pose; ValueError: a bad pivot)."""
+        self.box = box_from_pose(self.source.read_pose(), self.size)
+        self._map = MocapHeightMap(self.box, **self.map_args)
+        return self.box
+
+    def height_map(self, robot_pose: Pose) -> np.ndarray:
+        if self._map is None:
+            raise RuntimeError("the box pose has not been read yet")
+        return self._map(robot_pose)
 
 
 @dataclass

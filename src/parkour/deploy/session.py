@@ -132,6 +132,8 @@ class RobotSide:
     sport: SportMode
     clock: Callable[[], float] = time.monotonic
     """Time of the pose ages and the printed lines (the simulator's: its sim time)."""
+    close: Callable[[], None] = lambda: None
+    """Release what ``connect`` and the pose source hold (sockets, threads) at the end."""
 
 
 class Estop(Exception):
@@ -250,8 +252,8 @@ class DeploySession:
                                    f"policy's gains (kp {p.kp:g}, kd {p.kd:g})")
         self._ramp(p.q_nom, c.stand_s, *stand)
         self._ramp(p.q_nom, c.settle_s, (c.stand_kp, p.kp), (c.stand_kd, p.kd), True)
-        self._wait_start()
-        self._run_policy()
+        box = self._wait_start()
+        self._run_policy(box)
         self.enter(Phase.LIE_DOWN, f"ramp to the lying pose over {c.lie_s:g} s")
         self._ramp(go2.Q_LIE, c.lie_s, (p.kp, c.stand_kp), (p.kd, c.stand_kd))
         self._hold_damping(Phase.DONE, "lying down")
@@ -320,26 +322,36 @@ class DeploySession:
             self._tick(self._pd_to(start + a * (goal - start), kp[0] + a * (kp[1] - kp[0]),
                                    kd[0] + a * (kd[1] - kd[0])))
 
-    def _wait_start(self) -> None:
+    def _wait_start(self) -> BoxPose:
+        """Hold q_nom until a START that finds a fresh robot pose and a box (a tracked box is
+        read here, once); returns the box."""
         self.enter(Phase.WAIT_START, "standing; press START on the remote (or Enter) to run "
                                      "the policy, SELECT (or q, Ctrl-C) to stop")
         while True:
             requests = self._tick(self._pd_to(self.params.q_nom), check_pose=True)
             fault = self._row.get("pose_fault")
-            if START in requests:
-                if fault is None:
-                    return
+            if START not in requests:
+                continue
+            if fault is not None:
                 self.say(f"START refused: {fault.line()}")
+                continue
+            try:
+                return self.side.box()
+            except (RuntimeError, ValueError) as err:
+                self.say(f"START refused: the box: {first_line(err)}")
 
-    def _run_policy(self) -> None:
+    def _run_policy(self, box: BoxPose) -> None:
         assert self.controller is not None
         pose = self._row["pose_obj"]
-        wps = box_waypoints(self.side.box(), pose.position[:2], self.cfg.commands)
+        wps = box_waypoints(box, pose.position[:2], self.cfg.commands)
         self.controller.reset(WaypointCommander(wps, self.cfg.v_target,
                                                 self.cfg.commands.reach_radius))
         self.hold_target = self._pd(self.params.q_nom)
-        self.enter(Phase.RUN, "policy at 50 Hz, waypoints " + ", ".join(
-            f"({x:.2f}, {y:.2f})" for x, y in wps))
+        self.log.write("box", t=self.now(), center=list(box.center), size=list(box.size),
+                       yaw=box.yaw)
+        self.enter(Phase.RUN, f"policy at 50 Hz, box at ({box.center[0]:.2f}, "
+                              f"{box.center[1]:.2f}) yaw {box.yaw:.2f} rad, waypoints "
+                   + ", ".join(f"({x:.2f}, {y:.2f})" for x, y in wps))
         n = int(round(self.cfg.run_s / self.params.control_dt))
         for _ in range(n):
             self._tick(self._policy_command, check_pose=True)
