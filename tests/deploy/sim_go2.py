@@ -15,9 +15,10 @@ ignored (counted) until it is released. ``--natnet-fault nan|freeze|kill`` spoil
 NatNet stream ``--fault-after-s`` after the first command (NaN positions, the same frame
 re-sent, no frames at all).
 
-Run as ``python -m tests.deploy.sim_go2 --domain D --out summary.json``; it prints ``natnet_port=P`` once ready, stops after ``--max-s`` seconds of wall time or on
-SIGTERM, and then writes its summary (commands, bad crc, trunk height and tilt, the last
-command received, our joint order) to ``--out``.
+Run as ``python -m tests.deploy.sim_go2 --domain D --out summary.json``; it prints
+``natnet_port=P`` once ready, stops after ``--max-s`` seconds of wall time or on SIGTERM,
+and then writes its summary (commands, bad crc, sport mode, trunk height, tilt and furthest
+x, the last command received, our joint order) to ``--out``.
 """
 
 from __future__ import annotations
@@ -94,8 +95,6 @@ def _motion_switcher(cmds: _Commands) -> Any:
     from unitree_sdk2py.rpc.server import Server
 
     server = Server("motion_switcher")
-    with contextlib.redirect_stdout(sys.stderr):  # the SDK prints; stdout is the handshake
-        server._SetApiVersion("1.0.0.1")
     server._RegistHandler(1001, lambda p: (0, json.dumps({"form": "0",
                                                           "name": cmds.sport_mode})), False)
 
@@ -104,7 +103,9 @@ def _motion_switcher(cmds: _Commands) -> Any:
         return 0, ""
 
     server._RegistHandler(1003, release, False)
-    server.Start()
+    with contextlib.redirect_stdout(sys.stderr):  # the SDK prints; stdout is the handshake
+        server._SetApiVersion("1.0.0.1")
+        server.Start()
     return server
 
 

@@ -118,10 +118,10 @@ def test_wrong_network_interface_is_one_line(sdk: Any) -> None:
     assert line and "cannot start DDS on network interface 'nosuchif0'" in line[0], out
 
 
-def _start_sim(tmp: Path, domain: int) -> tuple[subprocess.Popen[str], int]:
+def _start_sim(tmp: Path, domain: int, *extra: str) -> tuple[subprocess.Popen[str], int]:
     proc = subprocess.Popen(
         [sys.executable, "-m", "tests.deploy.sim_go2", "--domain", str(domain), "--out",
-         str(tmp / "sim.json"), "--max-s", "40"],
+         str(tmp / "sim.json"), "--max-s", "40", *extra],
         cwd=ROOT, env=_env(), stdout=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     ready, _, _ = select.select([proc.stdout], [], [], 60)

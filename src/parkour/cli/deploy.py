@@ -52,6 +52,8 @@ class DeployArgs:
     """Motive's data port (multicast)."""
     up_axis: Literal["z", "y"] = "z"
     """Motive's streaming "Up Axis" (y: turned into z up here)."""
+    natnet_timeout_s: float = 2.0
+    """Longest wait for Motive's answer to the connect request."""
     dry_run: bool = False
     """Run every state and compute every command, send nothing (sport mode left as it is)."""
     sim: bool = False
@@ -244,7 +246,8 @@ def live_mocap(a: DeployArgs, safety: SafetyConfig, closers: list[Any]
 
     client = NatNetClient(NatNetConfig(
         server_ip=a.natnet_server, local_ip=a.natnet_local, command_port=a.natnet_port,
-        data_port=a.natnet_data_port, multicast_group=a.natnet_multicast, up_axis=a.up_axis))
+        data_port=a.natnet_data_port, multicast_group=a.natnet_multicast, up_axis=a.up_axis,
+        connect_timeout_s=a.natnet_timeout_s))
     try:
         server = client.connect()
     except OSError as err:  # TimeoutError included: its message says what to check
