@@ -73,6 +73,20 @@ def test_the_deploy_extra_is_light_and_dev_holds_everything() -> None:
     assert f"curriculum-parkour[{versions.TRAIN_EXTRA},deploy]" in extras["dev"]
 
 
+def test_the_deploy_extra_brings_the_dds_of_the_sdk_install() -> None:
+    """The robot's install has the Cyclone DDS the SDK install command pins; the SDK itself is
+    in no extra (it installs only with --no-deps, one command in docs/deployment.md)."""
+    from parkour.deploy.dds import SDK_INSTALL
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    extras = project["optional-dependencies"]
+    pin = re.search(r"cyclonedds==[0-9.]+", SDK_INSTALL)
+    assert pin and pin.group(0) in extras["deploy"] and pin.group(0) in (
+        ROOT / versions.LOCK_FILE).read_text().splitlines()
+    assert not [r for reqs in extras.values() for r in reqs if "unitree" in r]
+    assert SDK_INSTALL in (ROOT / "docs" / "deployment.md").read_text()
+
+
 def test_guard_accepts_matched_pairs() -> None:
     versions.check_mujoco_versions("4.1.0", "4.1.0")
     versions.check_mujoco_versions("4.1.2", "4.1.0")  # patch releases may differ

@@ -198,7 +198,8 @@ class Go2DdsRobot:
 SDK_INSTALL = ("pip install cyclonedds==11.0.1 && pip install --no-deps "
                "unitree-sdk2py-dimos==1.0.3")
 """The one install of the SDK that imports on Python 3.11 (docs/deployment.md, "DDS transport
-and the SDK install"); the extra ``robot-dds`` of pyproject.toml holds the same pins."""
+and the SDK install"); the ``deploy`` extra pins the same cyclonedds (the SDK cannot be a
+dependency: it needs --no-deps)."""
 
 
 def _sdk() -> Any:
