@@ -77,6 +77,20 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: unknown command {cmd!r}; valid commands: {', '.join(COMMANDS)}",
               file=sys.stderr)
         return 2
+    try:
+        return _dispatch(cmd, rest)
+    except ModuleNotFoundError as err:  # the base install lacks the command's extra
+        from parkour.common.versions import missing_extra
+
+        line = missing_extra(cmd, err)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(cmd: str, rest: list[str]) -> int:
+    """Run command ``cmd`` on ``rest``; a user error is one ``error:`` line and exit code 2."""
     user_errors = _user_errors(light=cmd in JAX_FREE)
     if cmd not in JAX_FREE:
         from parkour import cpu_dispatch_inline

@@ -15,6 +15,7 @@ import tyro
 
 from parkour.common import runs as run_files
 from parkour.common.cliargs import parse as parse_cli
+from parkour.common.versions import missing_extra
 from parkour.deploy.controller import ControlParams
 from parkour.deploy.interfaces import BoxPose, PoseSource
 from parkour.deploy.log import DeployLog
@@ -89,6 +90,8 @@ def deploy_main(argv: list[str]) -> int:
         session = build_session(a)
     except (ValueError, FileNotFoundError, ImportError, TimeoutError, OSError) as err:
         # ExportError and NatNetError are ValueErrors
+        if isinstance(err, ModuleNotFoundError) and missing_extra("deploy", err):
+            raise  # an extra not installed: parkour.cli.main names it and the pip command
         print(f"error: {' '.join(str(err).split())}", file=sys.stderr)
         return 2
     try:

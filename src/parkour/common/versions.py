@@ -22,6 +22,31 @@ LOCK_FILE = "requirements-lock.txt"
 """The pip constraints file with every package of the resolved environment (repository root)."""
 
 
+EXTRA_OF_MODULE: dict[str, str] = {
+    **dict.fromkeys(("jax", "jaxlib", "flax", "optax", "orbax", "mujoco", "mujoco_mjx", "rich",
+                     "matplotlib", "tensorboardX"), TRAIN_EXTRA),
+    **dict.fromkeys(("onnx", "onnxruntime", "cyclonedds"), "deploy"),
+    "jax2onnx": "export",
+    "warp": "warp",
+}
+"""A third-party module a command imports -> the extra of pyproject.toml that installs it (the
+base install is numpy + tyro only)."""
+COMMAND_EXTRA: dict[str, str] = {"export": "export"}
+"""Commands with an extra of their own that holds every package they import."""
+
+
+def missing_extra(command: str, err: ModuleNotFoundError) -> str | None:
+    """The one line ``parkour COMMAND`` answers a missing optional package with (which extra,
+    the pip command), or None where ``err`` is not a package of an extra (a bug: not hidden)."""
+    module = (err.name or "").split(".")[0]
+    if module not in EXTRA_OF_MODULE:
+        return None
+    extra = COMMAND_EXTRA.get(command, EXTRA_OF_MODULE[module])
+    return (f"parkour {command} needs {module}, which is not installed: it comes with the "
+            f"'{extra}' extra, pip install '{DIST}[{extra}]' (from a clone: pip install -c "
+            f"{LOCK_FILE} -e '.[{extra}]')")
+
+
 KNOWN_PAIRS: dict[tuple[int, int], tuple[int, int]] = {(3, 17): (4, 0)}
 """MJX major.minor -> the MuJoCo major.minor it was measured to work with, besides its own
 (MJX 3.17 was the MJX of MuJoCo 4.0: no mujoco-mjx 4.0 was released; docs/choices.md)."""
