@@ -349,6 +349,25 @@ def test_controller_run_sends_damping_when_interrupted(params):
     assert robot.command.damping and (robot.command.kd == 8.0).all()
 
 
+def test_the_log_reader_skips_a_torn_last_line_and_names_a_bad_one(tmp_path):
+    """A session killed while writing leaves a torn last line: read as if it were not there;
+    a bad line elsewhere is one ValueError naming the file and the line."""
+    log = DeployLog(tmp_path / "deploy.jsonl", {"robot": "sim"})
+    log.write("step", t=0.0, phase="RUN")
+    log.close()
+    path = tmp_path / "deploy.jsonl"
+    good = path.read_text()
+    path.write_text(good + '{"kind": "st')
+    rec = read_deploy_log(path)
+    assert rec.header["robot"] == "sim" and rec.phases == ["RUN"]
+    path.write_text(good + '{"kind": "st\n[1]\n')
+    with pytest.raises(ValueError, match=r"deploy.jsonl: line 3 is not valid JSON"):
+        read_deploy_log(path)
+    path.write_text(good + "[1]\n")
+    with pytest.raises(ValueError, match=r"deploy.jsonl: line 3 is not a JSON object"):
+        read_deploy_log(path)
+
+
 # --- the command line ----------------------------------------------------------------------
 POLICY = ROOT / "policies" / "climb-dr_rp"
 

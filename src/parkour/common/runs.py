@@ -330,21 +330,30 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / METRICS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: is {run_dir} a training run directory?")
-    lines = path.read_text().splitlines()
     rows = []
-    for i, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as err:
-            if i == len(lines):
-                continue
-            raise RunFileError(path, f"line {i} is not valid JSON: {err}") from None
+    for i, row in json_lines(path):
         if not isinstance(row, dict) or not isinstance(row.get("env_steps"), int):
             raise RunFileError(path, f"line {i} is not a metrics row (no integer env_steps)")
         rows.append(row)
     return rows
+
+
+def json_lines(path: Path) -> list[tuple[int, Any]]:
+    """(line number, value) of each non-blank line of a JSON-lines file this tool appends to
+    (metrics, a deploy log); a torn LAST line, what a killed writer leaves, is skipped; any other
+    line that is not JSON is a RunFileError naming file and line."""
+    lines = path.read_text().splitlines()
+    out = []
+    for i, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            out.append((i, json.loads(line)))
+        except json.JSONDecodeError as err:
+            if i == len(lines):
+                break
+            raise RunFileError(path, f"line {i} is not valid JSON: {err}") from None
+    return out
 
 
 def read_metrics_or_empty(run_dir: str | Path) -> list[dict]:

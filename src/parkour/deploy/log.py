@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -111,7 +110,7 @@ def read_deploy_log(path: str | Path) -> DeployRecord:
         p = p / DEPLOY_LOG
     if not p.is_file():
         raise FileNotFoundError(f"no deploy log at {p}")
-    lines = _parse_lines(p, p.read_text().splitlines())
+    lines = _parse_lines(p)
     if not lines or lines[0].get("kind") != "header" or lines[0].get("format") != FORMAT:
         raise ValueError(f"{p} is not a {FORMAT} file (its first line is no header)")
     by_kind: dict[str, list[dict[str, Any]]] = {}
@@ -125,19 +124,12 @@ def read_deploy_log(path: str | Path) -> DeployRecord:
                         by_kind.get("transition", []), by_kind.get("fault", []), summary)
 
 
-def _parse_lines(p: Path, text: Iterable[str]) -> list[dict[str, Any]]:
+def _parse_lines(p: Path) -> list[dict[str, Any]]:
+    from parkour.common.runs import RunFileError, json_lines
+
     out = []
-    text = list(text)
-    for i, line in enumerate(text, 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as err:
-            if i == len(text):  # a session killed while writing its last line
-                break
-            raise ValueError(f"{p}: line {i} is not JSON ({err.msg})") from err
+    for i, row in json_lines(p):
         if not isinstance(row, dict):
-            raise ValueError(f"{p}: line {i} is not a JSON object")
+            raise RunFileError(p, f"line {i} is not a JSON object")
         out.append(row)
     return out
