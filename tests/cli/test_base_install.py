@@ -12,26 +12,27 @@ from parkour.common import versions
 
 ROOT = Path(__file__).resolve().parents[2]
 
-# a fresh interpreter in which the training stack is absent: the finder answers as Python does
-# for a package that is not installed (ModuleNotFoundError with the module's name)
 TRAINING_STACK = ("jax", "jaxlib", "flax", "optax", "orbax", "mujoco", "mujoco_mjx",
                   "tensorboardX", "matplotlib", "rich", "jax2onnx", "warp")
-BASE_ONLY = """
-import sys
-BLOCKED = ABSENT
-class Absent:
-    def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in BLOCKED:
-            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-sys.meta_path.insert(0, Absent())
-from parkour.cli import main
-sys.exit(main(sys.argv[1:]))
-"""
+"""What the base install lacks (the train, export and warp extras)."""
 
 
-def _base_only(*argv: str, absent: tuple[str, ...] = TRAINING_STACK
+def absent(*modules: str) -> str:
+    """Python code that makes ``modules`` (and their submodules) absent from a fresh
+    interpreter as an uninstalled package is: importing one raises ModuleNotFoundError naming
+    it (tests/deploy runs the robot's runtime this way without JAX / MuJoCo or the SDK)."""
+    return ("import sys\n"
+            f"ABSENT = {modules!r}\n"
+            "class Absent:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name.split('.')[0] in ABSENT:\n"
+            "            raise ModuleNotFoundError(f'No module named {name!r}', name=name)\n"
+            "sys.meta_path.insert(0, Absent())\n")
+
+
+def _base_only(*argv: str, missing: tuple[str, ...] = TRAINING_STACK
                ) -> subprocess.CompletedProcess[str]:
-    code = BASE_ONLY.replace("ABSENT", repr(absent))
+    code = absent(*missing) + "from parkour.cli import main\nsys.exit(main(sys.argv[1:]))\n"
     return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
                           timeout=120, cwd=ROOT)
 
@@ -58,7 +59,7 @@ def test_deploy_without_its_extra_names_it_in_one_line() -> None:
     """``parkour deploy`` answers its own ImportErrors (the SDK's line); a package of the
     ``deploy`` extra that is missing still gets the extra and the pip command."""
     out = _base_only("deploy", "policies/climb-dr_rp", "--sim", "--box", "0", "0", "0.8", "1.4",
-                     "0.1", "0", absent=(*TRAINING_STACK, "onnx", "onnxruntime"))
+                     "0.1", "0", missing=(*TRAINING_STACK, "onnx", "onnxruntime"))
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "pip install 'curriculum-parkour[deploy]'" in lines[0], lines

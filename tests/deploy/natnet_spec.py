@@ -8,9 +8,11 @@ parts are marked with the NatNet version that introduced them.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import struct
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 CONNECT, SERVERINFO, REQUEST_MODELDEF, MODELDEF, FRAMEOFDATA, KEEPALIVE = 0, 1, 4, 5, 7, 10
@@ -168,3 +170,14 @@ class FakeMotive:
         self._stop.set()
         self._thread.join(timeout=1.0)
         self.sock.close()
+
+
+@contextlib.contextmanager
+def silent_motive() -> Iterator[int]:
+    """The port of a UDP socket bound on 127.0.0.1 that never answers (Motive not streaming)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    try:
+        yield int(sock.getsockname()[1])
+    finally:
+        sock.close()

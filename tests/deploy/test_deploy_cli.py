@@ -17,6 +17,7 @@ from parkour.cli import main as cli_main
 from parkour.deploy.dds import SDK_INSTALL
 from parkour.deploy.interfaces import BoxPose, Pose
 from parkour.deploy.observation import MocapBox, box_from_pose
+from tests.cli.test_base_install import absent
 from tests.deploy import natnet_spec as spec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -40,14 +41,9 @@ def _one_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
 
 
 def test_a_silent_motive_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    silent = spec.FakeMotive((4, 1))
-    silent._stop.set()  # bound, never answers
-    silent._thread.join()
-    try:
-        err = _one_line(capsys, [*LIVE, "--natnet-port", str(silent.port),
-                                 "--natnet-timeout-s", "0.3", *TRACKED])
-    finally:
-        silent.sock.close()
+    with spec.silent_motive() as port:
+        err = _one_line(capsys, [*LIVE, "--natnet-port", str(port), "--natnet-timeout-s", "0.3",
+                                 *TRACKED])
     assert "no NatNet server info from 127.0.0.1" in err and "is Motive streaming?" in err
 
 
@@ -72,13 +68,7 @@ def test_the_box_arguments_are_one_line(args: list[str], message: str,
 
 
 def test_without_the_sdk_one_line_gives_the_install_command(tmp_path: Path) -> None:
-    code = ("import sys\n"
-            "class Block:\n"
-            "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name.split('.')[0] == 'unitree_sdk2py':\n"
-            "            raise ImportError('No module named unitree_sdk2py')\n"
-            "sys.meta_path.insert(0, Block())\n"
-            "from parkour.cli import main\n"
+    code = (absent("unitree_sdk2py") + "from parkour.cli import main\n"
             f"sys.exit(main(['deploy', {POLICY!r}, '--network-interface', 'lo', "
             "'--box', '0', '0', '0.8', '1.4', '0.1', '0']))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

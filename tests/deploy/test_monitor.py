@@ -14,6 +14,7 @@ import pytest
 from parkour.deploy.interfaces import Pose, RobotState
 from parkour.deploy.monitor import Response, SafetyConfig, SafetyMonitor
 from parkour.deploy.operator import ESTOP, START, RemoteButtons, remote_buttons
+from tests.cli.test_base_install import TRAINING_STACK, absent
 
 ROOT = Path(__file__).resolve().parents[2]
 Q = np.array([1.0, 0, 0, 0], np.float32)
@@ -151,17 +152,6 @@ def test_remote_buttons():
     assert [r.poll() for _ in range(6)] == [set(), set(), {START}, set(), {ESTOP}, {ESTOP}]
 
 
-BLOCKER = """
-import sys
-BLOCKED = ("jax", "jaxlib", "flax", "optax", "orbax", "mujoco", "mujoco_mjx", "tensorboardX")
-class Block:
-    def find_spec(self, name, path=None, target=None):
-        if name.split(".")[0] in BLOCKED:
-            raise ImportError(f"{name} is blocked")
-sys.meta_path.insert(0, Block())
-"""
-
-
 def test_the_deploy_runtime_and_command_run_with_jax_and_mujoco_blocked(tmp_path):
     """A fresh interpreter that refuses jax / flax / optax / orbax / mujoco imports every
     deploy module and runs ``parkour deploy`` up to the network check (policy loaded with
@@ -172,7 +162,7 @@ def test_the_deploy_runtime_and_command_run_with_jax_and_mujoco_blocked(tmp_path
 
     mods = [f"parkour.deploy.{m.name}" for m in pkgutil.iter_modules(parkour.deploy.__path__)]
     assert {"parkour.deploy.session", "parkour.deploy.monitor"} <= set(mods)
-    code = BLOCKER + "".join(f"import {m}\n" for m in mods) + (
+    code = absent(*TRAINING_STACK) + "".join(f"import {m}\n" for m in mods) + (
         "from parkour.deploy.controller import ControlParams; ControlParams.default()\n"
         "from parkour.cli import main\n"
         f"sys.exit(main(['deploy', {str(ROOT / 'policies' / 'climb-dr_rp')!r}, "

@@ -96,15 +96,10 @@ def test_old_natnet_is_refused_in_one_line(motive: spec.FakeMotive) -> None:
 
 
 def test_no_server_times_out_in_one_line() -> None:
-    silent = spec.FakeMotive((4, 1))
-    silent._stop.set()  # bound, never answers
-    silent._thread.join()
-    try:
-        cfg = NatNetConfig(command_port=silent.port, connect_timeout_s=0.2)
+    with spec.silent_motive() as port:
+        cfg = NatNetConfig(command_port=port, connect_timeout_s=0.2)
         with pytest.raises(TimeoutError, match="no NatNet server info"):
             NatNetClient(cfg).connect()
-    finally:
-        silent.sock.close()
 
 
 # --- the rules, on datagrams handed over directly (a fake clock) -------------------------------
