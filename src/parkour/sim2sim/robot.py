@@ -1,6 +1,6 @@
 """The Go2 in plain MuJoCo (C API, ``mujoco.MjData`` / ``mj_step``): the sim-to-sim robot.
 
-Same model as training (``parkour.physics.mjx.build_model``), same physics step (0.005 s) and the
+Same model as training (``parkour.physics.model.build_model``), same physics step (0.005 s) and the
 PD law
 of eq. 1 recomputed at every substep from the held :class:`JointCommand`, with the torque
 limits. The box is the model's box geom, resized and placed by :meth:`MujocoRobot.set_box`.
