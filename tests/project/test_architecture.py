@@ -78,7 +78,7 @@ def layer(m: str) -> int:
 
 
 def test_the_graph_is_read():
-    assert "task.env" in GRAPH["evaluation.evaluate"] and "common.runs" in GRAPH["ppo.loop"]
+    assert "task.env" in GRAPH["evaluation.evaluate"] and "common.runs" in GRAPH["ppo.hostloop"]
     assert {"physics.config", "task.config", "task.dr_config"} <= CONFIGS
 
 
