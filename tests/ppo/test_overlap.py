@@ -37,8 +37,8 @@ def _assert_trees_equal(a, b):
 
 def test_the_schedule_is_rollout_k_plus_1_beside_update_k(straight):
     """Rebuilt by hand: batch k + 1 is collected with the params batch k is updating
-    (theta_{k-1}), except right after a drain point (the checkpoint at 2), where the pipeline restarts
-    with the updated params; the result is the loop's, bit for bit."""
+    (theta_{k-1}), except right after a drain point (the checkpoint at 2), where the pipeline
+    restarts with the updated params; the result is the loop's, bit for bit."""
     tr = make_trainer(PointMassEnv(), _cfg(3, checkpoint_every=2))
     collect, learn = tr.make_collect(), tr.make_learn()
     s = tr.init_state()
