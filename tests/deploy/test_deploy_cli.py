@@ -33,6 +33,13 @@ def motive() -> Iterator[spec.FakeMotive]:
     server.close()
 
 
+def _needs_sdk() -> None:
+    """The live path checks the SDK before it waits for Motive (a missing SDK is known at once):
+    past that check only where the SDK is installed (docs/deployment.md, the one command)."""
+    pytest.importorskip("unitree_sdk2py", reason="unitree_sdk2py not installed: the live "
+                        "deploy path stops at the SDK check before NatNet")
+
+
 def _one_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
     assert cli_main(["deploy", *argv]) == 2
     err = capsys.readouterr().err.strip()
@@ -41,6 +48,7 @@ def _one_line(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
 
 
 def test_a_silent_motive_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    _needs_sdk()
     with spec.silent_motive() as port:
         err = _one_line(capsys, [*LIVE, "--natnet-port", str(port), "--natnet-timeout-s", "0.3",
                                  *TRACKED])
@@ -51,6 +59,7 @@ def test_a_silent_motive_is_one_line(capsys: pytest.CaptureFixture[str]) -> None
 def test_an_unknown_rigid_body_lists_the_known_ones(motive: spec.FakeMotive, flag: str,
                                                      capsys: pytest.CaptureFixture[str]
                                                      ) -> None:
+    _needs_sdk()
     args = [*LIVE, "--natnet-port", str(motive.port), *TRACKED, flag, "robot"]
     err = _one_line(capsys, args)
     assert "no rigid body named 'robot'" in err and "'Go2' (id 1), 'box' (id 2)" in err, err
