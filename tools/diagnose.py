@@ -40,8 +40,9 @@ def _share(num: float, den: float) -> str:
     return f"{num / den:.2f}" if den else "-"
 
 
-def window_row(rows: list[dict[str, Any]], num_envs: int, batch: int) -> list[str]:
-    """The table cells of one window's rows."""
+def window_row(rows: list[dict[str, Any]], num_envs: int, batch: int,
+               stride: int) -> list[str]:
+    """The table cells of one window's rows (``stride``: iterations between two rows)."""
     last = rows[-1]
     done = _sum(rows, "episode/done_count")
     gated = _sum(rows, "curriculum/gated_count")
@@ -49,14 +50,14 @@ def window_row(rows: list[dict[str, Any]], num_envs: int, batch: int) -> list[st
     demoted = _sum(rows, "curriculum/demoted_count")
     causes = " / ".join(_share(_sum(rows, f"curriculum/demoted_{c}_count"), demoted)
                         for c in ("fall", "timeout", "box"))
-    steps = len(rows) * batch  # env steps the present rows cover
+    steps = len(rows) * batch  # env steps of the iterations whose counts are present
     bins = []
     for b in BINS:
         n = _sum(rows, f"by_height/{b}/done_count")
         if n:
             bins.append(f"{b} {_share(_sum(rows, f'by_height/{b}/success_count'), n)} "
                         f"({_share(_sum(rows, f'by_height/{b}/fall_count'), n)}, n {n:.0f})")
-    t_iter = (last["time_s"] - rows[0]["time_s"]) / max(len(rows) - 1, 1)
+    t_iter = (last["time_s"] - rows[0]["time_s"]) / max((len(rows) - 1) * stride, 1)
     return [
         f"{rows[0]['env_steps'] / 1e6:.2f}-{last['env_steps'] / 1e6:.2f}M",
         f"{last['curriculum/beta_mean']:.3f} / {last['curriculum/beta_max']:.3f}",
@@ -98,7 +99,7 @@ def diagnose(run: Path, window: int, min_beta: float) -> list[str]:
     for group in groups.values():
         if group[-1]["curriculum/beta_mean"] < min_beta:
             continue
-        cells = window_row(group, num_envs, batch * stride)
+        cells = window_row(group, num_envs, batch, stride)
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 

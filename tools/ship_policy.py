@@ -31,7 +31,7 @@ KEEP_PREFIXES = ("curriculum/", "by_height/")
 KEEP_KEYS = ("iteration", "env_steps", "time_s", "train/episode_return", "train/episode_length",
              "losses/entropy", "perf/sps", "episode/done_count", "episode/success_count",
              "episode/fall_count", "episode/timeout_count", "episode/touched_count",
-             "episode/waypoints", "episode/done")
+             "episode/waypoints", "episode/done", "losses/approx_kl", "train/learning_rate")
 FILES = (POLICY_FILE, POLICY_SPEC_FILE, CONFIG_FILE)
 
 
@@ -46,9 +46,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dest")
     p.add_argument("--command", required=True, help="the exact command(s) that made the run")
     p.add_argument("--every", type=int, default=10, help="keep every N-th metrics row")
+    p.add_argument("--curves-only", action="store_true",
+                   help="config.json, thinned metrics and COMMAND.txt only (a lever run's "
+                   "curves for docs/results.md; no policy, no ONNX)")
     a = p.parse_args(argv)
     run, dest = Path(a.run), Path(a.dest)
-    missing = [f for f in (*FILES, METRICS_FILE) if not (run / f).is_file()]
+    files = (CONFIG_FILE,) if a.curves_only else FILES
+    missing = [f for f in (*files, METRICS_FILE) if not (run / f).is_file()]
     if missing:
         print(f"error: {run} lacks {', '.join(missing)}", file=sys.stderr)
         return 2
@@ -59,12 +63,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --every must be >= 1, got {a.every}", file=sys.stderr)
         return 2
     dest.mkdir(parents=True)
-    for f in FILES:
+    for f in files:
         shutil.copy2(run / f, dest / f)
     rows = read_metrics(run)
     kept = [thin_row(r) for i, r in enumerate(rows) if i % a.every == 0 or i == len(rows) - 1]
     (dest / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in kept))
     (dest / "COMMAND.txt").write_text(a.command.strip() + "\n")
+    if a.curves_only:
+        print(f"wrote {dest}: {len(kept)} of {len(rows)} metrics rows")
+        return 0
     from parkour.export import export_policy
 
     res = export_policy(dest)
