@@ -176,6 +176,16 @@ def _varying(tree: Any) -> Any:
     return jax.tree.map(cast, tree)
 
 
+def _all_finite(tree: Any) -> jax.Array:
+    """[] bool: every entry of every leaf of ``tree`` is finite."""
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(tree)]))
+
+
+def _keep_if(finite: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``finite``, else ``old`` (the non-finite guard), leaf by leaf."""
+    return jax.tree.map(lambda n, o: jnp.where(finite, n, o), new, old)
+
+
 def _expand_prefix(prefix: Any, tree: Any) -> Any:
     """Broadcast a PartitionSpec prefix tree to the full structure of ``tree``."""
     return jax.tree.map(
@@ -479,6 +489,18 @@ class Trainer:
         last_length = jnp.where(any_done, len_sum / denom, episode.last_length)
         return episodes, last_return, last_length
 
+    def _rollout_metrics(self, episodes: jax.Array, last_return: jax.Array,
+                         last_length: jax.Array, traj: Transition) -> dict[str, jax.Array]:
+        """The ``train/`` metrics of a rollout {name: []}: the episodes that ended, their mean
+        return and length (:meth:`_episode_means`) and the mean step reward over all
+        devices."""
+        return {
+            "train/episode_return": last_return,
+            "train/episode_length": last_length,
+            "train/episodes": episodes,
+            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+        }
+
     def _env_metrics(self, stats: dict[str, Any], env_state: Any) -> dict[str, jax.Array]:
         """The env's metrics {name: []}: the means of its per-step metrics over all devices,
         then the optional hooks (see protocol.py): counts per iteration of per-step event
@@ -515,18 +537,13 @@ class Trainer:
         # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
         # the returned state keeps the last good networks (the host loop saves them and stops).
         learner = (params, opt_state, lr, normalizer)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
-            (learner, loss_metrics))]))
-        params, opt_state, lr, normalizer = jax.tree.map(
-            lambda new, old: jnp.where(finite, new, old), learner,
-            (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
+        finite = _all_finite((learner, loss_metrics))
+        params, opt_state, lr, normalizer = _keep_if(
+            finite, learner, (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
 
         episodes, last_return, last_length = self._episode_means(stats, ts.episode)
         metrics = {
-            "train/episode_return": last_return,
-            "train/episode_length": last_length,
-            "train/episodes": episodes,
-            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+            **self._rollout_metrics(episodes, last_return, last_length, traj),
             "train/learning_rate": lr,
             **loss_metrics,
             **self._env_metrics(stats, env_state),
@@ -558,14 +575,11 @@ class Trainer:
         pending = Pending(data=self._batch(traj, last_value), normalizer=normalizer,
                           key=k_update)
         merged = self._merged_normalizer(normalizer, traj)
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(merged)]))
-        merged = jax.tree.map(lambda new, old: jnp.where(finite, new, old), merged, normalizer)
+        finite = _all_finite(merged)
+        merged = _keep_if(finite, merged, normalizer)
         episodes, last_return, last_length = self._episode_means(stats, episode)
         metrics = {
-            "train/episode_return": last_return,
-            "train/episode_length": last_length,
-            "train/episodes": episodes,
-            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
+            **self._rollout_metrics(episodes, last_return, last_length, traj),
             **self._env_metrics(stats, env_state),
         }
         episode = EpisodeStats(ret=ep_ret, length=ep_len, last_return=last_return,
@@ -580,10 +594,8 @@ class Trainer:
         k_update = jax.random.fold_in(pending.key, jax.lax.axis_index(AXIS))
         new = self._update(params, opt_state, lr, pending.normalizer, pending.data, k_update)
         learner, loss_metrics = new[:3], new[3]
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(
-            (learner, loss_metrics))]))
-        params, opt_state, lr = jax.tree.map(lambda n, o: jnp.where(finite, n, o), learner,
-                                             (params, opt_state, lr))
+        finite = _all_finite((learner, loss_metrics))
+        params, opt_state, lr = _keep_if(finite, learner, (params, opt_state, lr))
         return params, opt_state, lr, finite, {"train/learning_rate": lr, **loss_metrics}
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
