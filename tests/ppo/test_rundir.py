@@ -89,6 +89,65 @@ def test_resume_is_bitwise_identical(straight, tmp_path):
     assert json.loads((run / "config.json").read_text())["extra"] == {"note": "hello"}
 
 
+def test_resumed_clock_continues_from_the_last_row(tmp_path):
+    """time_s is the run's whole training time: the first row after a resume is later than
+    the last row before it (a clock that restarts at 0 on resume fails this)."""
+    run = tmp_path / "run"
+    half = toy_ppo_config(total_env_steps=2 * ITER, checkpoint_every=2)
+    first = train(PointMassEnv(), half, run, progress=False)
+    full = toy_ppo_config(total_env_steps=4 * ITER, checkpoint_every=2)
+    train(PointMassEnv(), full, run, resume=True, progress=False)
+    times = [json.loads(x)["time_s"] for x in (run / "metrics.jsonl").read_text().splitlines()]
+    assert times[:2] == [r["time_s"] for r in first.history]
+    assert times == sorted(times) and times[2] > times[1] > 0
+
+
+def test_fork_with_the_same_config_continues_the_parent_bitwise(straight, tmp_path):
+    """--init-from a 2-iteration run under the same config gives the 4-iteration run's rows
+    and state bit for bit (all of the state comes from the parent); the fork's config.json
+    names its parent, its metrics start with the parent's rows and its clock continues."""
+    parent = tmp_path / "parent"
+    half = toy_ppo_config(total_env_steps=2 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    first = train(PointMassEnv(), half, parent, progress=False)
+    full = toy_ppo_config(total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    child = train(PointMassEnv(), full, tmp_path / "child", progress=False, init_from=parent)
+    assert [r["iteration"] for r in child.history] == [3, 4]
+    for a, b in zip(jax.tree.leaves(straight.state), jax.tree.leaves(child.state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    rows = [json.loads(x) for x in (child.run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert _strip(rows) == _strip(straight.history)
+    assert rows[2]["time_s"] > rows[1]["time_s"] == first.history[-1]["time_s"]
+    origin = json.loads((child.run_dir / "config.json").read_text())["init_from"]
+    assert origin == {"run": str(parent.resolve()), "checkpoint": "step_000000002",
+                      "iteration": 2}
+    assert len((parent / "metrics.jsonl").read_text().splitlines()) == 2  # parent untouched
+    # a resumed fork keeps the record of its parent
+    more = toy_ppo_config(total_env_steps=5 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    train(PointMassEnv(), more, child.run_dir, resume=True, progress=False)
+    assert json.loads((child.run_dir / "config.json").read_text())["init_from"] == origin
+
+
+def test_fork_takes_the_new_learning_rate_and_refuses_bad_parents(straight, tmp_path):
+    """The fork starts at its own config's learning rate (the rest is the parent's); another
+    env count, a missing parent and the run itself are one clear error each."""
+    lr = 1e-4
+    cfg = toy_ppo_config(total_env_steps=5 * ITER, learning_rate=lr)
+    child = train(PointMassEnv(), cfg, tmp_path / "lr", progress=False,
+                  init_from=straight.run_dir)
+    assert [r["iteration"] for r in child.history] == [5]
+    assert child.history[0]["train/learning_rate"] == pytest.approx(lr)
+    assert straight.history[-1]["train/learning_rate"] != pytest.approx(lr)
+    with pytest.raises(CheckpointError):
+        train(PointMassEnv(), toy_ppo_config(total_env_steps=6 * ITER, num_envs=32),
+              tmp_path / "envs", progress=False, init_from=straight.run_dir)
+    with pytest.raises(FileNotFoundError, match="init-from"):
+        train(PointMassEnv(), cfg, tmp_path / "none", progress=False,
+              init_from=tmp_path / "missing")
+    with pytest.raises(ValueError, match="--resume"):
+        train(PointMassEnv(), cfg, tmp_path / "lr", progress=False, overwrite=True,
+              init_from=tmp_path / "lr")
+
+
 def test_resume_drops_metrics_after_the_checkpoint_and_skips_partial(straight, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(straight.run_dir, run)

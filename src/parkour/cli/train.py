@@ -30,6 +30,11 @@ def train_main(argv: list[str]) -> int:
         """Delete an existing run directory of the same name first."""
         no_progress: bool = False
         """Hide the progress bar."""
+        init_from: str | None = None
+        """Start this new run from the newest checkpoint of another run directory: its
+        policy, optimizer, normalizer, envs and curriculum levels and RNG, under the config
+        given here (e.g. another learning-rate schedule or DR scale; shapes must agree), its
+        metrics rows and clock continued. Ignored with --resume."""
 
     args = expand_shorthands(rest)
     cfg, flags, launch = parse_cli(  # a bad value raises ValueError in the config's __post_init__
@@ -52,7 +57,8 @@ def train_main(argv: list[str]) -> int:
     from parkour.training.run import run_dir_for, train_from_config
 
     result = distributed.run_or_exit(lambda: train_from_config(
-        cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress
+        cfg, resume=flags.resume, overwrite=flags.overwrite, progress=not flags.no_progress,
+        init_from=flags.init_from,
     ))
     if not distributed.is_main():
         print(f"process {distributed.process_index()}: done ({result.env_steps} env steps)")

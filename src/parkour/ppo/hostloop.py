@@ -46,8 +46,10 @@ class HostLoop:
     one handed to the jitted step is donated)."""
 
     def __init__(self, trainer: Trainer, run_dir: Path, state: TrainState, start: int,
-                 sinks: MetricsSinks, bar: ProgressBar, eval_fn: EvalFn | None):
+                 sinks: MetricsSinks, bar: ProgressBar, eval_fn: EvalFn | None,
+                 time_offset: float = 0.0):
         self.trainer, self.cfg = trainer, trainer.cfg
+        self.time_offset = time_offset  # training seconds before this call (resume / fork)
         self.run_dir = run_dir
         self.state = state
         self.start = start  # completed iterations before this call
@@ -91,7 +93,7 @@ class HostLoop:
         if self.start < total:
             self._program(min(per, total - self.start))  # compile before the clock starts
         interrupts.check()
-        t_start = time.perf_counter()
+        t_start = time.perf_counter() - self.time_offset  # time_s: the run's whole clock
         with self.sinks.rows():
             it = self.start
             while it < total:

@@ -52,6 +52,7 @@ def train(
     eval_fn: EvalFn | None = None,
     devices: Sequence[jax.Device] | None = None,
     show: Callable[[dict[str, Any]], str] | None = None,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Train PPO on ``env`` and write a run directory.
 
@@ -66,13 +67,23 @@ def train(
     naming the iteration. ``eval_fn(state, iteration) -> {name: value}`` is called every
     ``cfg.eval_every`` iterations and its values are logged with the iteration's metrics.
     ``show(row) -> text``: what the progress bar shows of the task's metrics row.
+    ``init_from`` (a new run only; ignored with ``resume``): start from the newest checkpoint
+    of that other run, under this call's config (:func:`parkour.ppo.rundir.fork`); its
+    config.json records the parent under ``init_from``. ``time_s`` counts the run's whole
+    training time: a resumed or forked run's clock continues from its last row.
     """
     run_dir = Path(run_dir)
+    parent = None if resume or init_from is None else Path(init_from)
+    if parent is not None and parent.absolute().resolve() == run_dir.absolute().resolve():
+        raise ValueError(f"--init-from {parent} is the run being written; use --resume to "
+                         "continue a run")
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk
     distributed.agree("config", json.dumps([cfg.to_dict(), str(run_dir), resume, overwrite,
-                                            extra_config], sort_keys=True, default=str))
+                                            extra_config, str(parent)], sort_keys=True,
+                                           default=str))
     with rundir.claimed(run_dir, resume, overwrite):
-        return _train_claimed(trainer, run_dir, resume, extra_config, progress, eval_fn, show)
+        return _train_claimed(trainer, run_dir, resume, extra_config, progress, eval_fn, show,
+                              parent)
 
 
 def _migration(env: Env) -> ckpt.Migrate | None:
@@ -90,24 +101,31 @@ def _train_claimed(
     progress: bool,
     eval_fn: EvalFn | None,
     show: Callable[[dict[str, Any]], str] | None,
+    parent: Path | None,
 ) -> TrainResult:
-    """The body of :func:`train`, run while holding the run dir's lock: start (or resume),
-    write ``config.json``, run the loop, then keep a final checkpoint and the policy."""
+    """The body of :func:`train`, run while holding the run dir's lock: start (or resume, or
+    fork from ``parent``), write ``config.json``, run the loop, then keep a final checkpoint
+    and the policy."""
     cfg = trainer.cfg
     main = distributed.is_main()  # process 0 writes the run dir
-    state, start = trainer.init_state(), 0
+    state, start, origin = trainer.init_state(), 0, None
     if resume:
         state, start, saved = rundir.restore(run_dir, cfg, state, _migration(trainer.env))
         if extra_config is None:
             extra_config = saved.get("extra")
+        origin = saved.get("init_from")
+    elif parent is not None:
+        state, start, origin = rundir.fork(parent, run_dir, state, _migration(trainer.env))
     if main:
-        rundir.write_config(run_dir, rundir.config_document(trainer, extra_config))
+        doc = rundir.config_document(trainer, extra_config)
+        rundir.write_config(run_dir, doc if origin is None else doc | {"init_from": origin})
 
     batch = cfg.batch_size
     sinks = MetricsSinks(run_dir, main, purge_step=start * batch if resume else None)
     bar = ProgressBar(progress and main, cfg.num_iterations * batch, start * batch, show)
     loop_type = OverlapLoop if cfg.overlap else HostLoop
-    loop = loop_type(trainer, run_dir, state, start, sinks, bar, eval_fn)
+    loop = loop_type(trainer, run_dir, state, start, sinks, bar, eval_fn,
+                     rundir.elapsed_s(run_dir))
     loop.run()
 
     state = loop.state

@@ -81,7 +81,8 @@ class OverlapLoop(HostLoop):
             return
         collect, learn = self._compile()
         interrupts.check()
-        self._t_start = self._t_prev = time.perf_counter()
+        self._t_prev = time.perf_counter()
+        self._t_start = self._t_prev - self.time_offset  # time_s: the run's whole clock
         with self.sinks.rows(), ThreadPoolExecutor(1, thread_name_prefix="rollout") as pool:
             it, ahead = self.start, None
             while it < total:

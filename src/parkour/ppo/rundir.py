@@ -131,6 +131,48 @@ def restore(run_dir: Path, cfg: PPOConfig, like: TrainState,
     return state, start, saved
 
 
+def elapsed_s(run_dir: Path) -> float:
+    """Training seconds a run already has: the ``time_s`` of its last metrics row (0 without
+    one). A resumed or forked run's clock starts there, so ``time_s`` is the run's whole
+    training time (process 0 reads it; the others write no rows)."""
+    path = run_dir / runs.METRICS_FILE
+    if not distributed.is_main() or not path.is_file():
+        return 0.0
+    last = 0.0
+    for line in path.read_text().splitlines():
+        try:
+            last = float(json.loads(line).get("time_s") or last)
+        except (json.JSONDecodeError, AttributeError, TypeError, ValueError):
+            continue  # a torn line
+    return last
+
+
+def fork(parent: Path, run_dir: Path, like: TrainState,
+         migrate: ckpt.Migrate | None) -> tuple[TrainState, int, dict[str, Any]]:
+    """Start ``run_dir`` from the newest complete checkpoint of another run, ``parent``
+    (every process restores; process 0 copies the parent's metrics rows up to it, so the new
+    run's curves and clock continue the parent's). Everything comes from the parent (params,
+    Adam moments, normalizer, envs and curriculum levels, episode statistics, RNG key,
+    iteration) but the learning rate, which is ``like``'s: the new config's starting rate.
+    The configs may differ wherever the state's shapes agree (a changed number of envs or
+    network widths is a CheckpointError naming the difference). Returns (state, iteration,
+    the ``init_from`` record for config.json)."""
+    root = parent / runs.CHECKPOINT_DIR
+    if not runs.is_run_dir(parent) or ckpt.latest_checkpoint(root) is None:
+        raise FileNotFoundError(f"--init-from {parent}: not a run directory with a complete "
+                                "checkpoint")
+    latest, state, meta, skipped = ckpt.restore_newest(root, like, None, migrate)
+    for line in skipped:
+        print(f"{line}; starting from {latest.name}", file=sys.stderr)
+    start = int(meta["iteration"])
+    if distributed.is_main():
+        rows = parent / runs.METRICS_FILE
+        (run_dir / runs.METRICS_FILE).write_text(rows.read_text() if rows.is_file() else "")
+        truncate_metrics(run_dir / runs.METRICS_FILE, start)
+    record = {"run": str(parent.resolve()), "checkpoint": latest.name, "iteration": start}
+    return state.replace(learning_rate=like.learning_rate), start, record
+
+
 def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str, Any]:
     """What ``config.json`` holds: the resolved PPO config, the env's type and shapes, the
     devices, the JAX version, the policy spec and the caller's ``extra``."""

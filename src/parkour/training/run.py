@@ -38,18 +38,20 @@ def progress_text(cfg: TrainConfig) -> Callable[[dict[str, Any]], str]:
 
 
 def train_from_config(
-    cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, progress: bool = True
+    cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False, progress: bool = True,
+    init_from: str | Path | None = None,
 ) -> TrainResult:
     """Build the env, train (the run directory records the whole config under ``extra.train``),
     and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.loop.train`
-    raises (existing run, missing / corrupt checkpoint, changed config on resume)."""
+    raises (existing run, missing / corrupt checkpoint, changed config on resume).
+    ``init_from``: start from another run's newest checkpoint (:func:`parkour.ppo.loop.train`)."""
     run_dir = run_dir_for(cfg)
     env = BoxClimbEnv(cfg.env)
     cfg = dataclasses.replace(cfg, env=env.cfg)  # the physics backend 'auto' resolved
     result = train(
         env, cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
         extra_config={"train": to_dict(cfg) | {"ppo": None}}, progress=progress,
-        show=progress_text(cfg),
+        show=progress_text(cfg), init_from=init_from,
     )
     if cfg.plot and distributed.is_main():
         plot_curves(run_dir)
