@@ -1,0 +1,92 @@
+"""One training on the whole machine against the same training pinned to one core: env-steps/s
+of ``parkour train --preset climb`` for a fixed number of iterations, the cases alternating
+(A B C A B C ...) in fresh processes so a drift in the machine's load falls on all of them.
+Prints one JSON line.
+
+    python benchmarks/whole_machine.py [--preset climb] [--iterations 60] [--rounds 2]
+
+Cases (each a plain ``parkour train``, flags as a user gives them):
+
+    one_core      ``taskset -c CORE`` (the synchronous loop on one core)
+    sync          the synchronous loop on every core this process may use
+    overlap       ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
+    two_jobs      two one-core trainings side by side, one per core (``--jobs 2``): their sum
+                  is the ceiling of two fully independent halves of the work on this machine
+
+``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
+``--warmup``, compilation excluded) to the one-core case's, measured in this run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+
+from bench_timing import run_sps, train_cmd
+
+CASES = {"one_core": ([], True), "sync": ([], False), "overlap": (["--ppo.overlap"], False),
+         "two_jobs": ([], True)}
+
+
+def _train(cmd: list[str], runs: Path, name: str, warmup: int) -> float:
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    if p.returncode:
+        raise RuntimeError(f"training {name} failed: {p.stderr[-2000:]}")
+    return run_sps(runs / name, warmup)
+
+
+def _two_jobs(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> float:
+    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+             for c in cmds]
+    for p, name in zip(procs, names, strict=True):
+        _, err = p.communicate()
+        if p.returncode:
+            raise RuntimeError(f"training {name} failed: {err.decode()[-2000:]}")
+    return sum(run_sps(runs / n, warmup) for n in names)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--preset", default="climb")
+    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    a = ap.parse_args()
+    from parkour.training.config import preset
+
+    cpus = sorted(os.sched_getaffinity(0))
+    steps = a.iterations * preset(a.preset).ppo.batch_size
+    sps: dict[str, list[float]] = {c: [] for c in a.cases}
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = Path(tmp)
+        for r in range(a.rounds):
+            for case in a.cases:
+                extra, one = CASES[case]
+                name = f"{case}{r}"
+                if case == "two_jobs":
+                    names = [f"{name}-{c}" for c in cpus[:2]]
+                    cmds = [["taskset", "-c", str(c), *train_cmd(a.preset, steps, runs, n)]
+                            for c, n in zip(cpus[:2], names, strict=True)]
+                    sps[case].append(_two_jobs(cmds, runs, names, a.warmup))
+                    continue
+                cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
+                if one:
+                    cmd = ["taskset", "-c", str(cpus[0]), *cmd]
+                sps[case].append(_train(cmd, runs, name, a.warmup))
+    mean = {c: sum(v) / len(v) for c, v in sps.items()}
+    out: dict[str, object] = {"bench": "whole_machine", "preset": a.preset,
+                              "iterations": a.iterations, "cores": len(cpus)}
+    out.update({f"{c}_sps": [round(v, 1) for v in vals] for c, vals in sps.items()})
+    if "one_core" in mean:
+        out.update({f"{c}_vs_one_core": round(m / mean["one_core"], 3)
+                    for c, m in mean.items() if c != "one_core"})
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
