@@ -66,10 +66,13 @@ def test_device_count_errors(changes, devices, message):
 def test_the_presets():
     """``paper`` is Table II (entropy 7e-4); ``cpu`` is 64 envs x 24 steps (1,536 per batch,
     2 minibatches, 4 epochs), 300k env steps, and the lineages' entropy bonus 0.01."""
-    from parkour.training.config import CPU_ENTROPY_COST, preset
+    from parkour.training.config import CLIMB_ACTION_BOUND, CPU_ENTROPY_COST, preset
 
     paper, cpu = preset("paper").ppo, preset("cpu").ppo.check_devices(1)
-    assert paper.entropy_cost == 7e-4 and paper == ppo_paper()
+    table = ppo_paper()  # the paper bounds no action; the preset's c is the climbing one
+    bound = dataclasses.replace(table.network, action_bound=CLIMB_ACTION_BOUND)
+    assert paper.entropy_cost == 7e-4 and paper == dataclasses.replace(table, network=bound)
+    assert paper.network.action_bound == 4.0 and table.network.action_bound == 1.0
     assert (cpu.num_envs, cpu.unroll_length, cpu.batch_size) == (64, 24, 1536)
     assert (cpu.num_minibatches, cpu.num_updates_per_batch) == (2, 4)
     assert cpu.total_env_steps == 300_000 and cpu.entropy_cost == CPU_ENTROPY_COST == 0.01

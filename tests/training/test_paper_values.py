@@ -91,7 +91,9 @@ def test_the_reward_table_is_the_single_source_of_the_terms() -> None:
 def test_eq1_pd_law_and_curriculum_of_section_iii() -> None:
     sim, ter, cur = PAPER.env.sim, PAPER.env.terrain, PAPER.env.curriculum
     assert (sim.kp, sim.kd, sim.action_scale) == (20.0, 0.5, 0.3)  # eq. 1: p, d, s
-    assert PAPER.ppo.network.action_bound == 1.0  # the paper's actions: tanh, |a| <= 1
+    # the paper scales its action (s = 0.3) and bounds none; the preset's c = 4 (+- 1.2 rad)
+    # lets a front foot reach its boxes (c = 1 caps it at 10.6 cm; docs/choices.md)
+    assert PAPER.ppo.network.action_bound == 4.0
     assert ter.min_height == 0.02 and ter.min_height + ter.height_range == pytest.approx(0.45)
     assert ter.max_height_prob == 0.7  # "selected with a probability of 70 %"
     assert cur.num_levels == 200 and cur.spacing == "linear"  # delta beta = 1 / 200

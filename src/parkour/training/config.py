@@ -4,7 +4,8 @@
 (:class:`parkour.ppo.config.PPOConfig`) + run bookkeeping; all JAX-free. Presets are small
 factory functions:
 
-- ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task.
+- ``paper``: Table II on a GPU (8,000 envs, unroll 60, 3e9 env steps) on the full task, with
+  the action bound :data:`CLIMB_ACTION_BOUND` (the paper states none).
 - ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning
   (64 envs x 24 steps, entropy bonus :data:`CPU_ENTROPY_COST`).
 - ``climb``: ``cpu`` with the wider action bound :data:`CLIMB_ACTION_BOUND` and a budget long
@@ -41,9 +42,10 @@ lunge-and-fall policy (0 waypoints in 1.7M steps, entropy -12); with 0.01 ``none
 waypoints from ~1.5M steps, and ``dr_rp`` learns as fast as with 7e-4 (docs/results.md)."""
 
 CLIMB_ACTION_BOUND = 4.0
-"""Action bound c of the ``climb`` preset: joint targets within q_nom +- 0.3 * 4 = +- 1.2 rad
-(Extreme Parkour's clip), inside which a front foot rises 40.4 cm above its stance; the default
-c = 1 (+- 0.3 rad) caps that at 10.6 cm (docs/results.md, "Climbing (issue 24)")."""
+"""Action bound c of the ``climb`` and ``paper`` presets: joint targets within q_nom +- 0.3 * 4
+= +- 1.2 rad (Extreme Parkour's clip), inside which a front foot rises 40.4 cm above its
+stance; the default c = 1 (+- 0.3 rad) caps that at 10.6 cm, and a c = 1 run's curriculum
+stops there (docs/results.md, "Climbing (issue 24)" and "The whole climb": the c = 1 pair)."""
 
 CLIMB_NETWORK: dict[str, Any] = {
     "encoder_hidden": (128, 64), "encoder_latent": 64,
@@ -105,8 +107,11 @@ class TrainConfig:
 
 def preset(name: str) -> TrainConfig:
     """The named preset; an unknown name is a ValueError listing the valid ones."""
-    if name == "paper":
-        return TrainConfig(env=EnvConfig(), ppo=ppo_paper(), preset="paper")
+    if name == "paper":  # Table II; the paper bounds no action: c = CLIMB_ACTION_BOUND
+        table = ppo_paper()
+        net = dataclasses.replace(table.network, action_bound=CLIMB_ACTION_BOUND)
+        return TrainConfig(env=EnvConfig(), ppo=dataclasses.replace(table, network=net),
+                           preset="paper")
     if name == "cpu":
         ppo = dataclasses.replace(ppo_cpu(), num_envs=64, unroll_length=24, total_env_steps=300_000,
                                   checkpoint_every=25, entropy_cost=CPU_ENTROPY_COST)
