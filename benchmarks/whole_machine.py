@@ -26,26 +26,16 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from bench_timing import run_sps, train_cmd
+from bench_timing import run_sps, train_cmd, wait_all
 
 CASES = {"one_core": ([], True), "sync": ([], False), "overlap": (["--ppo.overlap"], False),
          "two_jobs": ([], True)}
 
 
-def _train(cmd: list[str], runs: Path, name: str, warmup: int) -> float:
-    p = subprocess.run(cmd, capture_output=True, text=True)
-    if p.returncode:
-        raise RuntimeError(f"training {name} failed: {p.stderr[-2000:]}")
-    return run_sps(runs / name, warmup)
-
-
-def _two_jobs(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> float:
-    procs = [subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-             for c in cmds]
-    for p, name in zip(procs, names, strict=True):
-        _, err = p.communicate()
-        if p.returncode:
-            raise RuntimeError(f"training {name} failed: {err.decode()[-2000:]}")
+def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> float:
+    """Run the trainings ``cmds`` at once (into ``runs / names``); their summed env-steps/s."""
+    wait_all([subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+              for c in cmds])
     return sum(run_sps(runs / n, warmup) for n in names)
 
 
@@ -72,12 +62,12 @@ def main() -> None:
                     names = [f"{name}-{c}" for c in cpus[:2]]
                     cmds = [["taskset", "-c", str(c), *train_cmd(a.preset, steps, runs, n)]
                             for c, n in zip(cpus[:2], names, strict=True)]
-                    sps[case].append(_two_jobs(cmds, runs, names, a.warmup))
+                    sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
-                sps[case].append(_train(cmd, runs, name, a.warmup))
+                sps[case].append(_sps([cmd], runs, [name], a.warmup))
     mean = {c: sum(v) / len(v) for c, v in sps.items()}
     out: dict[str, object] = {"bench": "whole_machine", "preset": a.preset,
                               "iterations": a.iterations, "cores": len(cpus)}

@@ -74,7 +74,7 @@ def train(
     """
     run_dir = Path(run_dir)
     parent = None if resume or init_from is None else Path(init_from)
-    if parent is not None and parent.absolute().resolve() == run_dir.absolute().resolve():
+    if parent is not None and parent.resolve() == run_dir.resolve():
         raise ValueError(f"--init-from {parent} is the run being written; use --resume to "
                          "continue a run")
     trainer = make_trainer(env, cfg, devices)  # validates before touching the disk

@@ -94,12 +94,15 @@ def check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
     return saved
 
 
-def truncate_metrics(path: Path, iteration: int) -> None:
-    """Drop metrics rows written after the checkpoint we resume from (process 0)."""
-    if not path.exists():
+def truncate_metrics(path: Path, iteration: int, source: Path | None = None) -> None:
+    """Drop metrics rows written after the checkpoint we resume from (process 0); with
+    ``source``, ``path`` gets that file's rows up to ``iteration`` instead (a fork's copy of
+    its parent's rows)."""
+    source = path if source is None else source
+    if not source.exists():
         return
     keep = []
-    for line in path.read_text().splitlines():
+    for line in source.read_text().splitlines():
         try:
             if json.loads(line)["iteration"] <= iteration:
                 keep.append(line)
@@ -138,13 +141,12 @@ def elapsed_s(run_dir: Path) -> float:
     path = run_dir / runs.METRICS_FILE
     if not distributed.is_main() or not path.is_file():
         return 0.0
-    last = 0.0
-    for line in path.read_text().splitlines():
+    for line in reversed(path.read_text().splitlines()):  # the last whole row
         try:
-            last = float(json.loads(line).get("time_s") or last)
-        except (json.JSONDecodeError, AttributeError, TypeError, ValueError):
+            return float(json.loads(line)["time_s"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
             continue  # a torn line
-    return last
+    return 0.0
 
 
 def fork(parent: Path, run_dir: Path, like: TrainState,
@@ -166,9 +168,7 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
         print(f"{line}; starting from {latest.name}", file=sys.stderr)
     start = int(meta["iteration"])
     if distributed.is_main():
-        rows = parent / runs.METRICS_FILE
-        (run_dir / runs.METRICS_FILE).write_text(rows.read_text() if rows.is_file() else "")
-        truncate_metrics(run_dir / runs.METRICS_FILE, start)
+        truncate_metrics(run_dir / runs.METRICS_FILE, start, source=parent / runs.METRICS_FILE)
     record = {"run": str(parent.resolve()), "checkpoint": latest.name, "iteration": start}
     return state.replace(learning_rate=like.learning_rate), start, record
 
