@@ -35,8 +35,8 @@ def make_run(root, name, betas, h_success, v_success):
     + velocity sweep (0.4, 0.8 m/s; 2 trials each) with the given per-trial successes."""
     d = root / name
     d.mkdir(parents=True)
-    rows = [{"iteration": i + 1, "env_steps": 100 * (i + 1), "curriculum/beta": b}
-            for i, b in enumerate(betas)]
+    rows = [{"iteration": i + 1, "env_steps": 100 * (i + 1), "time_s": 30.0 * (i + 1),
+             "curriculum/beta": b} for i, b in enumerate(betas)]
     (d / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     g = height_trials([0.1, 0.4], 2, 0.5, (0.4, 1.0), 0)
     write_sweep(d / "eval", "height_sweep",
@@ -97,6 +97,13 @@ def test_fig5_curriculum_one_line_per_variant(ablation) -> None:
     np.testing.assert_allclose(lines[1].get_ydata(), [0.1, 0.5, 0.9])
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["None (n=2)", "DR+RP (n=1)"]
     assert len(ax.collections) == 1  # min-max band only where there are 2 seeds
+    plt.close(fig)
+    # against training minutes: rows 30 s apart
+    fig = fig5_curriculum(discover_runs(ablation), "time_s")
+    ax = fig.axes[0]
+    assert "min" in ax.get_xlabel()
+    np.testing.assert_allclose(ax.get_lines()[0].get_xdata(), [0.5, 1.0, 1.5])
+    np.testing.assert_allclose(ax.get_lines()[0].get_ydata(), [0.0, 0.3, 0.5])
     plt.close(fig)
 
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from parkour.ablation.contrasts import EARLY, conclusions, ratio_bootstrap
 from parkour.common import runs as run_files
 from parkour.common.stats import rate_per_episode
 from parkour.task.config import VARIANTS
@@ -56,9 +57,12 @@ def parse_run_name(name: str) -> tuple[str, int] | None:
 # ------------------------------------------------------------------------------------------------
 # Metrics -> numbers (pure)
 # ------------------------------------------------------------------------------------------------
-def beta_series(rows: Sequence[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
-    """(env steps, mean beta) of the rows that logged ``curriculum/beta``."""
-    pts = [(r["env_steps"], r[BETA_KEY]) for r in rows if r.get(BETA_KEY) is not None]
+def beta_series(rows: Sequence[dict[str, Any]],
+                x: str = "env_steps") -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, mean beta) of the rows that logged ``curriculum/beta`` (``x='time_s'``:
+    training seconds instead of env steps)."""
+    pts = [(r[x], r[BETA_KEY]) for r in rows
+           if r.get(BETA_KEY) is not None and r.get(x) is not None]
     if not pts:
         return np.zeros(0), np.zeros(0)
     steps, beta = zip(*pts, strict=True)
@@ -71,6 +75,15 @@ def final_beta(rows: Sequence[dict[str, Any]], last_rows: int) -> float | None:
     if beta.size == 0:
         return None
     return float(np.mean(beta[-max(1, last_rows):]))
+
+
+def beta_at(rows: Sequence[dict[str, Any]], fraction: float) -> float | None:
+    """Mean beta at ``fraction`` of the run's last logged env steps, linearly interpolated
+    between rows; None without any."""
+    steps, beta = beta_series(rows)
+    if beta.size == 0:
+        return None
+    return float(np.interp(fraction * steps[-1], steps, beta))
 
 
 def first_reach(steps: np.ndarray, beta: np.ndarray, threshold: float) -> float | None:
@@ -123,6 +136,7 @@ def variant_summary(
             "run_dir": str(run),
             "env_steps": int(steps[-1]) if steps.size else 0,
             "final_beta": final_beta(rows, last_rows),
+            "early_beta": beta_at(rows, EARLY),
             "reach_steps": {str(t): first_reach(steps, beta, t) for t in thresholds},
             "waypoint_steps": waypoint_reach(rows),
             "mean_success": mean_success(sweep) if sweep else None,
@@ -164,6 +178,12 @@ def collect_results(
                      for v in variants if v in found},
     }
     res["improvement_dr_rp_over_none"] = relative_improvement(res)
+    finals = {v: [s["final_beta"] for s in res["variants"][v]["seeds"].values()
+                  if s["final_beta"] is not None] for v in ("dr_rp", "none")
+              if v in res["variants"]}
+    res["improvement_interval"] = ratio_bootstrap(finals.get("dr_rp", []),
+                                                  finals.get("none", []))
+    res["conclusions"] = conclusions(res["variants"])
     return res
 
 
@@ -221,9 +241,40 @@ def results_markdown(res: dict[str, Any]) -> str:
     else:
         b = res["variants"]["dr_rp"]["final_beta"]["mean"]
         a = res["variants"]["none"]["final_beta"]["mean"]
+        ci = res.get("improvement_interval")
+        band = "" if ci is None else (f", 95 % bootstrap interval over seeds "
+                                      f"[{100 * ci['low']:+.0f}, {100 * ci['high']:+.0f}] %")
         lines.append(f"Relative improvement of dr_rp over none: {b:.3f} vs {a:.3f} = "
-                     f"{100 * imp:+.1f} % (paper: 0.93 vs 0.71 = +31 %).")
+                     f"{100 * imp:+.1f} %{band} (paper: 0.93 vs 0.71 = +31 %).")
+    lines += _conclusion_lines(res.get("conclusions", {}))
     return "\n".join(lines) + "\n"
+
+
+CLAIMS = {"rp_helps_early": "RP helps early exploration",
+          "dr_largest_gain": "DR scaling gives the largest gain",
+          "dr_rp_highest_fastest": "dr_rp is highest and fastest"}
+"""Section V's conclusions, as the table names them."""
+
+
+def _fmt_diff(d: dict[str, Any] | None) -> str:
+    if d is None:
+        return "n/a (needs 2 seeds each)"
+    big = max(abs(d["diff"]), abs(d["low"]), abs(d["high"])) >= 1000
+    f = _fmt_steps if big else (lambda x: f"{x:+.3f}")
+    return f"{f(d['diff'])} [{f(d['low'])}, {f(d['high'])}]"
+
+
+def _conclusion_lines(concl: dict[str, Any]) -> list[str]:
+    """The conclusions table: each difference with its Welch 95 % interval over seeds."""
+    if not concl:
+        return []
+    lines = ["", "| conclusion (section V) | metric | difference [Welch 95 % interval] | "
+             "verdict |", "|---|---|---|---|"]
+    for key, c in concl.items():
+        diffs = "; ".join(f"{name}: {_fmt_diff(d)}" for name, d in c["differences"].items())
+        lines.append(f"| {CLAIMS.get(key, key)} | {c['metric']} | {diffs or 'n/a'} | "
+                     f"{c['verdict']} |")
+    return lines
 
 
 def write_results(root: str | Path, res: dict[str, Any]) -> tuple[Path, Path]:

@@ -2,8 +2,8 @@
 
 * Fig. 4: the terrain at beta = 0, 0.5, 1 (box 0.02 / 0.235 / 0.45 m), side and top view, with
   the robot's start and the three waypoints (drawn from the env's own box and command code).
-* Fig. 5 left: mean curriculum coefficient beta vs training env steps, one line per variant
-  (mean over seeds, band = min / max over seeds).
+* Fig. 5 left: mean curriculum coefficient beta vs training env steps and vs training minutes
+  (``time_s``), one line per variant (mean over seeds, band = min / max over seeds).
 * Fig. 5 right: success rate vs box height per variant (``eval/height_sweep.json``: the
   trials of all seeds pooled, band = the Wilson 95 % interval of the pooled rate), and the same
   at the DR scale each run reached (``eval/dr-reached/``, ``parkour ablate``; the full-DR file
@@ -41,6 +41,7 @@ COLORS = {"none": "tab:gray", "dr": "tab:blue", "rp": "tab:orange", "dr_rp": "ta
 FILES = {
     "fig4": "fig4_terrain.png",
     "fig5_curriculum": "fig5_curriculum.png",
+    "fig5_curriculum_time": "fig5_curriculum_vs_time.png",
     "fig5_success": "fig5_success_vs_height.png",
     "fig5_success_reached": "fig5_success_vs_height_dr_reached.png",
     "fig6_velocity": "fig6_success_vs_velocity.png",
@@ -119,11 +120,14 @@ def mean_band(series: Sequence[tuple[np.ndarray, np.ndarray]]
     return x, ys.mean(0), ys.min(0), ys.max(0)
 
 
-def fig5_curriculum(runs: Runs) -> Figure:
-    """Mean curriculum coefficient beta vs training env steps, one line per variant."""
+def fig5_curriculum(runs: Runs, x_key: str = "env_steps") -> Figure:
+    """Mean curriculum coefficient beta vs training env steps (``x_key='time_s'``: vs
+    wall-clock minutes of training), one line per variant."""
     fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+    scale = 60.0 if x_key == "time_s" else 1.0
     for i, (name, dirs) in enumerate(runs.items()):
-        series = [s for s in (beta_series(read_metrics(d)) for d in dirs) if s[0].size]
+        series = [(s[0] / scale, s[1]) for s in (beta_series(read_metrics(d), x_key)
+                                                 for d in dirs) if s[0].size]
         if not series:
             continue
         x, mean, lo, hi = mean_band(series)
@@ -131,7 +135,7 @@ def fig5_curriculum(runs: Runs) -> Figure:
         ax.plot(x, mean, color=c, lw=1.8, label=f"{_label(name)} (n={len(series)})")
         if len(series) > 1:
             ax.fill_between(x, lo, hi, color=c, alpha=0.2, lw=0)
-    ax.set_xlabel("training env steps")
+    ax.set_xlabel("training time (min)" if x_key == "time_s" else "training env steps")
     ax.set_ylabel("mean curriculum coefficient β (-)")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title("Curriculum progress (band: min-max over seeds)")
@@ -335,6 +339,7 @@ def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list
     if not runs:
         raise FileNotFoundError(f"no training runs (metrics.jsonl) in or under {path}")
     written.append(_save(fig5_curriculum(runs), out / FILES["fig5_curriculum"]))
+    written.append(_save(fig5_curriculum(runs, "time_s"), out / FILES["fig5_curriculum_time"]))
     if _has(runs, run_files.HEIGHT_SWEEP):
         written.append(_save(fig5_success(runs), out / FILES["fig5_success"]))
     if _has(runs, run_files.HEIGHT_SWEEP, run_files.REACHED_DR_DIR):

@@ -66,6 +66,10 @@ class NetworkConfig:
             )
 
 
+LR_SCHEDULES = ("fixed", "adaptive_kl", "fixed_then_adaptive_kl")
+"""The values of ``PPOConfig.lr_schedule``."""
+
+
 @dataclass(frozen=True)
 class PPOConfig:
     """PPO hyper-parameters (defaults = Table II of the paper)."""
@@ -81,12 +85,20 @@ class PPOConfig:
     learning_rate: float = 4e-4
     """Adam step size: constant with ``lr_schedule='fixed'``, the initial one with
     'adaptive_kl'."""
-    lr_schedule: Literal["fixed", "adaptive_kl"] = "fixed"
+    lr_schedule: Literal["fixed", "adaptive_kl", "fixed_then_adaptive_kl"] = "fixed"
     """'fixed': the step size stays ``learning_rate`` (Table II). 'adaptive_kl': before each
     Adam step the exact KL(rollout policy || current policy) of the minibatch moves it, divided
     by ``lr_factor`` when KL > 2 desired_kl, multiplied by it when KL < desired_kl / 2, within
     [lr_min, lr_max] (rsl_rl's schedule, as legged_gym / IsaacLab / mjlab train; Brax's
-    ADAPTIVE_KL)."""
+    ADAPTIVE_KL). 'fixed_then_adaptive_kl': 'fixed' until an iteration's metrics row has
+    ``adaptive_from_metric`` >= ``adaptive_from``, 'adaptive_kl' (from ``learning_rate``) from
+    the next dispatch on; the switch holds (a resumed or forked run whose rows reached it
+    continues adaptive)."""
+    adaptive_from_metric: str = "curriculum/beta_mean"
+    """The metrics-row entry that ends the fixed phase of 'fixed_then_adaptive_kl'."""
+    adaptive_from: float = 0.5
+    """The value of ``adaptive_from_metric`` at which 'fixed_then_adaptive_kl' turns adaptive
+    (mean beta 0.5: where the fork to 'adaptive_kl' was measured to help, docs/results.md)."""
     desired_kl: float = 0.01
     """Target KL of the adaptive schedule (rsl_rl's default 0.01)."""
     lr_factor: float = 1.5
@@ -201,11 +213,12 @@ class PPOConfig:
         checks.non_negative(self, "desired_kl", "lr_min", "lr_max", "lr_factor")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-        if self.lr_schedule not in ("fixed", "adaptive_kl"):
-            raise ValueError(
-                f"lr_schedule must be 'fixed' or 'adaptive_kl', got {self.lr_schedule!r}"
-            )
-        if self.lr_schedule == "adaptive_kl":
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got "
+                             f"{self.lr_schedule!r}")
+        if self.lr_schedule == "fixed_then_adaptive_kl" and not self.adaptive_from_metric:
+            raise ValueError("fixed_then_adaptive_kl needs an adaptive_from_metric")
+        if self.lr_schedule != "fixed":
             if not 0 < self.lr_min <= self.learning_rate <= self.lr_max:
                 raise ValueError(
                     f"adaptive_kl needs 0 < lr_min <= learning_rate <= lr_max, got "

@@ -60,13 +60,40 @@ class HostLoop:
         self.policy_spec = trainer.policy_spec()
         self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
                                               self.cfg.batch_size, self.cfg.keep_checkpoints)
-        self._programs: dict[int, Callable] = {}
+        self._programs: dict[tuple[int, bool], Callable] = {}
+        # 'fixed_then_adaptive_kl': the phase; a run whose rows reached the switch stays adaptive
+        self.switching = self.cfg.lr_schedule == "fixed_then_adaptive_kl"
+        self.adaptive = self.switching and rundir.reached(
+            run_dir, self.cfg.adaptive_from_metric, self.cfg.adaptive_from)
+
+    def phase_trainer(self) -> Trainer:
+        """The trainer of the current phase (the adaptive one after a switch)."""
+        return self.trainer.adaptive() if self.adaptive else self.trainer
 
     def _program(self, k: int) -> Callable:
-        """The compiled train step of k iterations (one per dispatch size: at most two)."""
-        if k not in self._programs:
-            self._programs[k] = self.trainer.make_train_step(k).lower(self.state).compile()
-        return self._programs[k]
+        """The compiled train step of k iterations (one per dispatch size and phase)."""
+        key = (k, self.adaptive)
+        if key not in self._programs:
+            step = self.phase_trainer().make_train_step(k)
+            self._programs[key] = step.lower(self.state).compile()
+        return self._programs[key]
+
+    def _maybe_switch(self, n_done: int, row: dict[str, Any]) -> None:
+        """'fixed_then_adaptive_kl': turn adaptive once row ``n_done`` reaches the switch
+        (from the next dispatch on); a metric the rows lack is a ValueError naming it."""
+        cfg = self.cfg
+        if not self.switching or self.adaptive:
+            return
+        value = row.get(cfg.adaptive_from_metric)
+        if not isinstance(value, (int, float)):
+            raise ValueError(f"--ppo.adaptive-from-metric {cfg.adaptive_from_metric!r} is not a "
+                             f"metric of this run (its rows have e.g. "
+                             f"{', '.join(sorted(row)[:6])})")
+        if value >= cfg.adaptive_from:
+            self.adaptive = True
+            self.bar.log(f"iteration {n_done}: {cfg.adaptive_from_metric} {value:.4g} >= "
+                         f"{cfg.adaptive_from:g}: the learning rate adapts to KL "
+                         f"{cfg.desired_kl:g} from here on")
 
     def run(self) -> None:
         """Train up to ``cfg.num_iterations``. A stop signal keeps the newest state (checkpoint
@@ -138,6 +165,7 @@ class HostLoop:
             row.update({name: json_value(v) for name, v in evaluated.items()})
         self.sinks.write(row, step=n_done * batch)
         self.history.append(row)
+        self._maybe_switch(n_done, row)
         warning = self.health.check(n_done, metrics)
         if warning is not None:
             self.bar.log(warning)

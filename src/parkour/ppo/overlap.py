@@ -45,14 +45,24 @@ class OverlapLoop(HostLoop):
     """:class:`parkour.ppo.hostloop.HostLoop` with the rollout of the next iteration beside the
     update of this one (module docstring)."""
 
-    def _compile(self) -> tuple[Callable, Callable]:
-        """The compiled collect and learn programs (before the clock starts)."""
+    def _compile(self) -> Callable:
+        """The compiled collect program, and the learn program of the phase (before the clock
+        starts)."""
         s, tr = self.state, self.trainer
         collect = tr.make_collect().lower(s.params, s.normalizer, s.env_state, s.episode,
                                           s.key).compile()
-        learn = tr.make_learn().lower(s.params, s.opt_state, s.learning_rate,
-                                      tr.pending_like(s)).compile()
-        return collect, learn
+        self._learn()
+        return collect
+
+    def _learn(self) -> Callable:
+        """The compiled learn program of the current phase ('fixed_then_adaptive_kl' has two;
+        the rollout program is the same in both)."""
+        key = (0, self.adaptive)
+        if key not in self._programs:
+            s, tr = self.state, self.phase_trainer()
+            self._programs[key] = tr.make_learn().lower(
+                s.params, s.opt_state, s.learning_rate, self.trainer.pending_like(s)).compile()
+        return self._programs[key]
 
     def _drain_point(self, n: int) -> bool:
         """Iteration ``n`` ends with an empty pipeline: checkpoint, evaluation or the end."""
@@ -79,7 +89,7 @@ class OverlapLoop(HostLoop):
         total = self.cfg.num_iterations
         if self.start >= total:
             return
-        collect, learn = self._compile()
+        collect = self._compile()
         interrupts.check()
         self._t_prev = time.perf_counter()
         self._t_start = self._t_prev - self.time_offset  # time_s: the run's whole clock
@@ -89,7 +99,7 @@ class OverlapLoop(HostLoop):
                 if ahead is None:
                     ahead = self._collect(collect, self.state)
                 launch = not self._drain_point(it + 1)
-                ahead = self._advance(collect, learn, pool, ahead, launch)
+                ahead = self._advance(collect, pool, ahead, launch)
                 it += 1
                 if ahead is None:
                     self._maybe_checkpoint(it, force=it == total)
@@ -97,10 +107,10 @@ class OverlapLoop(HostLoop):
                     interrupts.check()
                 except KeyboardInterrupt:
                     if ahead is not None:  # drain: update the batch in flight, write its row
-                        self._advance(collect, learn, pool, ahead, launch=False)
+                        self._advance(collect, pool, ahead, launch=False)
                     raise
 
-    def _advance(self, collect: Callable, learn: Callable, pool: ThreadPoolExecutor,
+    def _advance(self, collect: Callable, pool: ThreadPoolExecutor,
                  ahead: Collected, launch: bool) -> Collected | None:
         """The update of the batch ``ahead`` holds (iteration n), with the rollout of n + 1
         started beside it when ``launch``; writes row n. ``self.state`` becomes the newest
@@ -109,7 +119,7 @@ class OverlapLoop(HostLoop):
         rolled, pending, roll_metrics = ahead
         nxt: Future[Collected] | None = pool.submit(self._collect, collect, rolled) if launch \
             else None
-        params, opt_state, lr, finite, loss_metrics = learn(
+        params, opt_state, lr, finite, loss_metrics = self._learn()(
             rolled.params, rolled.opt_state, rolled.learning_rate, pending)
         following = nxt.result() if nxt is not None else None
         base = following[0] if following is not None else rolled

@@ -99,7 +99,7 @@ class UpdateHealth:
         more = f" (and {self.unreported} more since iteration {self.last_warned})" if (
             self.unreported) else ""
         self.last_warned, self.unreported = iteration, 0
-        hint = ("" if self.cfg.lr_schedule == "adaptive_kl" else
+        hint = ("" if self.cfg.lr_schedule != "fixed" else
                 "; --ppo.lr-schedule adaptive_kl or a lower --ppo.learning-rate bounds it")
         return f"warning: iteration {iteration}: {', '.join(out)}{more}: the policy update is " \
                f"too large{hint}"

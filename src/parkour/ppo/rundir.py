@@ -149,6 +149,24 @@ def elapsed_s(run_dir: Path) -> float:
     return 0.0
 
 
+def reached(run_dir: Path, metric: str, value: float) -> bool:
+    """Whether a metrics row of the run already has ``metric >= value`` (the latch of
+    'fixed_then_adaptive_kl' on resume / fork). Process 0 reads the rows and every process
+    gets its answer (a collective: all processes call it)."""
+    path = run_dir / runs.METRICS_FILE
+    hit = False
+    if distributed.is_main() and path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                x = json.loads(line).get(metric)
+            except json.JSONDecodeError:
+                continue  # a torn line
+            if isinstance(x, (int, float)) and x >= value:
+                hit = True
+                break
+    return bool(distributed.main_value(int(hit)))
+
+
 def fork(parent: Path, run_dir: Path, like: TrainState,
          migrate: ckpt.Migrate | None) -> tuple[TrainState, int, dict[str, Any]]:
     """Start ``run_dir`` from the newest complete checkpoint of another run, ``parent``

@@ -209,6 +209,12 @@ class Trainer:
     optimizer: optax.GradientTransformation
     mesh: Mesh
 
+    def adaptive(self) -> Trainer:
+        """This trainer under the 'adaptive_kl' schedule (the second phase of
+        'fixed_then_adaptive_kl'; the state's layout is the same)."""
+        return dataclasses.replace(self, cfg=dataclasses.replace(self.cfg,
+                                                                 lr_schedule="adaptive_kl"))
+
     @property
     def num_devices(self) -> int:
         return int(self.mesh.devices.size)
