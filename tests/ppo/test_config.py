@@ -76,3 +76,8 @@ def test_the_presets():
     assert (cpu.num_envs, cpu.unroll_length, cpu.batch_size) == (64, 24, 1536)
     assert (cpu.num_minibatches, cpu.num_updates_per_batch) == (2, 4)
     assert cpu.total_env_steps == 300_000 and cpu.entropy_cost == CPU_ENTROPY_COST == 0.01
+    # climb: fixed (Table II's rate) until mean beta 0.5, adaptive KL after; paper / cpu fixed
+    climb = preset("climb").ppo
+    assert (climb.lr_schedule, climb.adaptive_from_metric, climb.adaptive_from) == (
+        "fixed_then_adaptive_kl", "curriculum/beta_mean", 0.5)
+    assert paper.lr_schedule == cpu.lr_schedule == "fixed"

@@ -8,8 +8,10 @@ factory functions:
   the action bound :data:`CLIMB_ACTION_BOUND` (the paper states none).
 - ``cpu``: a small setup that trains for a few minutes on a 2-core CPU and shows learning
   (64 envs x 24 steps, entropy bonus :data:`CPU_ENTROPY_COST`).
-- ``climb``: ``cpu`` with the wider action bound :data:`CLIMB_ACTION_BOUND` and a budget long
-  enough to climb the curriculum (docs/results.md).
+- ``climb``: ``cpu`` with the wider action bound :data:`CLIMB_ACTION_BOUND`, half Table I's
+  widths, Table II's entropy bonus, the adaptive-KL rate from mean beta 0.5 on
+  (:data:`CLIMB_LR_SCHEDULE`) and a budget long enough to climb the curriculum
+  (docs/results.md).
 
 Every field can be overridden on the command line (``parkour train --preset cpu
 --ppo.learning-rate 1e-4 --env.curriculum.variant rp``). ``--semantics paper`` turns off, on top
@@ -62,6 +64,14 @@ policy's entropy is no longer capped near the tanh's (-1, 1), and the ``cpu`` pr
 drove the exploration std up through training while the penalties are scaled to ~0 (entropy
 16 -> 19.5 nats in 1.9M steps, falls 0.44-0.62 per episode); 7e-4 kept it falling and the
 policy walking (docs/results.md)."""
+
+CLIMB_LR_SCHEDULE = "fixed_then_adaptive_kl"
+"""Learning-rate schedule of the ``climb`` preset: Table II's fixed rate until mean beta 0.5
+(``PPOConfig.adaptive_from``), the adaptive-KL rule after. A fork of each of two 81-minute
+fixed-rate runs at mean beta 0.51-0.52 to 'adaptive_kl' was ahead of the fixed rate by +0.07 to
++0.11 mean beta from 5 minutes on (docs/results.md, "Lever: a KL-bounded step from beta 0.5
+on"); from the first step the adaptive rate learned nothing (docs/choices.md). The switch is
+that fork, bit for bit."""
 
 CLIMB_ENV_STEPS = 12_000_000
 """Budget of the ``climb`` preset: ~2 h of one process on the 2-core machine (1,427 env-steps/s
@@ -121,7 +131,8 @@ def preset(name: str) -> TrainConfig:
         net = dataclasses.replace(base.network, action_bound=CLIMB_ACTION_BOUND,
                                   **CLIMB_NETWORK)
         ppo = dataclasses.replace(base, network=net, entropy_cost=CLIMB_ENTROPY_COST,
-                                  total_env_steps=CLIMB_ENV_STEPS, checkpoint_every=50)
+                                  total_env_steps=CLIMB_ENV_STEPS, checkpoint_every=50,
+                                  lr_schedule=CLIMB_LR_SCHEDULE)
         return TrainConfig(env=EnvConfig(), ppo=ppo, preset="climb")
     raise ValueError(f"unknown preset {name!r}; valid presets: {', '.join(PRESETS)}")
 
