@@ -65,7 +65,7 @@ drove the exploration std up through training while the penalties are scaled to 
 16 -> 19.5 nats in 1.9M steps, falls 0.44-0.62 per episode); 7e-4 kept it falling and the
 policy walking (docs/results.md)."""
 
-CLIMB_LR_SCHEDULE = "fixed_then_adaptive_kl"
+CLIMB_LR_SCHEDULE: Literal["fixed_then_adaptive_kl"] = "fixed_then_adaptive_kl"
 """Learning-rate schedule of the ``climb`` preset: Table II's fixed rate until mean beta 0.5
 (``PPOConfig.adaptive_from``), the adaptive-KL rule after. A fork of each of two 81-minute
 fixed-rate runs at mean beta 0.51-0.52 to 'adaptive_kl' was ahead of the fixed rate by +0.07 to
