@@ -94,6 +94,9 @@ def test_results_table_from_synthetic_runs(synthetic) -> None:
     assert none["mean_success"]["mean"] == pytest.approx(0.5)
     assert dr_rp["mean_success"] is None
     assert res["improvement_dr_rp_over_none"] == pytest.approx(0.925 / 0.575 - 1)
+    # bootstrap over seeds: each extreme resample (both seeds the same) has mass 1/16 > 2.5 %
+    ci = res["improvement_interval"]
+    assert (ci["low"], ci["high"]) == pytest.approx((0.9 / 0.65 - 1, 0.95 / 0.5 - 1))
     md = results_markdown(res)
     assert "| none | 2 |" in md and "not reached" in md and "(1/2 seeds)" in md
     assert f"{100 * (0.925 / 0.575 - 1):+.1f} %" in md and "+31 %" in md

@@ -75,11 +75,12 @@ def ratio_bootstrap(better: Sequence[float], base: Sequence[float], n_boot: int 
 
 def verdict(diffs: Sequence[dict[str, Any] | None]) -> str:
     """'supported' / 'not supported' / 'undecided' of differences that should all be > 0."""
-    if any(d is None for d in diffs) or not diffs:
+    known = [d for d in diffs if d is not None]
+    if not diffs or len(known) < len(diffs):
         return "undecided"
-    if any(d["high"] < 0 for d in diffs if d is not None):
+    if any(d["high"] < 0 for d in known):
         return "not supported"
-    if all(d["low"] > 0 for d in diffs if d is not None):
+    if all(d["low"] > 0 for d in known):
         return "supported"
     return "undecided"
 
@@ -88,19 +89,29 @@ def _values(per_seed: dict[str, dict[str, Any]], key: str) -> list[float]:
     return [float(s[key]) for s in per_seed.values() if s.get(key) is not None]
 
 
+def _per(variants: dict[str, dict[str, Any]], v: str, key: str) -> list[float]:
+    """The per-seed ``key`` of variant ``v`` (none of a missing variant)."""
+    return _values(variants[v]["seeds"], key) if v in variants else []
+
+
+def improvement(variants: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """dr_rp's relative improvement over none in final beta with its bootstrap interval
+    (:func:`ratio_bootstrap`), from :func:`parkour.ablation.results.collect_results`'s
+    per-variant summaries."""
+    return ratio_bootstrap(_per(variants, "dr_rp", "final_beta"),
+                           _per(variants, "none", "final_beta"))
+
+
 def conclusions(variants: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The three conclusions of section V from :func:`parkour.ablation.results.collect_results`'s
     per-variant summaries (``variants[v]["seeds"][seed]`` with ``final_beta``, ``early_beta``
     and ``reach_steps``)."""
-    def per(v: str, key: str) -> list[float]:
-        return _values(variants[v]["seeds"], key) if v in variants else []
-
-    def diff(a: str, b: str, key: str) -> dict[str, Any] | None:
-        return welch(per(a, key), per(b, key))
+    def diff(a: str, b: str, key: str) -> dict[str, Any] | None:  # mean(b) - mean(a)
+        return welch(_per(variants, a, key), _per(variants, b, key))
 
     rp_early = [diff("none", "rp", "early_beta"), diff("dr", "dr_rp", "early_beta")]
     dr_gain, rp_gain = diff("none", "dr", "final_beta"), diff("none", "rp", "final_beta")
-    dr_over_rp = welch(per("rp", "final_beta"), per("dr", "final_beta"))  # dr - rp = the gap
+    dr_over_rp = diff("rp", "dr", "final_beta")  # dr - rp: the gap between the two gains
     top = diff("dr", "dr_rp", "final_beta")
     faster = _faster(variants)
     return {

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from parkour.ablation.contrasts import EARLY, conclusions, ratio_bootstrap
+from parkour.ablation.contrasts import EARLY, conclusions, improvement
 from parkour.common import runs as run_files
 from parkour.common.stats import rate_per_episode
 from parkour.task.config import VARIANTS
@@ -178,11 +178,7 @@ def collect_results(
                      for v in variants if v in found},
     }
     res["improvement_dr_rp_over_none"] = relative_improvement(res)
-    finals = {v: [s["final_beta"] for s in res["variants"][v]["seeds"].values()
-                  if s["final_beta"] is not None] for v in ("dr_rp", "none")
-              if v in res["variants"]}
-    res["improvement_interval"] = ratio_bootstrap(finals.get("dr_rp", []),
-                                                  finals.get("none", []))
+    res["improvement_interval"] = improvement(res["variants"])
     res["conclusions"] = conclusions(res["variants"])
     return res
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from parkour.common import checks
 
@@ -66,7 +66,8 @@ class NetworkConfig:
             )
 
 
-LR_SCHEDULES = ("fixed", "adaptive_kl", "fixed_then_adaptive_kl")
+LRSchedule = Literal["fixed", "adaptive_kl", "fixed_then_adaptive_kl"]
+LR_SCHEDULES: tuple[str, ...] = get_args(LRSchedule)
 """The values of ``PPOConfig.lr_schedule``."""
 
 
@@ -85,7 +86,7 @@ class PPOConfig:
     learning_rate: float = 4e-4
     """Adam step size: constant with ``lr_schedule='fixed'``, the initial one with
     'adaptive_kl'."""
-    lr_schedule: Literal["fixed", "adaptive_kl", "fixed_then_adaptive_kl"] = "fixed"
+    lr_schedule: LRSchedule = "fixed"
     """'fixed': the step size stays ``learning_rate`` (Table II). 'adaptive_kl': before each
     Adam step the exact KL(rollout policy || current policy) of the minibatch moves it, divided
     by ``lr_factor`` when KL > 2 desired_kl, multiplied by it when KL < desired_kl / 2, within
