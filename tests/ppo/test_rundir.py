@@ -127,13 +127,19 @@ def test_fork_with_the_same_config_continues_the_parent_bitwise(straight, tmp_pa
     assert json.loads((child.run_dir / "config.json").read_text())["init_from"] == origin
 
 
-def test_fork_takes_the_new_learning_rate_and_refuses_bad_parents(straight, tmp_path):
-    """The fork starts at its own config's learning rate (the rest is the parent's); another
-    env count, a missing parent and the run itself are one clear error each."""
+def test_fork_takes_the_new_learning_rate_and_refuses_bad_parents(straight, tmp_path, capsys):
+    """The fork starts at its own config's learning rate (the rest is the parent's), and says
+    so in one line naming the parent's rate; another env count, a missing parent and the run
+    itself are one clear error each."""
     lr = 1e-4
     cfg = toy_ppo_config(total_env_steps=5 * ITER, learning_rate=lr)
+    capsys.readouterr()
     child = train(PointMassEnv(), cfg, tmp_path / "lr", progress=False,
                   init_from=straight.run_dir)
+    had = float(straight.state.learning_rate)
+    notes = [ln for ln in capsys.readouterr().err.splitlines() if "--init-from" in ln]
+    assert notes == [f"--init-from: the learning rate starts at 0.0001 (this config's), not at "
+                     f"the parent's {had:.3g}; pass --ppo.learning-rate {had:.3g} to continue it"]
     assert [r["iteration"] for r in child.history] == [5]
     assert child.history[0]["train/learning_rate"] == pytest.approx(lr)
     assert straight.history[-1]["train/learning_rate"] != pytest.approx(lr)

@@ -4,12 +4,37 @@ from __future__ import annotations
 
 import dataclasses
 import sys
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import tyro
 
 from parkour.cli.launch import DistFlags
+from parkour.common.cliargs import first_line
 from parkour.common.cliargs import parse as parse_cli
+
+if TYPE_CHECKING:
+    from parkour.training.config import TrainConfig
+
+
+def resume_base(cfg: TrainConfig, argv: list[str]) -> TrainConfig | None:
+    """The default config of ``parkour train --resume``: the one the run dir of ``cfg`` saved,
+    at ``cfg``'s runs dir and run name (None for a run dir without ``config.json``: the trainer
+    reports it). An explicit ``--preset`` / ``--semantics`` other than the run's is a
+    ValueError (they pick defaults; the saved config already holds the run's)."""
+    from parkour.training.config import split_flag
+    from parkour.training.resume import saved_config
+    from parkour.training.run import run_dir_for
+
+    run_dir = run_dir_for(cfg)
+    saved = saved_config(run_dir)
+    if saved is None:
+        return None
+    for flag, have in (("--preset", saved.preset), ("--semantics", saved.semantics)):
+        given, _ = split_flag(argv, flag, have)
+        if given != have:
+            raise ValueError(f"cannot resume {run_dir}: it was trained with {flag} {have}, "
+                             f"not {given} (drop {flag} to continue it)")
+    return dataclasses.replace(saved, runs_dir=cfg.runs_dir, run_name=cfg.resolved_run_name())
 
 
 def train_main(argv: list[str]) -> int:
@@ -25,7 +50,8 @@ def train_main(argv: list[str]) -> int:
     @dataclasses.dataclass(frozen=True)
     class Flags:
         resume: bool = False
-        """Continue the run from its latest checkpoint."""
+        """Continue the run from its latest checkpoint, under the config it saved: the flags
+        given override it, and one that changes the math of the run is an error."""
         overwrite: bool = False
         """Delete an existing run directory of the same name first."""
         no_progress: bool = False
@@ -37,19 +63,32 @@ def train_main(argv: list[str]) -> int:
         metrics rows and clock continued. Ignored with --resume."""
 
     args = expand_shorthands(rest)
-    cfg, flags, launch = parse_cli(  # a bad value raises ValueError in the config's __post_init__
-        tuple[
-            Annotated[TrainConfig, tyro.conf.arg(name="")],
-            Annotated[Flags, tyro.conf.arg(name="")],
-            Annotated[DistFlags, tyro.conf.arg(name="")],
-        ],
-        default=(base, Flags(), DistFlags()),
-        args=args,
-        prog="parkour train",
-        description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
-        f"({', '.join(PRESETS)}), --semantics paper turns off every rule the paper does not "
-        "state; every field below can be overridden.",
-    )
+
+    def parse(default: TrainConfig) -> tuple[TrainConfig, Flags, DistFlags]:
+        return parse_cli(  # a bad value raises ValueError in the config's __post_init__
+            tuple[
+                Annotated[TrainConfig, tyro.conf.arg(name="")],
+                Annotated[Flags, tyro.conf.arg(name="")],
+                Annotated[DistFlags, tyro.conf.arg(name="")],
+            ],
+            default=(default, Flags(), DistFlags()),
+            args=args,
+            prog="parkour train",
+            description="Train PPO on the Go2 box-climbing task. --preset picks the defaults "
+            f"({', '.join(PRESETS)}), --semantics paper turns off every rule the paper does "
+            "not state; every field below can be overridden. With --resume the run's saved "
+            "config is the default instead.",
+        )
+
+    cfg, flags, launch = parse(base)
+    if flags.resume:  # the run's own config is the default; the flags given override it
+        try:
+            saved = resume_base(cfg, argv)
+        except ValueError as err:
+            print(f"error: {first_line(err)}", file=sys.stderr)
+            return 2
+        if saved is not None:
+            cfg, flags, launch = parse(saved)
     from parkour.common import distributed
 
     distributed.initialize(launch.config())  # before any JAX computation

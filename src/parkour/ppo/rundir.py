@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -188,6 +189,11 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
     if distributed.is_main():
         truncate_metrics(run_dir / runs.METRICS_FILE, start, source=parent / runs.METRICS_FILE)
     record = {"run": str(parent.resolve()), "checkpoint": latest.name, "iteration": start}
+    had, new = float(state.learning_rate), float(like.learning_rate)
+    if distributed.is_main() and not math.isclose(had, new, rel_tol=1e-6):
+        print(f"--init-from: the learning rate starts at {new:.3g} (this config's), not at the "
+              f"parent's {had:.3g}; pass --ppo.learning-rate {had:.3g} to continue it",
+              file=sys.stderr)
     return state.replace(learning_rate=like.learning_rate), start, record
 
 

@@ -14,6 +14,7 @@ from parkour.figures.curves import plot_curves
 from parkour.ppo.loop import TrainResult, train
 from parkour.task.env import BoxClimbEnv
 from parkour.training.config import TrainConfig, to_dict
+from parkour.training.resume import check_resume_env
 
 
 def run_dir_for(cfg: TrainConfig) -> Path:
@@ -43,11 +44,14 @@ def train_from_config(
 ) -> TrainResult:
     """Build the env, train (the run directory records the whole config under ``extra.train``),
     and plot ``curves.png`` when ``cfg.plot``. Raises what :func:`parkour.ppo.loop.train`
-    raises (existing run, missing / corrupt checkpoint, changed config on resume).
+    raises (existing run, missing / corrupt checkpoint, changed config on resume), and a
+    ValueError naming the env fields a resume would change (:func:`check_resume_env`).
     ``init_from``: start from another run's newest checkpoint (:func:`parkour.ppo.loop.train`)."""
     run_dir = run_dir_for(cfg)
     env = BoxClimbEnv(cfg.env)
     cfg = dataclasses.replace(cfg, env=env.cfg)  # the physics backend 'auto' resolved
+    if resume:  # the same task as the saved run (the trainer checks the PPO half)
+        check_resume_env(run_dir, cfg.env)
     result = train(
         env, cfg.ppo, run_dir, resume=resume, overwrite=overwrite,
         extra_config={"train": to_dict(cfg) | {"ppo": None}}, progress=progress,
