@@ -5,13 +5,17 @@ Prints one JSON line.
 
     python benchmarks/whole_machine.py [--preset climb] [--iterations 60] [--rounds 2]
 
-Cases (each a plain ``parkour train``, flags as a user gives them):
+Cases (each a plain ``parkour train``, flags as a user gives them; the loop named explicitly,
+so the cases stay what they say whatever the preset's default):
 
-    one_core      ``taskset -c CORE`` (the synchronous loop on one core)
-    sync          the synchronous loop on every core this process may use
-    overlap       ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
-    two_jobs      two one-core trainings side by side, one per core (``--jobs 2``): their sum
-                  is the ceiling of two fully independent halves of the work on this machine
+    one_core          ``taskset -c CORE --ppo.no-overlap`` (the synchronous loop on one core)
+    default           the preset as a user runs it: no flag, every core
+    sync              ``--ppo.no-overlap`` on every core this process may use
+    overlap           ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
+    overlap_one_core  ``taskset -c CORE --ppo.overlap``
+    two_jobs          two one-core synchronous trainings side by side, one per core (``--jobs
+                      2``): their sum is the ceiling of two fully independent halves of the
+                      work on this machine
 
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
@@ -28,8 +32,11 @@ from pathlib import Path
 
 from bench_timing import run_sps, train_cmd, wait_all
 
-CASES = {"one_core": ([], True), "sync": ([], False), "overlap": (["--ppo.overlap"], False),
-         "two_jobs": ([], True)}
+SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
+CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
+         "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
+         "two_jobs": (SYNC, True)}
+"""case: (loop flags, pinned to one core)."""
 
 
 def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> float:
@@ -60,8 +67,8 @@ def main() -> None:
                 name = f"{case}{r}"
                 if case == "two_jobs":
                     names = [f"{name}-{c}" for c in cpus[:2]]
-                    cmds = [["taskset", "-c", str(c), *train_cmd(a.preset, steps, runs, n)]
-                            for c, n in zip(cpus[:2], names, strict=True)]
+                    cmds = [["taskset", "-c", str(c), *train_cmd(a.preset, steps, runs, n),
+                             *extra] for c, n in zip(cpus[:2], names, strict=True)]
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
