@@ -50,6 +50,20 @@ def test_compare_plot_of_two_runs(tmp_path, capsys) -> None:
         "metrics.jsonl"]
 
 
+def test_max_env_steps_keeps_the_common_budget(tmp_path, capsys) -> None:
+    from parkour.figures.curves import upto
+
+    rows = [{"env_steps": 100}, {"env_steps": 200}, {"env_steps": 300}]
+    assert upto(rows, 200) == rows[:2] and upto(rows, None) == rows and upto(rows, 99) == []
+    a = _run(tmp_path / "a", [0.0, 1.0, 2.0])  # rows at 100, 200, 300 env steps
+    out = tmp_path / "b.png"
+    assert cli.main(["plot", "--beta", str(a), "--out", str(out), "--max-env-steps", "200"]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert cli.main(["plot", str(a), str(a), "--out", str(out), "--max-env-steps", "0"]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "error: --max-env-steps must be >= 1, got 0")
+
+
 def test_rates_per_finished_episode_by_hand() -> None:
     from parkour.figures.curves import beta_histogram_over_time, rate_per_episode
 

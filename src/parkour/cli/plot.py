@@ -30,6 +30,9 @@ def plot_main(argv: list[str]) -> int:
         beta: bool = False
         """Plot mean / max curriculum beta against env steps and wall-clock hours instead
         (one or several runs; needs --out)."""
+        max_env_steps: int | None = None
+        """Comparison and --beta plots: only the rows up to this many env steps (runs of
+        different lengths over their common budget)."""
 
     a = parse_cli(Args, args=argv, prog="parkour plot")
     if (len(a.runs) > 1 or a.beta) and a.out is None:
@@ -38,15 +41,18 @@ def plot_main(argv: list[str]) -> int:
     if a.window < 1:
         print(f"error: --window must be >= 1, got {a.window}", file=sys.stderr)
         return 2
+    if a.max_env_steps is not None and a.max_env_steps < 1:
+        print(f"error: --max-env-steps must be >= 1, got {a.max_env_steps}", file=sys.stderr)
+        return 2
     try:
         if len(a.runs) == 1 and not a.beta and is_deploy_log(a.runs[0]):
             print(plot_deploy_log(a.runs[0], a.out))
         elif a.beta:
-            print(plot_beta_study(a.runs, a.out))
+            print(plot_beta_study(a.runs, a.out, a.max_env_steps))
         elif len(a.runs) == 1:
             print(plot_curves(a.runs[0], a.out))
         else:
-            print(plot_compare(a.runs, a.out, a.window))
+            print(plot_compare(a.runs, a.out, a.window, max_env_steps=a.max_env_steps))
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

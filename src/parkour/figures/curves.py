@@ -24,13 +24,19 @@ COMPARE_CURVES: tuple[tuple[str, str], ...] = (
 )
 
 
+def upto(rows: Sequence[dict], max_env_steps: int | None) -> list[dict]:
+    """The rows at ``env_steps <= max_env_steps`` (all of them for None): runs of different
+    lengths compared over their common budget."""
+    return [r for r in rows if max_env_steps is None or r.get("env_steps", 0) <= max_env_steps]
+
+
 def plot_compare(
     run_dirs: Sequence[str | Path], out: str | Path, window: int = 20,
-    curves: Sequence[tuple[str, str]] = COMPARE_CURVES,
+    curves: Sequence[tuple[str, str]] = COMPARE_CURVES, max_env_steps: int | None = None,
 ) -> Path:
     """Several runs overlaid, curve by curve, against env steps (trailing mean over
-    ``window`` iterations); returns the PNG path."""
-    runs = [(Path(r).name, read_metrics(r)) for r in run_dirs]
+    ``window`` iterations; rows up to ``max_env_steps``); returns the PNG path."""
+    runs = [(Path(r).name, upto(read_metrics(r), max_env_steps)) for r in run_dirs]
     ncol = 3
     nrow = -(-len(curves) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(5 * ncol, 3.6 * nrow), constrained_layout=True)
@@ -50,11 +56,13 @@ def plot_compare(
     return out
 
 
-def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path) -> Path:
+def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path,
+                    max_env_steps: int | None = None) -> Path:
     """Mean and max curriculum beta of several runs against env steps and against wall-clock
     hours (``time_s``: training time since the run's start, resumes included), so levers that
-    trade speed for sample efficiency compare on both axes; returns the PNG path."""
-    runs = [(Path(r).name, read_metrics(r)) for r in run_dirs]
+    trade speed for sample efficiency compare on both axes (rows up to ``max_env_steps``);
+    returns the PNG path."""
+    runs = [(Path(r).name, upto(read_metrics(r), max_env_steps)) for r in run_dirs]
     fig, axes = plt.subplots(2, 2, figsize=(12, 7.5), constrained_layout=True)
     for row, (key, what) in enumerate((("curriculum/beta_mean", "mean beta"),
                                        ("curriculum/beta_max", "max beta"))):
