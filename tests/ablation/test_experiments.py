@@ -348,3 +348,37 @@ def test_killed_two_job_ablation_resumes_with_the_same_command(tmp_path) -> None
         rows = [json.loads(line) for line in open(root / n / "metrics.jsonl")]
         assert [r["iteration"] for r in rows] == list(range(1, 201))
         assert (root / n / "policy.npz").is_file()
+
+
+def _fake_job(cfg, progress, log) -> str:
+    """A job's body for the train_parallel test: by run name, done (0), stopped by a signal of
+    its own (KeyboardInterrupt: what a SIGTERM to a training becomes, exit code 130) or failed
+    (a RuntimeError: exit code 1)."""
+    name = cfg.resolved_run_name()
+    if name.startswith("stopped"):
+        raise KeyboardInterrupt
+    if name.startswith("broken"):
+        raise RuntimeError("boom")
+    return "trained"
+
+
+def test_a_job_stopped_from_outside_is_interrupted_and_a_failure_is_one_line(
+        tmp_path, capsys) -> None:
+    """Real job processes: a job interrupted by a signal sent to it (not to the parent) is
+    'interrupted', the others still run, and the parent ends with KeyboardInterrupt; a job
+    that fails makes `JobsFailedError` name it (the CLI's one line, exit code 1)."""
+    from parkour.ablation.parallel import JobsFailedError, train_parallel
+    from parkour.training.config import TrainConfig
+
+    cfg = lambda name: TrainConfig(run_name=name, runs_dir=str(tmp_path))  # noqa: E731
+    lines: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        train_parallel([cfg("stopped-a"), cfg("fine-b"), cfg("fine-c")], 2, _fake_job,
+                       lambda c: False, lines.append, interval=1e9)
+    assert any(ln.startswith("interrupted stopped-a") for ln in lines), lines
+    assert "finished fine-b" in lines and "finished fine-c" in lines, lines
+    lines.clear()
+    with pytest.raises(JobsFailedError, match=r"^1 run\(s\) failed: broken-a \(their output"):
+        train_parallel([cfg("broken-a"), cfg("stopped-b")], 2, _fake_job, lambda c: False,
+                       lines.append, interval=1e9)
+    assert any(ln.startswith("failed broken-a (exit code 1)") for ln in lines), lines

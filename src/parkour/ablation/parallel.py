@@ -58,6 +58,11 @@ def core_sets(jobs: int, cores: Sequence[int]) -> list[tuple[int, ...]]:
     return out
 
 
+class JobsFailedError(RuntimeError):
+    """Some jobs of :func:`train_parallel` ended with an error (their own output says which);
+    the CLI prints this one line and exits with code 1."""
+
+
 TrainOne = Callable[[Any, bool, Callable[[str], None]], str]
 """``train_one(cfg, progress, log)``: trains (resumes, skips) one run, as
 :func:`parkour.ablation.experiments.train_run`; a module-level function (it is pickled by name
@@ -142,9 +147,11 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
     """Train every config of ``cfgs`` (TrainConfigs), ``jobs`` at a time, each job pinned to
     its own cores (:func:`core_sets`) and running ``train_one``; runs ``is_trained`` says are
     done are skipped here. Returns ``{run name: 'trained' | 'skipped' | 'interrupted'}``; a
-    job that fails is reported and the others go on, then a RuntimeError names the failed
-    runs; a signal (Ctrl-C, SIGTERM) stops every job at its next iteration boundary and
-    raises KeyboardInterrupt once they have saved."""
+    job that fails is reported and the others go on, then a :class:`JobsFailedError` names the
+    failed runs; a signal (Ctrl-C, SIGTERM) stops every job at its next iteration boundary and
+    raises KeyboardInterrupt once they have saved. A job stopped by a signal of its own (exit
+    code 130, its checkpoint saved) is 'interrupted', not failed: the others go on, then
+    KeyboardInterrupt (the same command continues it)."""
     from parkour.training.run import run_dir_for
 
     slots = core_sets(jobs, allowed_cores())
@@ -193,8 +200,11 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
                 if r.process.exitcode == 0:
                     status[r.name] = "trained"
                     log(f"finished {r.name}")
-                elif stopping and r.process.exitcode == INTERRUPTED:
+                elif r.process.exitcode == INTERRUPTED:  # its checkpoint is saved
                     status[r.name] = "interrupted"
+                    if not stopping:  # a signal sent to the job itself
+                        log(f"interrupted {r.name} (a signal to the job; its checkpoint is "
+                            "kept, the same command continues it)")
                 else:
                     failed.append(r.name)
                     log(f"failed {r.name} (exit code {r.process.exitcode}); see its output above")
@@ -210,8 +220,9 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    if stopping:
-        raise KeyboardInterrupt
     if failed:
-        raise RuntimeError(f"{len(failed)} run(s) failed: {', '.join(failed)}")
+        raise JobsFailedError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their output "
+                              "is above; the same command retries them)")
+    if stopping or "interrupted" in status.values():
+        raise KeyboardInterrupt
     return status

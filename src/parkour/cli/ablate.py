@@ -66,6 +66,7 @@ def ablate_main(argv: list[str]) -> int:
     from parkour.common import distributed
 
     distributed.initialize(dist)  # before any JAX computation
+    from parkour.ablation.parallel import JobsFailedError
     from parkour.ppo.checkpoint import CheckpointError
 
     main = distributed.is_main()
@@ -75,6 +76,9 @@ def ablate_main(argv: list[str]) -> int:
     except (ValueError, FileNotFoundError, CheckpointError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except JobsFailedError as err:  # a job's own error lines are above
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     if main:
         print(f"ablate: wrote {cfg.runs_dir}/results.md, results.json and the run directories")
     return 0
