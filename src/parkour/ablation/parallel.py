@@ -141,6 +141,22 @@ def status_line(done: int, running: Sequence[_Running], left: int, left_iters: i
             f"{left} left; {eta}")
 
 
+def _outcome(r: _Running, stopping: bool, log: Callable[[str], None]) -> str:
+    """'trained', 'interrupted' (exit code 130: its checkpoint saved, by the parent's stop or
+    a signal sent to the job itself) or 'failed', logged."""
+    code = r.process.exitcode
+    if code == 0:
+        log(f"finished {r.name}")
+        return "trained"
+    if code == INTERRUPTED:
+        if not stopping:  # a signal sent to the job itself
+            log(f"interrupted {r.name} (a signal to the job; its checkpoint is kept, the same "
+                "command continues it)")
+        return "interrupted"
+    log(f"failed {r.name} (exit code {code}); see its output above")
+    return "failed"
+
+
 def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
                    is_trained: Callable[[Any], bool], log: Callable[[str], None] = print,
                    interval: float = 60.0) -> dict[str, str]:
@@ -197,17 +213,9 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
                 del running[slot]
                 free.append(slot)
                 done += 1
-                if r.process.exitcode == 0:
-                    status[r.name] = "trained"
-                    log(f"finished {r.name}")
-                elif r.process.exitcode == INTERRUPTED:  # its checkpoint is saved
-                    status[r.name] = "interrupted"
-                    if not stopping:  # a signal sent to the job itself
-                        log(f"interrupted {r.name} (a signal to the job; its checkpoint is "
-                            "kept, the same command continues it)")
-                else:
+                status[r.name] = _outcome(r, stopping, log)
+                if status[r.name] == "failed":
                     failed.append(r.name)
-                    log(f"failed {r.name} (exit code {r.process.exitcode}); see its output above")
                 last_line = 0.0
             if stopping and not running:
                 break
