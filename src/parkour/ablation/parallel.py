@@ -172,7 +172,7 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
 
     slots = core_sets(jobs, allowed_cores())
     free = list(range(jobs))
-    todo, status, failed = list(cfgs), {}, []
+    todo, status = list(cfgs), {}
     running: dict[int, _Running] = {}
     ctx = mp.get_context("spawn")
     done = 0
@@ -214,8 +214,6 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
                 free.append(slot)
                 done += 1
                 status[r.name] = _outcome(r, stopping, log)
-                if status[r.name] == "failed":
-                    failed.append(r.name)
                 last_line = 0.0
             if stopping and not running:
                 break
@@ -228,6 +226,7 @@ def train_parallel(cfgs: Sequence[Any], jobs: int, train_one: TrainOne,
     finally:
         for sig, handler in old.items():
             signal.signal(sig, handler)
+    failed = [name for name, state in status.items() if state == "failed"]
     if failed:
         raise JobsFailedError(f"{len(failed)} run(s) failed: {', '.join(failed)} (their output "
                               "is above; the same command retries them)")

@@ -38,11 +38,9 @@ def saved_config(run_dir: str | Path) -> TrainConfig | None:
     train = dict(get_key(doc, path, "extra", "train", kind=dict))
     ppo = get_key(doc, path, "ppo", kind=dict)
     train.pop("ppo", None)  # recorded once, at the top level
-    train.pop("env", None)
-    env = load_env_config(run_dir)  # a RunFileError of its own when not valid
-    try:
+    try:  # the env too: config_from_dict rebuilds nested configs, retired fields dropped
         base = config_from_dict(TrainConfig(), train)
-        return dataclasses.replace(base, env=env, ppo=PPOConfig.from_dict(ppo))
+        return dataclasses.replace(base, ppo=PPOConfig.from_dict(ppo))
     except (TypeError, ValueError) as err:
         raise RunFileError(path, f"does not hold a valid training config: {err}") from None
 
