@@ -158,3 +158,23 @@ def test_bound_one_is_the_plain_tanh_bitwise():
     old = jnp.sum(-0.5 * z**2 - jnp.log(sigma) - 0.5 * math.log(2 * math.pi)
                   - 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u)), axis=-1)
     assert np.array_equal(np.asarray(dist.log_prob(mu, sigma, u)), np.asarray(old))
+
+
+def test_importance_weights_scale_each_clipped_term_and_carry_no_gradient():
+    """The decoupled clip: L_policy = -mean(w * min(rho A, clip(rho) A)), w a constant."""
+    w = jnp.array([2.0, 0.5, 1.0, 3.0])
+
+    def loss(lp, weights):
+        return ppo_loss_terms(lp, jnp.zeros(4), ADV, V_NEW, RETURNS, ENTROPY, clip_eps=0.2,
+                              vf_coef=0.5, entropy_cost=0.01, weights=weights)[1][
+                                  "losses/policy"]
+
+    # min terms [1.2, 0.5, -1.1, -1.8] (test above) times w = [2.4, 0.25, -1.1, -5.4]
+    # sum -3.85, mean -0.9625 -> policy loss 0.9625
+    np.testing.assert_allclose(float(loss(jnp.log(RATIOS), w)), 0.9625, rtol=1e-5)
+    # the rho-gradient scales by w (i=1: -0.125 * 0.5; i=2: 0.275 * 1; i=0 clipped: 0)
+    g = jax.grad(loss)(jnp.log(RATIOS), w)
+    # (i=3: 0.45 * 3)
+    np.testing.assert_allclose(np.asarray(g), [0.0, -0.0625, 0.275, 1.35], rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(jax.grad(loss, argnums=1)(jnp.log(RATIOS), w)),
+                                  np.zeros(4))

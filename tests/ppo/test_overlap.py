@@ -89,3 +89,57 @@ def test_resume_across_a_drain_is_bitwise(straight, tmp_path):
 def test_overlap_needs_one_iteration_per_dispatch():
     with pytest.raises(ValueError, match="overlap needs iterations_per_dispatch 1"):
         toy_ppo_config(overlap=True, iterations_per_dispatch=2)
+
+
+def _gaussian_logpdf(u, mu, sigma):  # [N, A] -> [N]: sum_j log N(u_j; mu_j, sigma_j)
+    return np.sum(-0.5 * ((u - mu) / sigma) ** 2 - np.log(sigma) - 0.5 * np.log(2 * np.pi), -1)
+
+
+def test_the_proximal_clip_weights_the_lag_by_pi_prox_over_pi_behav():
+    """``overlap_clip = "proximal"``: batch 2 is collected with theta_0 and updated from
+    theta_1; its importance weight is pi_theta1(a) / pi_theta0(a), here recomputed as a ratio of
+    Gaussian densities of the pre-tanh action (the tanh Jacobian is the same in both and
+    cancels), and ``losses/lag_kl`` is the closed-form KL(pi_theta0 || pi_theta1). With no lag
+    (batch 1, collected and updated from theta_0) every weight is 1 and the update is the
+    behaviour-clip update."""
+    tr = make_trainer(PointMassEnv(), _cfg(3, overlap_clip="proximal"))
+    ref = make_trainer(PointMassEnv(), _cfg(3))
+    collect, learn = tr.make_collect(), tr.make_learn()
+    s = tr.init_state()
+    theta0 = s.params
+    out = collect(theta0, s.normalizer, s.env_state, s.episode, s.key)
+    b1 = out[4]
+    b2 = collect(theta0, out[2], out[0], out[1], out[3])[4]
+    theta1, opt1, lr1, _, m1 = learn(theta0, s.opt_state, s.learning_rate, b1)
+    np.testing.assert_allclose(float(m1["losses/is_weight_mean"]), 1.0, atol=1e-6)
+    np.testing.assert_allclose(float(m1["losses/lag_kl"]), 0.0, atol=1e-9)
+    ref_theta1 = ref.make_learn()(theta0, s.opt_state, s.learning_rate, b1)[0]
+    for a, b in zip(jax.tree.leaves(theta1), jax.tree.leaves(ref_theta1), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
+
+    m2 = learn(theta1, opt1, lr1, b2)[4]
+    obs = tr._normalize(b2.normalizer, "actor", b2.data["obs_actor"])
+    mu1, sigma1 = (np.asarray(x, np.float64) for x in tr.networks.policy(theta1["actor"], obs))
+    mu0, sigma0 = (np.asarray(b2.data[k], np.float64) for k in ("mu", "sigma"))
+    u = np.asarray(b2.data["raw_action"], np.float64)
+    w = np.exp(_gaussian_logpdf(u, mu1, sigma1) - _gaussian_logpdf(u, mu0, sigma0))
+    kl = np.mean(np.sum(np.log(sigma1 / sigma0)
+                        + (sigma0**2 + (mu0 - mu1) ** 2) / (2 * sigma1**2) - 0.5, -1))
+    assert kl > 1e-6 and np.std(w) > 1e-4  # the lag is there
+    np.testing.assert_allclose(float(m2["losses/is_weight_mean"]), np.mean(w), rtol=1e-4)
+    np.testing.assert_allclose(float(m2["losses/is_weight_max"]), np.max(w), rtol=1e-4)
+    np.testing.assert_allclose(float(m2["losses/lag_kl"]), kl, rtol=1e-3)
+
+
+def test_the_behaviour_clip_logs_no_lag():
+    m = make_trainer(PointMassEnv(), _cfg(1)).make_learn()
+    tr = make_trainer(PointMassEnv(), _cfg(1))
+    s = tr.init_state()
+    pending = tr.make_collect()(s.params, s.normalizer, s.env_state, s.episode, s.key)[4]
+    metrics = m(s.params, s.opt_state, s.learning_rate, pending)[4]
+    assert "losses/kl" in metrics and "losses/lag_kl" not in metrics
+
+
+def test_overlap_clip_is_checked():
+    with pytest.raises(ValueError, match="overlap_clip must be one of behaviour, proximal"):
+        toy_ppo_config(overlap_clip="lagged")

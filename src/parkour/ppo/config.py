@@ -68,6 +68,8 @@ class NetworkConfig:
 
 LRSchedule = Literal["fixed", "adaptive_kl", "fixed_then_adaptive_kl"]
 LR_SCHEDULES: tuple[str, ...] = get_args(LRSchedule)
+OverlapClip = Literal["behaviour", "proximal"]
+OVERLAP_CLIPS: tuple[str, ...] = get_args(OverlapClip)
 """The values of ``PPOConfig.lr_schedule``."""
 
 
@@ -170,6 +172,13 @@ class PPOConfig:
     drained (the pending update run alone) before every checkpoint, evaluation and the end, so
     a checkpoint holds a plain TrainState. Needs ``iterations_per_dispatch`` 1
     (docs/choices.md, "Overlapped rollout and update")."""
+    overlap_clip: OverlapClip = "behaviour"
+    """With ``overlap``, which policy PPO's clip is centred on. ``behaviour``: the one that
+    collected the batch (one update older than the update's start). ``proximal``: the decoupled
+    objective (Hilton et al. 2021), where the clip and the KL of the adaptive rate are taken
+    around the parameters the update starts from, and the lag is carried by an importance
+    weight w = pi_prox / pi_behav (``parkour.ppo.losses``); ``losses/lag_kl`` logs
+    KL(pi_behav || pi_prox). Without ``overlap`` the two coincide."""
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
@@ -217,6 +226,9 @@ class PPOConfig:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got "
                              f"{self.lr_schedule!r}")
+        if self.overlap_clip not in OVERLAP_CLIPS:
+            raise ValueError(f"overlap_clip must be one of {', '.join(OVERLAP_CLIPS)}, got "
+                             f"{self.overlap_clip!r}")
         if self.lr_schedule == "fixed_then_adaptive_kl" and not self.adaptive_from_metric:
             raise ValueError("fixed_then_adaptive_kl needs an adaptive_from_metric")
         if self.lr_schedule != "fixed":

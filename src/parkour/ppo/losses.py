@@ -21,6 +21,9 @@ PPO loss on a minibatch (means over the minibatch):
     L_value    = 0.5 * vf_coef * mean( (V_new(obs_t) - R_t)^2 )
     L_entropy  = -entropy_cost * mean( H_hat_t )
     L          = L_policy + L_value + L_entropy
+With importance weights w_t (the overlapped loop's decoupled clip, ``PPOConfig.overlap_clip =
+"proximal"``: rho_t = pi_new / pi_prox, w_t = pi_prox / pi_behav, no gradient through w):
+    L_policy   = -mean( w_t * min(rho_t * A_t, clip(rho_t, 1 - eps, 1 + eps) * A_t) )
 Diagnostics: approx_kl = mean((rho - 1) - log rho) (the non-negative "k3" estimator of
 KL(old || new)), clip_frac = mean(|rho - 1| > eps).
 
@@ -103,13 +106,17 @@ def ppo_loss_terms(
     clip_eps: float,
     vf_coef: float,
     entropy_cost: float,
+    weights: jax.Array | None = None,  # [N] importance weights w_t (None: all 1)
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
     """Total PPO loss and its parts (see the module docstring for the equations)."""
     log_ratio = logp_new - logp_old  # [N]
     ratio = jnp.exp(log_ratio)  # [N]
     surrogate = ratio * advantages
     surrogate_clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
-    policy_loss = -jnp.mean(jnp.minimum(surrogate, surrogate_clipped))
+    clipped_objective = jnp.minimum(surrogate, surrogate_clipped)  # [N]
+    if weights is not None:
+        clipped_objective = jax.lax.stop_gradient(weights) * clipped_objective
+    policy_loss = -jnp.mean(clipped_objective)
     value_loss = 0.5 * vf_coef * jnp.mean(jnp.square(values_new - returns))
     mean_entropy = jnp.mean(entropy)
     total = policy_loss + value_loss - entropy_cost * mean_entropy

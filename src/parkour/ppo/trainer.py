@@ -121,6 +121,10 @@ class Transition(struct.PyTreeNode):
     truncation: jax.Array  # [B]
 
 
+IS_WEIGHT = "is_weight"
+"""The update data's key of the decoupled clip's importance weights (``Trainer._proximal``)."""
+
+
 class Pending(struct.PyTreeNode):
     """A collected batch whose update has not run yet (``cfg.overlap``): the update's data
     [N_l, ...] (sharded), the normalizer the rollout used and the update's key (replicated)."""
@@ -388,6 +392,7 @@ class Trainer:
                 clip_eps=cfg.clip_eps,
                 vf_coef=cfg.vf_coef,
                 entropy_cost=cfg.entropy_cost,
+                weights=mb.get(IS_WEIGHT),
             )
             kl = dist.kl_divergence(mb["mu"], mb["sigma"], mu, sigma)  # [n]
             metrics["losses/kl"] = jax.lax.stop_gradient(jnp.mean(kl))
@@ -598,11 +603,36 @@ class Trainer:
         used; a non-finite result is not applied. Returns (params, opt_state, learning rate,
         finite [], metrics {name: []})."""
         k_update = jax.random.fold_in(pending.key, jax.lax.axis_index(AXIS))
-        new = self._update(params, opt_state, lr, pending.normalizer, pending.data, k_update)
-        learner, loss_metrics = new[:3], new[3]
+        data = pending.data
+        lag_metrics: dict[str, jax.Array] = {}
+        if self.cfg.overlap_clip == "proximal":
+            data, lag_metrics = self._proximal(params, pending.normalizer, data)
+        new = self._update(params, opt_state, lr, pending.normalizer, data, k_update)
+        learner, loss_metrics = new[:3], {**new[3], **lag_metrics}
         finite = _all_finite((learner, loss_metrics))
         params, opt_state, lr = _keep_if(finite, learner, (params, opt_state, lr))
         return params, opt_state, lr, finite, {"train/learning_rate": lr, **loss_metrics}
+
+    def _proximal(self, params: Any, normalizer: dict[str, RunningStats],
+                  data: dict[str, jax.Array]) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
+        """The decoupled clip (``overlap_clip = "proximal"``): the batch [N_l, ...] with its
+        old-policy fields (log-prob, mean, std) taken under ``params``, the policy the update
+        starts from (pi_prox), and the importance weight of the one-update lag
+
+            w_t = pi_prox(a_t | o_t) / pi_behav(a_t | o_t) = exp(logp_prox_t - logp_behav_t)
+
+        so the clip, the approx KL and the adaptive rate's KL measure the update's own step,
+        as in the synchronous loop, and w carries the lag (``losses.ppo_loss_terms``).
+        Metrics: KL(pi_behav || pi_prox) and w's mean / max over the global batch."""
+        obs_a = self._normalize(normalizer, "actor", data["obs_actor"])  # [N_l, A_obs]
+        mu, sigma = self.networks.policy(params["actor"], obs_a)  # [N_l, A] each
+        logp = dist.log_prob(mu, sigma, data["raw_action"], self.networks.config.action_bound)
+        weight = jnp.exp(logp - data["logp"])  # [N_l]
+        lag_kl = dist.kl_divergence(data["mu"], data["sigma"], mu, sigma)  # [N_l]
+        metrics = {"losses/lag_kl": jax.lax.pmean(jnp.mean(lag_kl), AXIS),
+                   "losses/is_weight_mean": jax.lax.pmean(jnp.mean(weight), AXIS),
+                   "losses/is_weight_max": jax.lax.pmax(jnp.max(weight), AXIS)}
+        return {**data, "logp": logp, "mu": mu, "sigma": sigma, IS_WEIGHT: weight}, metrics
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
         named = lambda spec: NamedSharding(self.mesh, spec)
