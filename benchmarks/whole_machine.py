@@ -16,6 +16,8 @@ so the cases stay what they say whatever the preset's default):
     two_jobs          two one-core synchronous trainings side by side, one per core (``--jobs
                       2``): their sum is the ceiling of two fully independent halves of the
                       work on this machine
+    two_jobs_overlap  the same with ``--ppo.overlap --ppo.overlap-clip proximal`` in each (the
+                      overlap fills a one-core run's physics waits with its update)
 
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
@@ -33,9 +35,10 @@ from pathlib import Path
 from bench_timing import run_sps, train_cmd, wait_all
 
 SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
+PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
 CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
-         "two_jobs": (SYNC, True)}
+         "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True)}
 """case: (loop flags, pinned to one core)."""
 
 
@@ -65,7 +68,7 @@ def main() -> None:
             for case in a.cases:
                 extra, one = CASES[case]
                 name = f"{case}{r}"
-                if case == "two_jobs":
+                if case.startswith("two_jobs"):
                     names = [f"{name}-{c}" for c in cpus[:2]]
                     cmds = [["taskset", "-c", str(c), *train_cmd(a.preset, steps, runs, n),
                              *extra] for c, n in zip(cpus[:2], names, strict=True)]

@@ -382,3 +382,32 @@ def test_a_job_stopped_from_outside_is_interrupted_and_a_failure_is_one_line(
         train_parallel([cfg("broken-a"), cfg("stopped-b")], 2, _fake_job, lambda c: False,
                        lines.append, interval=1e9)
     assert any(ln.startswith("failed broken-a (exit code 1)") for ln in lines), lines
+
+
+@pytest.mark.slow
+def test_an_archived_ablation_continues_elsewhere_with_nothing_to_do(tmp_path, capsys) -> None:
+    """tools/archive_ablation.py: the archive (thinned rows + the tail, policy, evals) copied
+    into a new root is 'done' for the same command, which trains and evaluates nothing, and
+    its results table gives the full root's final beta (the tail keeps the last rows)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "archive_ablation", Path(__file__).parents[2] / "tools" / "archive_ablation.py")
+    archive = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(archive)
+    root, dest, again = tmp_path / "root", tmp_path / "archive", tmp_path / "again"
+    tiny = [a if a != "64" else "192" for a in TINY]  # 3 iterations: a thinned middle
+    assert ablate_main(["--runs-dir", str(root), *tiny]) == 0
+    assert archive.main([str(root), str(dest), "--command", "parkour ablate ...", "--every", "2",
+                         "--tail", "1"]) == 0
+    rows = [json.loads(x) for x in (dest / "none-s0" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 3] and "by_height/10-15cm/done" not in rows[0]
+    shutil.copytree(dest, again)
+    capsys.readouterr()
+    assert ablate_main(["--runs-dir", str(again), *tiny]) == 0
+    out = capsys.readouterr().out
+    assert out.count("skipped ") >= 4 and "training " not in out and "evaluating " not in out
+    full, copied = (json.loads((d / "results.json").read_text()) for d in (root, again))
+    for v in ("none", "dr_rp"):
+        assert copied["variants"][v]["final_beta"] == full["variants"][v]["final_beta"]
