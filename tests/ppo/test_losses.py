@@ -172,6 +172,11 @@ def test_importance_weights_scale_each_clipped_term_and_carry_no_gradient():
     # min terms [1.2, 0.5, -1.1, -1.8] (test above) times w = [2.4, 0.25, -1.1, -5.4]
     # sum -3.85, mean -0.9625 -> policy loss 0.9625
     np.testing.assert_allclose(float(loss(jnp.log(RATIOS), w)), 0.9625, rtol=1e-5)
+    # approx KL weighted too: mean(w * k3) with k3 = [0.0945349, 0.1931472, 0.0046898, 0.0053605]
+    #   = (0.1890698 + 0.0965736 + 0.0046898 + 0.0160815) / 4 = 0.0766037
+    kl = ppo_loss_terms(jnp.log(RATIOS), jnp.zeros(4), ADV, V_NEW, RETURNS, ENTROPY, clip_eps=0.2,
+                        vf_coef=0.5, entropy_cost=0.01, weights=w)[1]["losses/approx_kl"]
+    np.testing.assert_allclose(float(kl), 0.0766037, rtol=1e-5)
     # the rho-gradient scales by w (i=1: -0.125 * 0.5; i=2: 0.275 * 1; i=0 clipped: 0)
     g = jax.grad(loss)(jnp.log(RATIOS), w)
     # (i=3: 0.45 * 3)

@@ -24,6 +24,8 @@ PPO loss on a minibatch (means over the minibatch):
 With importance weights w_t (the overlapped loop's decoupled clip, ``PPOConfig.overlap_clip =
 "proximal"``: rho_t = pi_new / pi_prox, w_t = pi_prox / pi_behav, no gradient through w):
     L_policy   = -mean( w_t * min(rho_t * A_t, clip(rho_t, 1 - eps, 1 + eps) * A_t) )
+    approx_kl  = mean( w_t * ((rho_t - 1) - log rho_t) )   (the samples are pi_behav's: an
+               action rare under pi_prox would otherwise swing the mean by orders of magnitude)
 Diagnostics: approx_kl = mean((rho - 1) - log rho) (the non-negative "k3" estimator of
 KL(old || new)), clip_frac = mean(|rho - 1| > eps).
 
@@ -114,8 +116,11 @@ def ppo_loss_terms(
     surrogate = ratio * advantages
     surrogate_clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
     clipped_objective = jnp.minimum(surrogate, surrogate_clipped)  # [N]
+    k3 = (ratio - 1.0) - log_ratio  # [N]
     if weights is not None:
-        clipped_objective = jax.lax.stop_gradient(weights) * clipped_objective
+        w = jax.lax.stop_gradient(weights)
+        clipped_objective = w * clipped_objective
+        k3 = w * k3  # the samples are pi_behav's: KL(pi_prox || pi_new) needs the weight too
     policy_loss = -jnp.mean(clipped_objective)
     value_loss = 0.5 * vf_coef * jnp.mean(jnp.square(values_new - returns))
     mean_entropy = jnp.mean(entropy)
@@ -126,7 +131,7 @@ def ppo_loss_terms(
         "losses/policy": policy_loss,
         "losses/value": value_loss,
         "losses/entropy": mean_entropy,
-        "losses/approx_kl": stop(jnp.mean((ratio - 1.0) - log_ratio)),
+        "losses/approx_kl": stop(jnp.mean(k3)),
         "losses/clip_frac": stop(jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
     }
     return total, metrics
