@@ -97,7 +97,7 @@ def _gaussian_logpdf(u, mu, sigma):  # [N, A] -> [N]: sum_j log N(u_j; mu_j, sig
 
 def test_the_proximal_clip_weights_the_lag_by_pi_prox_over_pi_behav():
     """``overlap_clip = "proximal"``: batch 2 is collected with theta_0 and updated from
-    theta_1; its importance weight is pi_theta1(a) / pi_theta0(a), here recomputed as a ratio of
+    theta_1; its importance weight is min(pi_theta1(a) / pi_theta0(a), c), here recomputed as a ratio of
     Gaussian densities of the pre-tanh action (the tanh Jacobian is the same in both and
     cancels), and ``losses/lag_kl`` is the closed-form KL(pi_theta0 || pi_theta1). With no lag
     (batch 1, collected and updated from theta_0) every weight is 1 and the update is the
@@ -117,7 +117,6 @@ def test_the_proximal_clip_weights_the_lag_by_pi_prox_over_pi_behav():
     for a, b in zip(jax.tree.leaves(theta1), jax.tree.leaves(ref_theta1), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-6)
 
-    m2 = learn(theta1, opt1, lr1, b2)[4]
     obs = tr._normalize(b2.normalizer, "actor", b2.data["obs_actor"])
     mu1, sigma1 = (np.asarray(x, np.float64) for x in tr.networks.policy(theta1["actor"], obs))
     mu0, sigma0 = (np.asarray(b2.data[k], np.float64) for k in ("mu", "sigma"))
@@ -126,8 +125,14 @@ def test_the_proximal_clip_weights_the_lag_by_pi_prox_over_pi_behav():
     kl = np.mean(np.sum(np.log(sigma1 / sigma0)
                         + (sigma0**2 + (mu0 - mu1) ** 2) / (2 * sigma1**2) - 0.5, -1))
     assert kl > 1e-6 and np.std(w) > 1e-4  # the lag is there
-    np.testing.assert_allclose(float(m2["losses/is_weight_mean"]), np.mean(w), rtol=1e-4)
-    np.testing.assert_allclose(float(m2["losses/is_weight_max"]), np.max(w), rtol=1e-4)
+    c = 1.01  # the truncation: min(w, c), a share of the weights above it
+    assert 0 < np.mean(w > c) < 1
+    m2 = make_trainer(PointMassEnv(), _cfg(3, overlap_clip="proximal", overlap_weight_max=c)
+                      ).make_learn()(theta1, opt1, lr1, b2)[4]
+    np.testing.assert_allclose(float(m2["losses/is_weight_mean"]), np.mean(np.minimum(w, c)),
+                               rtol=1e-4)
+    np.testing.assert_allclose(float(m2["losses/is_weight_truncated"]), np.mean(w > c),
+                               atol=1e-6)
     np.testing.assert_allclose(float(m2["losses/lag_kl"]), kl, rtol=1e-3)
 
 
@@ -143,3 +148,5 @@ def test_the_behaviour_clip_logs_no_lag():
 def test_overlap_clip_is_checked():
     with pytest.raises(ValueError, match="overlap_clip must be one of behaviour, proximal"):
         toy_ppo_config(overlap_clip="lagged")
+    with pytest.raises(ValueError, match="overlap_weight_max must be >= 1, got 0.5"):
+        toy_ppo_config(overlap_weight_max=0.5)

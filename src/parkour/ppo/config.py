@@ -177,8 +177,13 @@ class PPOConfig:
     collected the batch (one update older than the update's start). ``proximal``: the decoupled
     objective (Hilton et al. 2021), where the clip and the KL of the adaptive rate are taken
     around the parameters the update starts from, and the lag is carried by an importance
-    weight w = pi_prox / pi_behav (``parkour.ppo.losses``); ``losses/lag_kl`` logs
-    KL(pi_behav || pi_prox). Without ``overlap`` the two coincide."""
+    weight w = pi_prox / pi_behav, truncated at ``overlap_weight_max`` (``parkour.ppo.losses``);
+    ``losses/lag_kl`` logs KL(pi_behav || pi_prox). Without ``overlap`` the two coincide."""
+    overlap_weight_max: float = 2.0
+    """Truncation c of the proximal clip's importance weight, w = min(pi_prox / pi_behav, c)
+    (V-trace truncates at 1). Untruncated, the weights of one climb run reached 656 (median of
+    the per-batch maximum 5) and an exp overflow ended it at 7.4M env steps; the share cut is
+    logged as ``losses/is_weight_truncated``."""
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
@@ -226,6 +231,8 @@ class PPOConfig:
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got "
                              f"{self.lr_schedule!r}")
+        if not self.overlap_weight_max >= 1.0:
+            raise ValueError(f"overlap_weight_max must be >= 1, got {self.overlap_weight_max}")
         if self.overlap_clip not in OVERLAP_CLIPS:
             raise ValueError(f"overlap_clip must be one of {', '.join(OVERLAP_CLIPS)}, got "
                              f"{self.overlap_clip!r}")

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -617,21 +618,24 @@ class Trainer:
                   data: dict[str, jax.Array]) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
         """The decoupled clip (``overlap_clip = "proximal"``): the batch [N_l, ...] with its
         old-policy fields (log-prob, mean, std) taken under ``params``, the policy the update
-        starts from (pi_prox), and the importance weight of the one-update lag
+        starts from (pi_prox), and the truncated importance weight of the one-update lag
 
-            w_t = pi_prox(a_t | o_t) / pi_behav(a_t | o_t) = exp(logp_prox_t - logp_behav_t)
+            w_t = min(pi_prox(a_t | o_t) / pi_behav(a_t | o_t), c)       c = overlap_weight_max
 
         so the clip, the approx KL and the adaptive rate's KL measure the update's own step,
         as in the synchronous loop, and w carries the lag (``losses.ppo_loss_terms``).
-        Metrics: KL(pi_behav || pi_prox) and w's mean / max over the global batch."""
+        Metrics: KL(pi_behav || pi_prox), w's mean and the share of truncated weights over the
+        global batch."""
         obs_a = self._normalize(normalizer, "actor", data["obs_actor"])  # [N_l, A_obs]
         mu, sigma = self.networks.policy(params["actor"], obs_a)  # [N_l, A] each
         logp = dist.log_prob(mu, sigma, data["raw_action"], self.networks.config.action_bound)
-        weight = jnp.exp(logp - data["logp"])  # [N_l]
+        log_c = math.log(self.cfg.overlap_weight_max)
+        log_w = logp - data["logp"]  # [N_l]
+        weight = jnp.exp(jnp.minimum(log_w, log_c))  # [N_l], never inf
         lag_kl = dist.kl_divergence(data["mu"], data["sigma"], mu, sigma)  # [N_l]
-        metrics = {"losses/lag_kl": jax.lax.pmean(jnp.mean(lag_kl), AXIS),
-                   "losses/is_weight_mean": jax.lax.pmean(jnp.mean(weight), AXIS),
-                   "losses/is_weight_max": jax.lax.pmax(jnp.max(weight), AXIS)}
+        mean = lambda x: jax.lax.pmean(jnp.mean(x), AXIS)
+        metrics = {"losses/lag_kl": mean(lag_kl), "losses/is_weight_mean": mean(weight),
+                   "losses/is_weight_truncated": mean((log_w > log_c).astype(jnp.float32))}
         return {**data, "logp": logp, "mu": mu, "sigma": sigma, IS_WEIGHT: weight}, metrics
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
