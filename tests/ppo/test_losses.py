@@ -160,26 +160,43 @@ def test_bound_one_is_the_plain_tanh_bitwise():
     assert np.array_equal(np.asarray(dist.log_prob(mu, sigma, u)), np.asarray(old))
 
 
-def test_importance_weights_scale_each_clipped_term_and_carry_no_gradient():
-    """The decoupled clip: L_policy = -mean(w * min(rho A, clip(rho) A)), w a constant."""
+def _decoupled(lp_new, lp_behav, weight_max, lp_prox=None, adv=ADV):
+    n = lp_new.shape[0]
+    return ppo_loss_terms(lp_new, jnp.zeros(n) if lp_prox is None else lp_prox, adv, V_NEW[:n],
+                          RETURNS[:n], ENTROPY[:n], clip_eps=0.2, vf_coef=0.5,
+                          entropy_cost=0.01, logp_behav=lp_behav, weight_max=weight_max)[1]
+
+
+def test_the_decoupled_objective_weights_each_clipped_term_and_carries_no_weight_gradient():
+    """L_policy = -mean(w * min(rho A, clip(rho) A)), w = min(pi_prox / pi_behav, c), a
+    constant; here pi_prox = 1 (log 0) and log pi_behav = -log w."""
     w = jnp.array([2.0, 0.5, 1.0, 3.0])
-
-    def loss(lp, weights):
-        return ppo_loss_terms(lp, jnp.zeros(4), ADV, V_NEW, RETURNS, ENTROPY, clip_eps=0.2,
-                              vf_coef=0.5, entropy_cost=0.01, weights=weights)[1][
-                                  "losses/policy"]
-
+    loss = lambda lp, lb: _decoupled(lp, lb, 10.0)["losses/policy"]
     # min terms [1.2, 0.5, -1.1, -1.8] (test above) times w = [2.4, 0.25, -1.1, -5.4]
     # sum -3.85, mean -0.9625 -> policy loss 0.9625
-    np.testing.assert_allclose(float(loss(jnp.log(RATIOS), w)), 0.9625, rtol=1e-5)
+    np.testing.assert_allclose(float(loss(jnp.log(RATIOS), -jnp.log(w))), 0.9625, rtol=1e-5)
     # approx KL weighted too: mean(w * k3) with k3 = [0.0945349, 0.1931472, 0.0046898, 0.0053605]
     #   = (0.1890698 + 0.0965736 + 0.0046898 + 0.0160815) / 4 = 0.0766037
-    kl = ppo_loss_terms(jnp.log(RATIOS), jnp.zeros(4), ADV, V_NEW, RETURNS, ENTROPY, clip_eps=0.2,
-                        vf_coef=0.5, entropy_cost=0.01, weights=w)[1]["losses/approx_kl"]
-    np.testing.assert_allclose(float(kl), 0.0766037, rtol=1e-5)
-    # the rho-gradient scales by w (i=1: -0.125 * 0.5; i=2: 0.275 * 1; i=0 clipped: 0)
-    g = jax.grad(loss)(jnp.log(RATIOS), w)
-    # (i=3: 0.45 * 3)
+    np.testing.assert_allclose(float(_decoupled(jnp.log(RATIOS), -jnp.log(w), 10.0)[
+        "losses/approx_kl"]), 0.0766037, rtol=1e-5)
+    # the rho-gradient scales by w (i=1: -0.125 * 0.5; i=2: 0.275 * 1; i=3: 0.45 * 3; i=0: 0)
+    g = jax.grad(loss)(jnp.log(RATIOS), -jnp.log(w))
     np.testing.assert_allclose(np.asarray(g), [0.0, -0.0625, 0.275, 1.35], rtol=1e-5, atol=1e-7)
-    np.testing.assert_array_equal(np.asarray(jax.grad(loss, argnums=1)(jnp.log(RATIOS), w)),
-                                  np.zeros(4))
+    np.testing.assert_array_equal(
+        np.asarray(jax.grad(loss, argnums=1)(jnp.log(RATIOS), -jnp.log(w))), np.zeros(4))
+    # truncated at c = 2.5: w = [2, 0.5, 1, 2.5]: [2.4, 0.25, -1.1, -4.5], mean -0.7375
+    np.testing.assert_allclose(float(_decoupled(jnp.log(RATIOS), -jnp.log(w), 2.5)[
+        "losses/policy"]), 0.7375, rtol=1e-5)
+
+
+def test_the_decoupled_objective_survives_an_action_rare_under_pi_prox():
+    """log pi_prox = -200 on pi_behav's sample: rho = e^200 overflows float32 and w = e^-200
+    underflows to 0, but w rho = pi_new / pi_behav = 1: A = +1 takes the clipped branch
+    (w clip(rho) A = 0), A = -1 the unclipped one (-1): policy loss 0.5, gradient [0, 0.5]."""
+    lp_new, lp_behav, lp_prox = jnp.zeros(2), jnp.zeros(2), jnp.full(2, -200.0)
+    adv = jnp.array([1.0, -1.0])
+    m = _decoupled(lp_new, lp_behav, 2.0, lp_prox, adv)
+    assert all(np.isfinite(float(v)) for v in m.values())
+    np.testing.assert_allclose(float(m["losses/policy"]), 0.5, rtol=1e-6)
+    g = jax.grad(lambda lp: _decoupled(lp, lp_behav, 2.0, lp_prox, adv)["losses/policy"])(lp_new)
+    np.testing.assert_allclose(np.asarray(g), [0.0, 0.5], atol=1e-7)

@@ -97,8 +97,8 @@ def _gaussian_logpdf(u, mu, sigma):  # [N, A] -> [N]: sum_j log N(u_j; mu_j, sig
 
 def test_the_proximal_clip_weights_the_lag_by_pi_prox_over_pi_behav():
     """``overlap_clip = "proximal"``: batch 2 is collected with theta_0 and updated from
-    theta_1; its importance weight is min(pi_theta1(a) / pi_theta0(a), c), here recomputed as a ratio of
-    Gaussian densities of the pre-tanh action (the tanh Jacobian is the same in both and
+    theta_1; its importance weight is min(pi_theta1(a) / pi_theta0(a), c), here recomputed as
+    a ratio of Gaussian densities of the pre-tanh action (the tanh Jacobian is the same in both and
     cancels), and ``losses/lag_kl`` is the closed-form KL(pi_theta0 || pi_theta1). With no lag
     (batch 1, collected and updated from theta_0) every weight is 1 and the update is the
     behaviour-clip update."""

@@ -21,11 +21,11 @@ PPO loss on a minibatch (means over the minibatch):
     L_value    = 0.5 * vf_coef * mean( (V_new(obs_t) - R_t)^2 )
     L_entropy  = -entropy_cost * mean( H_hat_t )
     L          = L_policy + L_value + L_entropy
-With importance weights w_t (the overlapped loop's decoupled clip, ``PPOConfig.overlap_clip =
-"proximal"``: rho_t = pi_new / pi_prox, w_t = pi_prox / pi_behav, no gradient through w):
+The decoupled objective (the overlapped loop's ``PPOConfig.overlap_clip = "proximal"``; the
+samples are pi_behav's, the clip is centred on pi_prox, the policy the update starts from):
+    rho_t      = pi_new / pi_prox,   w_t = min(pi_prox / pi_behav, c)   (no gradient through w)
     L_policy   = -mean( w_t * min(rho_t * A_t, clip(rho_t, 1 - eps, 1 + eps) * A_t) )
-    approx_kl  = mean( w_t * ((rho_t - 1) - log rho_t) )   (the samples are pi_behav's: an
-               action rare under pi_prox would otherwise swing the mean by orders of magnitude)
+    approx_kl  = mean( w_t * ((rho_t - 1) - log rho_t) )   (the estimator needs the weight too)
 Diagnostics: approx_kl = mean((rho - 1) - log rho) (the non-negative "k3" estimator of
 KL(old || new)), clip_frac = mean(|rho - 1| > eps).
 
@@ -38,6 +38,8 @@ KL(rollout policy || current policy) of the minibatch before its Adam step:
 """
 
 from __future__ import annotations
+
+import math
 
 import jax
 import jax.numpy as jnp
@@ -97,6 +99,39 @@ def normalize_advantages(
     return (adv - mean) / (std + eps)
 
 
+def decoupled_terms(
+    logp_new: jax.Array,  # [N] log pi_new(a_t)
+    logp_prox: jax.Array,  # [N] log pi_prox(a_t): the policy the update starts from
+    logp_behav: jax.Array,  # [N] log pi_behav(a_t): the policy that sampled a_t
+    advantages: jax.Array,  # [N]
+    *,
+    clip_eps: float,
+    weight_max: float,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The decoupled objective per sample, in log space (module docstring):
+
+        log w       = min(log pi_prox - log pi_behav, log c)          (no gradient)
+        log (w rho) = min(log pi_new - log pi_behav, log rho + log c)
+        objective   = min(w rho A, w clip(rho, 1 - eps, 1 + eps) A)
+        k3          = w rho - w (1 + log rho)                           = w ((rho - 1) - log rho)
+
+    An action rare under pi_prox makes rho = pi_new / pi_prox overflow while w underflows to 0
+    (0 * inf = nan); w rho = pi_new / pi_behav is the synchronous loop's ratio and stays finite,
+    and clip(rho) is taken on log rho, so neither the value nor its gradient meets an inf.
+    Returns (objective [N], k3 [N], clipped [N] float)."""
+    stop = jax.lax.stop_gradient
+    log_c = math.log(weight_max)
+    log_ratio = logp_new - logp_prox  # [N] log rho
+    w = jnp.exp(stop(jnp.minimum(logp_prox - logp_behav, log_c)))  # [N] <= c
+    w_ratio = jnp.exp(jnp.minimum(logp_new - stop(logp_behav), log_ratio + log_c))  # [N]
+    lo, hi = math.log1p(-clip_eps), math.log1p(clip_eps)
+    w_clipped = w * jnp.exp(jnp.clip(log_ratio, lo, hi))  # [N] w clip(rho)
+    objective = jnp.minimum(w_ratio * advantages, w_clipped * advantages)
+    k3 = stop(w_ratio - w * (1.0 + log_ratio))
+    clipped = ((log_ratio < lo) | (log_ratio > hi)).astype(jnp.float32)
+    return objective, k3, clipped
+
+
 def ppo_loss_terms(
     logp_new: jax.Array,  # [N]
     logp_old: jax.Array,  # [N]
@@ -108,20 +143,23 @@ def ppo_loss_terms(
     clip_eps: float,
     vf_coef: float,
     entropy_cost: float,
-    weights: jax.Array | None = None,  # [N] importance weights w_t (None: all 1)
+    logp_behav: jax.Array | None = None,  # [N] the decoupled clip: logp_old is pi_prox's
+    weight_max: float = 2.0,  # its truncation c
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Total PPO loss and its parts (see the module docstring for the equations)."""
-    log_ratio = logp_new - logp_old  # [N]
-    ratio = jnp.exp(log_ratio)  # [N]
-    surrogate = ratio * advantages
-    surrogate_clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
-    clipped_objective = jnp.minimum(surrogate, surrogate_clipped)  # [N]
-    k3 = (ratio - 1.0) - log_ratio  # [N]
-    if weights is not None:
-        w = jax.lax.stop_gradient(weights)
-        clipped_objective = w * clipped_objective
-        k3 = w * k3  # the samples are pi_behav's: KL(pi_prox || pi_new) needs the weight too
-    policy_loss = -jnp.mean(clipped_objective)
+    """Total PPO loss and its parts (see the module docstring for the equations); with
+    ``logp_behav``, the decoupled objective (:func:`decoupled_terms`)."""
+    if logp_behav is None:
+        log_ratio = logp_new - logp_old  # [N]
+        ratio = jnp.exp(log_ratio)  # [N]
+        surrogate = ratio * advantages
+        surrogate_clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantages
+        objective = jnp.minimum(surrogate, surrogate_clipped)  # [N]
+        k3 = (ratio - 1.0) - log_ratio  # [N]
+        clipped = (jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32)
+    else:
+        objective, k3, clipped = decoupled_terms(logp_new, logp_old, logp_behav, advantages,
+                                                 clip_eps=clip_eps, weight_max=weight_max)
+    policy_loss = -jnp.mean(objective)
     value_loss = 0.5 * vf_coef * jnp.mean(jnp.square(values_new - returns))
     mean_entropy = jnp.mean(entropy)
     total = policy_loss + value_loss - entropy_cost * mean_entropy
@@ -132,7 +170,7 @@ def ppo_loss_terms(
         "losses/value": value_loss,
         "losses/entropy": mean_entropy,
         "losses/approx_kl": stop(jnp.mean(k3)),
-        "losses/clip_frac": stop(jnp.mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
+        "losses/clip_frac": stop(jnp.mean(clipped)),
     }
     return total, metrics
 

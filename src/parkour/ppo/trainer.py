@@ -122,8 +122,9 @@ class Transition(struct.PyTreeNode):
     truncation: jax.Array  # [B]
 
 
-IS_WEIGHT = "is_weight"
-"""The update data's key of the decoupled clip's importance weights (``Trainer._proximal``)."""
+LOGP_BEHAV = "logp_behav"
+"""The update data's key of the rollout policy's log-probs under the decoupled clip, where
+``logp`` holds the proximal policy's (``Trainer._proximal``)."""
 
 
 class Pending(struct.PyTreeNode):
@@ -393,7 +394,8 @@ class Trainer:
                 clip_eps=cfg.clip_eps,
                 vf_coef=cfg.vf_coef,
                 entropy_cost=cfg.entropy_cost,
-                weights=mb.get(IS_WEIGHT),
+                logp_behav=mb.get(LOGP_BEHAV),
+                weight_max=cfg.overlap_weight_max,
             )
             kl = dist.kl_divergence(mb["mu"], mb["sigma"], mu, sigma)  # [n]
             metrics["losses/kl"] = jax.lax.stop_gradient(jnp.mean(kl))
@@ -618,12 +620,13 @@ class Trainer:
                   data: dict[str, jax.Array]) -> tuple[dict[str, jax.Array], dict[str, jax.Array]]:
         """The decoupled clip (``overlap_clip = "proximal"``): the batch [N_l, ...] with its
         old-policy fields (log-prob, mean, std) taken under ``params``, the policy the update
-        starts from (pi_prox), and the truncated importance weight of the one-update lag
+        starts from (pi_prox), and the rollout's log-probs kept as ``LOGP_BEHAV`` for the
+        truncated importance weight of the one-update lag
 
             w_t = min(pi_prox(a_t | o_t) / pi_behav(a_t | o_t), c)       c = overlap_weight_max
 
         so the clip, the approx KL and the adaptive rate's KL measure the update's own step,
-        as in the synchronous loop, and w carries the lag (``losses.ppo_loss_terms``).
+        as in the synchronous loop, and w carries the lag (``losses.decoupled_terms``).
         Metrics: KL(pi_behav || pi_prox), w's mean and the share of truncated weights over the
         global batch."""
         obs_a = self._normalize(normalizer, "actor", data["obs_actor"])  # [N_l, A_obs]
@@ -631,12 +634,12 @@ class Trainer:
         logp = dist.log_prob(mu, sigma, data["raw_action"], self.networks.config.action_bound)
         log_c = math.log(self.cfg.overlap_weight_max)
         log_w = logp - data["logp"]  # [N_l]
-        weight = jnp.exp(jnp.minimum(log_w, log_c))  # [N_l], never inf
         lag_kl = dist.kl_divergence(data["mu"], data["sigma"], mu, sigma)  # [N_l]
         mean = lambda x: jax.lax.pmean(jnp.mean(x), AXIS)
-        metrics = {"losses/lag_kl": mean(lag_kl), "losses/is_weight_mean": mean(weight),
+        metrics = {"losses/lag_kl": mean(lag_kl),
+                   "losses/is_weight_mean": mean(jnp.exp(jnp.minimum(log_w, log_c))),
                    "losses/is_weight_truncated": mean((log_w > log_c).astype(jnp.float32))}
-        return {**data, "logp": logp, "mu": mu, "sigma": sigma, IS_WEIGHT: weight}, metrics
+        return {**data, "logp": logp, "mu": mu, "sigma": sigma, LOGP_BEHAV: data["logp"]}, metrics
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
         named = lambda spec: NamedSharding(self.mesh, spec)
