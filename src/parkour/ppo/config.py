@@ -181,9 +181,8 @@ class PPOConfig:
     ``losses/lag_kl`` logs KL(pi_behav || pi_prox). Without ``overlap`` the two coincide."""
     overlap_weight_max: float = 2.0
     """Truncation c of the proximal clip's importance weight, w = min(pi_prox / pi_behav, c)
-    (V-trace truncates at 1). Untruncated, the weights of one climb run reached 656 (median of
-    the per-batch maximum 5) and an exp overflow ended it at 7.4M env steps; the share cut is
-    logged as ``losses/is_weight_truncated``."""
+    (V-trace truncates at 1). Untruncated, the weights of one climb run reached 656 (the median
+    of the per-batch maximum 5); the share cut is logged as ``losses/is_weight_truncated``."""
 
     # --- derived sizes -------------------------------------------------------------------------
     @property
