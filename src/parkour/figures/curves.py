@@ -74,7 +74,8 @@ def plot_beta_study(run_dirs: Sequence[str | Path], out: str | Path,
             ax.set_xlabel(xlabel)
             ax.set_ylabel(what)
             ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=8)
+    if axes[0, 0].get_legend_handles_labels()[0]:  # no line when no run logged beta yet
+        axes[0, 0].legend(fontsize=8)
     fig.suptitle(f"curriculum beta of {len(runs)} runs (0.02 + 0.43 beta m boxes)")
     out = Path(out)
     fig.savefig(out, dpi=110)
