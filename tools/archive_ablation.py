@@ -6,9 +6,10 @@ can continue the ablation from it:
 
 Per finished run (policy.npz and its last metrics row at the budget of its config.json):
 ``policy.npz``, ``policy.json``, ``config.json``, every file under ``eval/`` and
-``metrics.jsonl`` thinned to every ``--every``-th row plus the last ``--tail`` rows (so the
-ablation's final beta, the mean of the last rows, is the full run's), with the columns the
-results and figures read (:data:`KEEP_KEYS`). A run already in DEST is left as it is;
+``metrics.jsonl`` thinned to every ``--every``-th row plus the first ``--head`` rows (the
+early thresholds, e.g. the first iteration that walks, stay exact) and the last ``--tail``
+rows (so the ablation's final beta, the mean of the last rows, is the full run's), with the
+columns the results and figures read (:data:`KEEP_KEYS`). A run already in DEST is left as it is;
 unfinished runs are named and skipped. ROOT's ``results.md``, ``results.json`` and
 ``figures/`` are copied over DEST's (they are regenerated from the runs), with COMMAND.txt.
 
@@ -57,21 +58,22 @@ def finished(run: Path) -> bool:
     return bool(rows) and int(rows[-1].get("iteration", 0)) >= budget(run)
 
 
-def thin(rows: list[dict], every: int, tail: int) -> list[dict]:
-    """Every ``every``-th row, the last ``tail`` rows, :data:`KEEP_KEYS` columns only."""
+def thin(rows: list[dict], every: int, head: int, tail: int) -> list[dict]:
+    """The first ``head`` rows, every ``every``-th row, the last ``tail`` rows;
+    :data:`KEEP_KEYS` columns only."""
     n = len(rows)
     return [{k: r[k] for k in KEEP_KEYS if k in r} for i, r in enumerate(rows)
-            if i % every == 0 or i >= n - tail]
+            if i < head or i % every == 0 or i >= n - tail]
 
 
-def archive_run(run: Path, dest: Path, every: int, tail: int) -> int:
+def archive_run(run: Path, dest: Path, every: int, head: int, tail: int) -> int:
     """Copy one finished run into ``dest`` (which must not exist); returns the rows kept."""
     dest.mkdir(parents=True)
     for f in RUN_FILES:
         shutil.copy2(run / f, dest / f)
     if (run / "eval").is_dir():
         shutil.copytree(run / "eval", dest / "eval")
-    kept = thin(read_metrics(run), every, tail)
+    kept = thin(read_metrics(run), every, head, tail)
     (dest / METRICS_FILE).write_text("".join(json.dumps(r) + "\n" for r in kept))
     return len(kept)
 
@@ -82,14 +84,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dest")
     p.add_argument("--command", required=True, help="the parkour ablate command of ROOT")
     p.add_argument("--every", type=int, default=10, help="keep every N-th metrics row")
+    p.add_argument("--head", type=int, default=1000, help="keep the first N rows")
     p.add_argument("--tail", type=int, default=50, help="keep the last N rows (>= --last-rows)")
     a = p.parse_args(argv)
     root, dest = Path(a.root), Path(a.dest)
     if not root.is_dir():
         print(f"error: {root} is not a folder", file=sys.stderr)
         return 2
-    if a.every < 1 or a.tail < 1:
-        print(f"error: --every and --tail must be >= 1, got {a.every}, {a.tail}", file=sys.stderr)
+    if a.every < 1 or a.tail < 1 or a.head < 0:
+        print(f"error: --every and --tail must be >= 1 and --head >= 0, got {a.every}, "
+              f"{a.tail}, {a.head}", file=sys.stderr)
         return 2
     dest.mkdir(parents=True, exist_ok=True)
     for run in sorted(d for d in root.iterdir() if d.is_dir() and parse_run_name(d.name)):
@@ -98,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         elif not finished(run):
             print(f"skipped {run}: not finished")
         else:
-            n = archive_run(run, dest / run.name, a.every, a.tail)
+            n = archive_run(run, dest / run.name, a.every, a.head, a.tail)
             print(f"archived {run} -> {dest / run.name} ({n} metrics rows)")
     for f in ROOT_FILES:
         if (root / f).is_file():

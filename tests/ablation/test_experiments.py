@@ -400,7 +400,7 @@ def test_an_archived_ablation_continues_elsewhere_with_nothing_to_do(tmp_path, c
     tiny = [a if a != "64" else "192" for a in TINY]  # 3 iterations: a thinned middle
     assert ablate_main(["--runs-dir", str(root), *tiny]) == 0
     assert archive.main([str(root), str(dest), "--command", "parkour ablate ...", "--every", "2",
-                         "--tail", "1"]) == 0
+                         "--head", "0", "--tail", "1"]) == 0
     rows = [json.loads(x) for x in (dest / "none-s0" / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 3] and "by_height/10-15cm/done" not in rows[0]
     shutil.copytree(dest, again)
