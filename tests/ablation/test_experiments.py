@@ -3,6 +3,7 @@ decisions, argv handling; the full ``parkour ablate`` on a tiny budget is a slow
 
 import json
 import math
+import os
 import shutil
 import time
 
@@ -362,6 +363,7 @@ def _fake_job(cfg, progress, log) -> str:
     return "trained"
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="two jobs need two cores")
 def test_a_job_stopped_from_outside_is_interrupted_and_a_failure_is_one_line(
         tmp_path, capsys) -> None:
     """Real job processes: a job interrupted by a signal sent to it (not to the parent) is
