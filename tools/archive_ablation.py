@@ -25,6 +25,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from parkour.ablation.experiments import run_status
 from parkour.ablation.results import parse_run_name
 from parkour.common.runs import (
     CONFIG_FILE,
@@ -33,6 +34,7 @@ from parkour.common.runs import (
     POLICY_SPEC_FILE,
     read_metrics,
 )
+from parkour.training.resume import saved_config
 
 KEEP_KEYS = ("iteration", "env_steps", "time_s", "curriculum/beta", "curriculum/beta_mean",
              "curriculum/beta_max", "env/dr_scale", "episode/waypoints", "episode/done",
@@ -45,17 +47,13 @@ RUN_FILES = (POLICY_FILE, POLICY_SPEC_FILE, CONFIG_FILE)
 ROOT_FILES = ("results.md", "results.json")
 
 
-def budget(run: Path) -> int:
-    """Iterations the run's config.json trains to (``ppo.derived.num_iterations``)."""
-    return int(json.loads((run / CONFIG_FILE).read_text())["ppo"]["derived"]["num_iterations"])
-
-
 def finished(run: Path) -> bool:
-    """policy.npz and config.json present, and the last metrics row at the budget."""
-    if not all((run / f).is_file() for f in (*RUN_FILES, METRICS_FILE)):
+    """policy.json and config.json present, and ``parkour ablate`` counts the run as trained
+    to the budget its config.json records (:func:`parkour.ablation.experiments.run_status`)."""
+    if not all((run / f).is_file() for f in RUN_FILES):
         return False
-    rows = read_metrics(run)
-    return bool(rows) and int(rows[-1].get("iteration", 0)) >= budget(run)
+    cfg = saved_config(run)
+    return cfg is not None and run_status(run, cfg.ppo.num_iterations) == "done"
 
 
 def thin(rows: list[dict], every: int, head: int, tail: int) -> list[dict]:

@@ -68,9 +68,10 @@ class NetworkConfig:
 
 LRSchedule = Literal["fixed", "adaptive_kl", "fixed_then_adaptive_kl"]
 LR_SCHEDULES: tuple[str, ...] = get_args(LRSchedule)
+"""The values of ``PPOConfig.lr_schedule``."""
 OverlapClip = Literal["behaviour", "proximal"]
 OVERLAP_CLIPS: tuple[str, ...] = get_args(OverlapClip)
-"""The values of ``PPOConfig.lr_schedule``."""
+"""The values of ``PPOConfig.overlap_clip``."""
 
 
 @dataclass(frozen=True)

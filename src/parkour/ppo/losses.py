@@ -99,6 +99,16 @@ def normalize_advantages(
     return (adv - mean) / (std + eps)
 
 
+def log_weight(
+    logp_prox: jax.Array,  # [N] log pi_prox(a_t)
+    logp_behav: jax.Array,  # [N] log pi_behav(a_t)
+    weight_max: float,
+) -> jax.Array:
+    """log w_t = min(log pi_prox - log pi_behav, log c) [N]: the decoupled clip's truncated
+    importance weight, in log space (exp of it never overflows: w <= c)."""
+    return jnp.minimum(logp_prox - logp_behav, math.log(weight_max))
+
+
 def decoupled_terms(
     logp_new: jax.Array,  # [N] log pi_new(a_t)
     logp_prox: jax.Array,  # [N] log pi_prox(a_t): the policy the update starts from
@@ -122,7 +132,7 @@ def decoupled_terms(
     stop = jax.lax.stop_gradient
     log_c = math.log(weight_max)
     log_ratio = logp_new - logp_prox  # [N] log rho
-    w = jnp.exp(stop(jnp.minimum(logp_prox - logp_behav, log_c)))  # [N] <= c
+    w = jnp.exp(stop(log_weight(logp_prox, logp_behav, weight_max)))  # [N] <= c
     w_ratio = jnp.exp(jnp.minimum(logp_new - stop(logp_behav), log_ratio + log_c))  # [N]
     lo, hi = math.log1p(-clip_eps), math.log1p(clip_eps)
     w_clipped = w * jnp.exp(jnp.clip(log_ratio, lo, hi))  # [N] w clip(rho)

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -64,6 +63,7 @@ from parkour.ppo.config import PPOConfig
 from parkour.ppo.losses import (
     adapt_learning_rate,
     gae,
+    log_weight,
     next_values,
     normalize_advantages,
     ppo_loss_terms,
@@ -632,13 +632,12 @@ class Trainer:
         obs_a = self._normalize(normalizer, "actor", data["obs_actor"])  # [N_l, A_obs]
         mu, sigma = self.networks.policy(params["actor"], obs_a)  # [N_l, A] each
         logp = dist.log_prob(mu, sigma, data["raw_action"], self.networks.config.action_bound)
-        log_c = math.log(self.cfg.overlap_weight_max)
-        log_w = logp - data["logp"]  # [N_l]
+        log_w = log_weight(logp, data["logp"], self.cfg.overlap_weight_max)  # [N_l]
+        truncated = log_w < logp - data["logp"]  # [N_l] where the truncation cut w
         lag_kl = dist.kl_divergence(data["mu"], data["sigma"], mu, sigma)  # [N_l]
         mean = lambda x: jax.lax.pmean(jnp.mean(x), AXIS)
-        metrics = {"losses/lag_kl": mean(lag_kl),
-                   "losses/is_weight_mean": mean(jnp.exp(jnp.minimum(log_w, log_c))),
-                   "losses/is_weight_truncated": mean((log_w > log_c).astype(jnp.float32))}
+        metrics = {"losses/lag_kl": mean(lag_kl), "losses/is_weight_mean": mean(jnp.exp(log_w)),
+                   "losses/is_weight_truncated": mean(truncated.astype(jnp.float32))}
         return {**data, "logp": logp, "mu": mu, "sigma": sigma, LOGP_BEHAV: data["logp"]}, metrics
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
