@@ -206,6 +206,18 @@ def test_resume_errors(straight, tmp_path):
     bad = toy_ppo_config(total_env_steps=8 * ITER, checkpoint_every=2, learning_rate=5e-4)
     with pytest.raises(ValueError, match="learning_rate"):
         train(PointMassEnv(), bad, run, resume=True, progress=False)
+    # a run from before a field existed: its default resumes, another value is refused
+    run = tmp_path / "older"
+    shutil.copytree(straight.run_dir, run)
+    doc = json.loads((run / "config.json").read_text())
+    del doc["ppo"]["overlap_clip"], doc["ppo"]["overlap_weight_max"]
+    (run / "config.json").write_text(json.dumps(doc))
+    newer = toy_ppo_config(total_env_steps=6 * ITER, checkpoint_every=2, keep_checkpoints=0,
+                           overlap_weight_max=3.0)
+    with pytest.raises(ValueError, match=r"overlap_weight_max: 2\.0 -> 3\.0"):
+        train(PointMassEnv(), newer, run, resume=True, progress=False)
+    same = toy_ppo_config(total_env_steps=6 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    assert train(PointMassEnv(), same, run, resume=True, progress=False).iterations == 6
     # no checkpoint at all
     run = tmp_path / "nockpt"
     shutil.copytree(straight.run_dir, run)

@@ -76,10 +76,15 @@ def claimed(run_dir: Path, resume: bool, overwrite: bool) -> Iterator[None]:
 
 def check_resume_config(run_dir: Path, cfg: PPOConfig) -> dict[str, Any]:
     """The saved ``config.json`` of ``run_dir``, after checking that ``cfg`` differs from its
-    PPO config only in :data:`RESUMABLE_FIELDS` (a resumed run continues the same experiment)."""
+    PPO config only in :data:`RESUMABLE_FIELDS` (a resumed run continues the same experiment).
+
+    A field the saved config lacks was added after the run started; it counts as its default
+    (a new field's default keeps the behaviour the run had), so an older run resumes unless
+    ``cfg`` sets that field to something else."""
     path = run_dir / runs.CONFIG_FILE
     saved = runs.read_json(path)
-    old = dict(runs.get_key(saved, path, "ppo", kind=dict))
+    defaults = json.loads(json.dumps(PPOConfig().to_dict()))
+    old = defaults | dict(runs.get_key(saved, path, "ppo", kind=dict))
     new = json.loads(json.dumps(cfg.to_dict()))
     for d in (old, new):
         d.pop("derived", None)
