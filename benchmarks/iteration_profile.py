@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 
 from parkour.ppo.config import PPOConfig
-from parkour.ppo.rundir import Checkpoints
+from parkour.ppo.rundir import Checkpoints, StepCount
 from parkour.ppo.trainer import make_trainer
 from parkour.task.env import BoxClimbEnv
 from parkour.training.config import preset
@@ -122,7 +122,8 @@ def profile(cfg: PPOConfig, env: BoxClimbEnv, repeats: int) -> dict[str, Any]:
     out["host_s"] = _mean_s(lambda: json.dumps({k: float(v) for k, v in
                                                 jax.device_get(metrics).items()}), repeats)
     with tempfile.TemporaryDirectory() as tmp:
-        saver = Checkpoints(Path(tmp) / "checkpoints", tr.policy_spec(), cfg.batch_size, 2)
+        saver = Checkpoints(Path(tmp) / "checkpoints", tr.policy_spec(),
+                            StepCount(cfg.batch_size), 2)
         count = iter(range(1, 10_000))
         out["checkpoint_s"] = _mean_s(lambda: saver.save(next(count), holder["s"]) or 0,
                                       max(1, repeats // 4))

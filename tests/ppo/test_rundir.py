@@ -119,12 +119,35 @@ def test_fork_with_the_same_config_continues_the_parent_bitwise(straight, tmp_pa
     assert rows[2]["time_s"] > rows[1]["time_s"] == first.history[-1]["time_s"]
     origin = json.loads((child.run_dir / "config.json").read_text())["init_from"]
     assert origin == {"run": str(parent.resolve()), "checkpoint": "step_000000002",
-                      "iteration": 2}
+                      "iteration": 2, "env_steps": 2 * ITER}
     assert len((parent / "metrics.jsonl").read_text().splitlines()) == 2  # parent untouched
     # a resumed fork keeps the record of its parent
     more = toy_ppo_config(total_env_steps=5 * ITER, checkpoint_every=2, keep_checkpoints=0)
     train(PointMassEnv(), more, child.run_dir, resume=True, progress=False)
     assert json.loads((child.run_dir / "config.json").read_text())["init_from"] == origin
+
+
+def test_a_fork_with_a_longer_unroll_counts_env_steps_on_from_the_parent(straight, tmp_path):
+    """A fork that doubles the unroll (2 * ITER env steps an iteration) continues the parent's
+    env-step count: after the parent's 4 iterations (4 * ITER) a budget of 8 * ITER is 2 more
+    iterations, rows 5 and 6 at 6 and 8 * ITER; checkpoint meta, the result, and a resume to
+    12 * ITER count the same way."""
+    def cfg(total: int):
+        return toy_ppo_config(total_env_steps=total * ITER, unroll_length=32, checkpoint_every=1,
+                              keep_checkpoints=0)
+
+    child = train(PointMassEnv(), cfg(8), tmp_path / "long", progress=False,
+                  init_from=straight.run_dir)
+    assert [(r["iteration"], r["env_steps"]) for r in child.history] == [(5, 6 * ITER),
+                                                                         (6, 8 * ITER)]
+    assert child.env_steps == 8 * ITER and child.iterations == 6
+    meta = json.loads((child.run_dir / "checkpoints" / "step_000000006" / "meta.json").read_text())
+    assert meta["env_steps"] == 8 * ITER
+    more = train(PointMassEnv(), cfg(12), child.run_dir, resume=True, progress=False)
+    assert [r["env_steps"] for r in more.history] == [10 * ITER, 12 * ITER]
+    rows = [json.loads(x) for x in (child.run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["env_steps"] for r in rows] == [ITER, 2 * ITER, 3 * ITER, 4 * ITER, 6 * ITER,
+                                              8 * ITER, 10 * ITER, 12 * ITER]
 
 
 def test_fork_takes_the_new_learning_rate_and_refuses_bad_parents(straight, tmp_path, capsys):

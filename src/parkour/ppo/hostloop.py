@@ -47,8 +47,10 @@ class HostLoop:
 
     def __init__(self, trainer: Trainer, run_dir: Path, state: TrainState, start: int,
                  sinks: MetricsSinks, bar: ProgressBar, eval_fn: EvalFn | None,
-                 time_offset: float = 0.0):
+                 time_offset: float = 0.0, steps: rundir.StepCount | None = None):
         self.trainer, self.cfg = trainer, trainer.cfg
+        self.steps = rundir.StepCount(self.cfg.batch_size) if steps is None else steps
+        self.total = self.steps.last_iteration(self.cfg.total_env_steps)  # the last iteration
         self.time_offset = time_offset  # training seconds before this call (resume / fork)
         self.run_dir = run_dir
         self.state = state
@@ -59,7 +61,7 @@ class HostLoop:
         self.health = UpdateHealth(self.cfg)
         self.policy_spec = trainer.policy_spec()
         self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
-                                              self.cfg.batch_size, self.cfg.keep_checkpoints)
+                                              self.steps, self.cfg.keep_checkpoints)
         self._programs: dict[tuple[int, bool], Callable] = {}
         # 'fixed_then_adaptive_kl': the phase; a run whose rows reached the switch stays adaptive
         self.switching = self.cfg.lr_schedule == "fixed_then_adaptive_kl"
@@ -96,7 +98,7 @@ class HostLoop:
                          f"{cfg.desired_kl:g} from here on")
 
     def run(self) -> None:
-        """Train up to ``cfg.num_iterations``. A stop signal keeps the newest state (checkpoint
+        """Train up to ``self.total`` iterations. A stop signal keeps the newest state (checkpoint
         and policy) and raises KeyboardInterrupt; the sinks and the bar are closed either way."""
         interrupts = DeferredInterrupts(self.bar.log)
         try:
@@ -116,7 +118,7 @@ class HostLoop:
         after each: flush the rows, update the bar, checkpoint every ``cfg.checkpoint_every``
         iterations and at the end, and stop here if a signal came."""
         cfg = self.cfg
-        total, per, batch = cfg.num_iterations, cfg.iterations_per_dispatch, cfg.batch_size
+        total, per, batch = self.total, cfg.iterations_per_dispatch, cfg.batch_size
         if self.start < total:
             self._program(min(per, total - self.start))  # compile before the clock starts
         interrupts.check()
@@ -135,7 +137,7 @@ class HostLoop:
                                  batch / dt)
                 self.sinks.flush_rows()
                 it += k
-                self.bar.update(it * batch, self.history[-1])
+                self.bar.update(self.steps.env_steps(it), self.history[-1])
                 if it == total or (cfg.checkpoint_every and it % cfg.checkpoint_every == 0):
                     self.checkpoints.save(it, self.state)
                     self.sinks.flush()
@@ -146,7 +148,7 @@ class HostLoop:
         """The metrics row of iteration ``n_done`` (``last``: the dispatch's last, the one
         ``state`` is of): raise FloatingPointError when it is not finite, else write it, run
         ``eval_fn`` when due and log the update-health warning."""
-        cfg, batch = self.cfg, self.cfg.batch_size
+        cfg, env_steps = self.cfg, self.steps.env_steps(n_done)
         bad = _non_finite(metrics)
         if last and int(self.state.iteration) != n_done and not bad:
             bad["parameters"] = float("nan")  # the guard rejected an update
@@ -154,7 +156,7 @@ class HostLoop:
             raise FloatingPointError(self._save_last_good(n_done, bad))
         row: dict[str, Any] = {
             "iteration": n_done,
-            "env_steps": n_done * batch,
+            "env_steps": env_steps,
             "time_s": time.perf_counter() - t_start - lag,
         }
         row.update({name: json_value(v) for name, v in metrics.items()})
@@ -163,7 +165,7 @@ class HostLoop:
                 and n_done % cfg.eval_every == 0):
             evaluated = self.eval_fn(self.state, n_done)
             row.update({name: json_value(v) for name, v in evaluated.items()})
-        self.sinks.write(row, step=n_done * batch)
+        self.sinks.write(row, step=env_steps)
         self.history.append(row)
         self._maybe_switch(n_done, row)
         warning = self.health.check(n_done, metrics)
@@ -176,7 +178,7 @@ class HostLoop:
         already of that iteration) and ``policy.npz``. Returns the one-line error message."""
         good = int(self.state.iteration)
         names = ", ".join(f"{k} = {v}" for k, v in sorted(bad.items()))
-        env_steps = n_done * self.cfg.batch_size
+        env_steps = self.steps.env_steps(n_done)
         head = f"non-finite {names} at iteration {n_done} (env steps {env_steps})"
         if good == 0:
             return f"{head}; no iteration finished before it, nothing saved"

@@ -120,12 +120,13 @@ def _train_claimed(
         doc = rundir.config_document(trainer, extra_config)
         rundir.write_config(run_dir, doc if origin is None else doc | {"init_from": origin})
 
-    batch = cfg.batch_size
-    sinks = MetricsSinks(run_dir, main, purge_step=start * batch if resume else None)
-    bar = ProgressBar(progress and main, cfg.num_iterations * batch, start * batch, show)
+    steps = rundir.step_count(cfg, origin)
+    sinks = MetricsSinks(run_dir, main, purge_step=steps.env_steps(start) if resume else None)
+    bar = ProgressBar(progress and main, steps.env_steps(steps.last_iteration(cfg.total_env_steps)),
+                      steps.env_steps(start), show)
     loop_type = OverlapLoop if cfg.overlap else HostLoop
     loop = loop_type(trainer, run_dir, state, start, sinks, bar, eval_fn,
-                     rundir.elapsed_s(run_dir))
+                     rundir.elapsed_s(run_dir), steps)
     loop.run()
 
     state = loop.state
@@ -139,5 +140,5 @@ def _train_claimed(
         history=loop.history,
         policy_path=policy_path,
         iterations=done_iters,
-        env_steps=done_iters * batch,
+        env_steps=steps.env_steps(done_iters),
     )

@@ -67,7 +67,7 @@ class OverlapLoop(HostLoop):
     def _drain_point(self, n: int) -> bool:
         """Iteration ``n`` ends with an empty pipeline: checkpoint, evaluation or the end."""
         cfg = self.cfg
-        return (n >= cfg.num_iterations
+        return (n >= self.total
                 or bool(cfg.checkpoint_every and n % cfg.checkpoint_every == 0)
                 or bool(self.eval_fn is not None and cfg.eval_every
                         and n % cfg.eval_every == 0))
@@ -86,7 +86,7 @@ class OverlapLoop(HostLoop):
     def _iterate(self, interrupts: DeferredInterrupts) -> None:
         """Iterations with the next rollout beside each update, drained at the drain points
         (checkpoints there); a stop signal drains first, so the saved state is whole."""
-        total = self.cfg.num_iterations
+        total = self.total
         if self.start >= total:
             return
         collect = self._compile()
@@ -132,7 +132,7 @@ class OverlapLoop(HostLoop):
                      self.cfg.batch_size / (now - self._t_prev))
         self._t_prev = now
         self.sinks.flush_rows()
-        self.bar.update(n * self.cfg.batch_size, self.history[-1])
+        self.bar.update(self.steps.env_steps(n), self.history[-1])
         return None if following is None else (self.state, following[1], following[2])
 
     def _maybe_checkpoint(self, it: int, force: bool = False) -> None:

@@ -181,8 +181,9 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
     Adam moments, normalizer, envs and curriculum levels, episode statistics, RNG key,
     iteration) but the learning rate, which is ``like``'s: the new config's starting rate.
     The configs may differ wherever the state's shapes agree (a changed number of envs or
-    network widths is a CheckpointError naming the difference). Returns (state, iteration,
-    the ``init_from`` record for config.json)."""
+    network widths is a CheckpointError naming the difference); a changed unroll length counts
+    its env steps on from the parent's (:class:`StepCount`). Returns (state, iteration, the
+    ``init_from`` record for config.json)."""
     root = parent / runs.CHECKPOINT_DIR
     if not runs.is_run_dir(parent) or ckpt.latest_checkpoint(root) is None:
         raise FileNotFoundError(f"--init-from {parent}: not a run directory with a complete "
@@ -193,7 +194,8 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
     start = int(meta["iteration"])
     if distributed.is_main():
         truncate_metrics(run_dir / runs.METRICS_FILE, start, source=parent / runs.METRICS_FILE)
-    record = {"run": str(parent.resolve()), "checkpoint": latest.name, "iteration": start}
+    record = {"run": str(parent.resolve()), "checkpoint": latest.name, "iteration": start,
+              "env_steps": int(meta["env_steps"])}
     had, new = float(state.learning_rate), float(like.learning_rate)
     if distributed.is_main() and not math.isclose(had, new, rel_tol=1e-6):
         print(f"--init-from: the learning rate starts at {new:.3g} (this config's), not at the "
@@ -226,17 +228,48 @@ def write_config(run_dir: Path, doc: dict[str, Any]) -> None:
 
 
 @dataclass(frozen=True)
+class StepCount:
+    """Env steps against iterations: a run counts ``batch`` env steps an iteration from
+    ``(iter0, steps0)``, where its batch size began (0, 0; a fork: the parent's checkpoint,
+    whose batch may differ)::
+
+        env_steps(n) = steps0 + (n - iter0) * batch
+        last = iter0 + ceil((total_env_steps - steps0) / batch)
+    """
+
+    batch: int
+    iter0: int = 0
+    steps0: int = 0
+
+    def env_steps(self, iteration: int) -> int:
+        return self.steps0 + (iteration - self.iter0) * self.batch
+
+    def last_iteration(self, total_env_steps: int) -> int:
+        """The iteration at which ``total_env_steps`` is reached (rounded up)."""
+        return self.iter0 + max(0, -(-(total_env_steps - self.steps0) // self.batch))
+
+
+def step_count(cfg: PPOConfig, origin: dict[str, Any] | None) -> StepCount:
+    """The run's :class:`StepCount`: from its fork record (``init_from`` in config.json, with
+    the parent's ``env_steps`` at the checkpoint forked from), else from iteration 0. A fork
+    recorded before the record had ``env_steps`` kept its parent's batch."""
+    if origin is None or "env_steps" not in origin:
+        return StepCount(cfg.batch_size)
+    return StepCount(cfg.batch_size, int(origin["iteration"]), int(origin["env_steps"]))
+
+
+@dataclass(frozen=True)
 class Checkpoints:
     """The run's orbax checkpoints: where, what their meta holds, how many are kept."""
 
     root: Path  # RUN/checkpoints
     policy_spec: dict[str, Any]
-    batch: int  # env steps per iteration
+    steps: StepCount
     keep: int
 
     def save(self, iteration: int, state: TrainState) -> None:
         """Checkpoint ``state`` as of ``iteration`` (every process)."""
-        meta = {"policy_spec": self.policy_spec, "env_steps": iteration * self.batch}
+        meta = {"policy_spec": self.policy_spec, "env_steps": self.steps.env_steps(iteration)}
         ckpt.save_checkpoint(self.root, iteration, state, meta, self.keep)
 
     def save_if_newer(self, iteration: int, state: TrainState) -> None:
