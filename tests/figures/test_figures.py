@@ -61,6 +61,7 @@ def test_discover_runs_groups_by_variant(ablation) -> None:
     runs = discover_runs(ablation)
     assert list(runs) == ["none", "dr_rp"]  # paper order
     assert [p.name for p in runs["none"]] == ["none-s0", "none-s1"]
+    assert list(discover_runs(ablation, ["dr_rp", "dr"])) == ["dr_rp"]  # ablate --variants
     assert list(discover_runs(ablation / "dr_rp-s0")) == ["dr_rp-s0"]  # no config: dir name
 
 

@@ -277,7 +277,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     if not args.no_figures:
         from parkour.figures.ablation import plot_figures
 
-        for p in plot_figures(root, root / "figures"):
+        for p in plot_figures(root, root / "figures", args.variants):
             log(f"figure: {p}")
     res["status"] = status
     return res

@@ -74,9 +74,11 @@ def _run_variant(run: Path) -> str:
     return load_env_config(run).curriculum.variant
 
 
-def discover_runs(path: str | Path) -> Runs:
+def discover_runs(path: str | Path, variants: Sequence[str] | None = None) -> Runs:
     """``{label: [run dirs]}``: one run dir (label = its variant), or an ablation root whose
-    sub-folders ``<variant>-s<seed>`` are grouped by variant (other run folders by name)."""
+    sub-folders ``<variant>-s<seed>`` are grouped by variant (other run folders by name);
+    with ``variants``, only the root's runs of those variants (what ``parkour ablate
+    --variants`` tabulates: another process's run in the same root stays out)."""
     path = Path(path)
     if run_files.has_metrics(path):
         return {_run_variant(path): [path]}
@@ -86,7 +88,9 @@ def discover_runs(path: str | Path) -> Runs:
         if not run_files.has_metrics(d):
             continue
         parsed = parse_run_name(d.name)
-        runs.setdefault(parsed[0] if parsed else d.name, []).append(d)
+        label = parsed[0] if parsed else d.name
+        if variants is None or label in variants:
+            runs.setdefault(label, []).append(d)
     order = {v: i for i, v in enumerate(VARIANTS)}
     return dict(sorted(runs.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])))
 
@@ -328,14 +332,16 @@ def _has(runs: Runs, stem: str, sub: str | None = None) -> bool:
     return any(run_files.sweep_file(d, stem, sub).is_file() for ds in runs.values() for d in ds)
 
 
-def plot_figures(path: str | Path | None, out: str | Path | None = None) -> list[Path]:
-    """Write Fig. 4 and, for the runs under ``path``, every figure that has data; returns the
-    PNG paths. ``out`` defaults to ``path/figures`` (``figures`` without a path)."""
+def plot_figures(path: str | Path | None, out: str | Path | None = None,
+                 variants: Sequence[str] | None = None) -> list[Path]:
+    """Write Fig. 4 and, for the runs under ``path`` (of ``variants``, default all), every
+    figure that has data; returns the PNG paths. ``out`` defaults to ``path/figures``
+    (``figures`` without a path)."""
     out = Path(out) if out is not None else (Path(path) / "figures" if path else Path("figures"))
     written = [_save(fig4_terrain(), out / FILES["fig4"])]
     if path is None:
         return written
-    runs = discover_runs(path)
+    runs = discover_runs(path, variants)
     if not runs:
         raise FileNotFoundError(f"no training runs (metrics.jsonl) in or under {path}")
     written.append(_save(fig5_curriculum(runs), out / FILES["fig5_curriculum"]))
