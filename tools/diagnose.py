@@ -40,9 +40,9 @@ def _share(num: float, den: float) -> str:
     return f"{num / den:.2f}" if den else "-"
 
 
-def window_row(rows: list[dict[str, Any]], num_envs: int, batch: int,
-               stride: int) -> list[str]:
-    """The table cells of one window's rows (``stride``: iterations between two rows)."""
+def window_row(rows: list[dict[str, Any]], num_envs: int, stride: int) -> list[str]:
+    """The table cells of one window's rows (``stride``: iterations between two rows; each
+    row's ``_batch``: its iteration's env steps, see :func:`with_batch`)."""
     last = rows[-1]
     done = _sum(rows, "episode/done_count")
     gated = _sum(rows, "curriculum/gated_count")
@@ -50,7 +50,7 @@ def window_row(rows: list[dict[str, Any]], num_envs: int, batch: int,
     demoted = _sum(rows, "curriculum/demoted_count")
     causes = " / ".join(_share(_sum(rows, f"curriculum/demoted_{c}_count"), demoted)
                         for c in ("fall", "timeout", "box"))
-    steps = len(rows) * batch  # env steps of the iterations whose counts are present
+    steps = sum(r["_batch"] for r in rows)  # env steps of the iterations whose counts are present
     bins = []
     for b in BINS:
         n = _sum(rows, f"by_height/{b}/done_count")
@@ -84,12 +84,25 @@ HEADER = ["window", "mean / max beta", "success", "fall", "time-out", "gated", "
           "s / iteration", "env-steps/s"]
 
 
+def with_batch(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each row with ``_batch``, the env steps of its iteration from the rows themselves,
+    (env_steps - previous env_steps) / (iteration - previous iteration): a fork may have
+    changed the unroll length, so the run's config.json gives only its own batch."""
+    prev_it, prev_steps = 0, 0
+    out = []
+    for r in rows:
+        per = (r["env_steps"] - prev_steps) / max(r["iteration"] - prev_it, 1)
+        out.append({**r, "_batch": per})
+        prev_it, prev_steps = r["iteration"], r["env_steps"]
+    return out
+
+
 def diagnose(run: Path, window: int, min_beta: float) -> list[str]:
     """Markdown table lines of ``run``."""
     cfg = json.loads((run / "config.json").read_text())
     ppo = cfg["ppo"]
-    num_envs, batch = ppo["num_envs"], ppo["num_envs"] * ppo["unroll_length"]
-    rows = _rows(run)
+    num_envs = ppo["num_envs"]
+    rows = with_batch(_rows(run))
     stride = rows[1]["iteration"] - rows[0]["iteration"] if len(rows) > 1 else 1
     lines = [f"{run.name}: {num_envs} envs x {ppo['unroll_length']}", "",
              "| " + " | ".join(HEADER) + " |", "|" + " --- |" * len(HEADER)]
@@ -99,7 +112,7 @@ def diagnose(run: Path, window: int, min_beta: float) -> list[str]:
     for group in groups.values():
         if group[-1]["curriculum/beta_mean"] < min_beta:
             continue
-        cells = window_row(group, num_envs, batch, stride)
+        cells = window_row(group, num_envs, stride)
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
