@@ -91,6 +91,11 @@ def test_results_table_from_synthetic_runs(synthetic) -> None:
         {"mean": 450.0, "std": 50.0, "min": 400.0, "max": 500.0, "n": 2})}
     assert dr_rp["reach"]["0.95"]["reached"] == 1
     assert res["variants"]["rp"]["reach"]["0.1"]["reached"] == 0
+    # one ablate call's seeds only (another process may train seed 1 in the same root)
+    first = collect_results(synthetic, ["none", "dr_rp"], [0.1], 2, seeds=range(0, 1))
+    assert {v: r["final_beta"]["n"] for v, r in first["variants"].items()} == {"none": 1,
+                                                                              "dr_rp": 1}
+    assert first["variants"]["none"]["final_beta"]["mean"] == pytest.approx(0.5)  # seed 0's
     # success: mean over heights per seed (0.25, 0.75), then over seeds
     assert none["mean_success"]["mean"] == pytest.approx(0.5)
     assert dr_rp["mean_success"] is None

@@ -61,7 +61,9 @@ def test_discover_runs_groups_by_variant(ablation) -> None:
     runs = discover_runs(ablation)
     assert list(runs) == ["none", "dr_rp"]  # paper order
     assert [p.name for p in runs["none"]] == ["none-s0", "none-s1"]
-    assert list(discover_runs(ablation, ["dr_rp", "dr"])) == ["dr_rp"]  # ablate --variants
+    only = discover_runs(ablation, {"dr_rp-s0", "none-s1", "dr-s0"})  # one ablate call's runs
+    assert {k: [p.name for p in v] for k, v in only.items()} == {"none": ["none-s1"],
+                                                                 "dr_rp": ["dr_rp-s0"]}
     assert list(discover_runs(ablation / "dr_rp-s0")) == ["dr_rp-s0"]  # no config: dir name
 
 

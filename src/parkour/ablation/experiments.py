@@ -271,13 +271,14 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
                     root / name, cfg.env.curriculum.variant, args, log)
     if not distributed.is_main():  # process 0 writes the results and figures
         return {"status": status}
-    res = collect_results(root, args.variants, args.thresholds, args.last_rows)
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    res = collect_results(root, args.variants, args.thresholds, args.last_rows, seeds)
     md, _ = write_results(root, res)
     log(md.read_text())
     if not args.no_figures:
         from parkour.figures.ablation import plot_figures
 
-        for p in plot_figures(root, root / "figures", args.variants):
+        for p in plot_figures(root, root / "figures", set(cfgs)):
             log(f"figure: {p}")
     res["status"] = status
     return res

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -74,11 +74,11 @@ def _run_variant(run: Path) -> str:
     return load_env_config(run).curriculum.variant
 
 
-def discover_runs(path: str | Path, variants: Sequence[str] | None = None) -> Runs:
+def discover_runs(path: str | Path, only: Collection[str] | None = None) -> Runs:
     """``{label: [run dirs]}``: one run dir (label = its variant), or an ablation root whose
     sub-folders ``<variant>-s<seed>`` are grouped by variant (other run folders by name);
-    with ``variants``, only the root's runs of those variants (what ``parkour ablate
-    --variants`` tabulates: another process's run in the same root stays out)."""
+    with ``only``, the root's runs of those names (what one ``parkour ablate`` call tabulates:
+    another process's run in the same root stays out)."""
     path = Path(path)
     if run_files.has_metrics(path):
         return {_run_variant(path): [path]}
@@ -88,9 +88,8 @@ def discover_runs(path: str | Path, variants: Sequence[str] | None = None) -> Ru
         if not run_files.has_metrics(d):
             continue
         parsed = parse_run_name(d.name)
-        label = parsed[0] if parsed else d.name
-        if variants is None or label in variants:
-            runs.setdefault(label, []).append(d)
+        if only is None or d.name in only:
+            runs.setdefault(parsed[0] if parsed else d.name, []).append(d)
     order = {v: i for i, v in enumerate(VARIANTS)}
     return dict(sorted(runs.items(), key=lambda kv: (order.get(kv[0], len(order)), kv[0])))
 
@@ -333,15 +332,15 @@ def _has(runs: Runs, stem: str, sub: str | None = None) -> bool:
 
 
 def plot_figures(path: str | Path | None, out: str | Path | None = None,
-                 variants: Sequence[str] | None = None) -> list[Path]:
-    """Write Fig. 4 and, for the runs under ``path`` (of ``variants``, default all), every
+                 only: Collection[str] | None = None) -> list[Path]:
+    """Write Fig. 4 and, for the runs under ``path`` (named in ``only``, default all), every
     figure that has data; returns the PNG paths. ``out`` defaults to ``path/figures``
     (``figures`` without a path)."""
     out = Path(out) if out is not None else (Path(path) / "figures" if path else Path("figures"))
     written = [_save(fig4_terrain(), out / FILES["fig4"])]
     if path is None:
         return written
-    runs = discover_runs(path, variants)
+    runs = discover_runs(path, only)
     if not runs:
         raise FileNotFoundError(f"no training runs (metrics.jsonl) in or under {path}")
     written.append(_save(fig5_curriculum(runs), out / FILES["fig5_curriculum"]))
