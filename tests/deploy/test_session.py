@@ -272,16 +272,19 @@ def test_a_non_finite_observation_or_action_stops_the_policy(params, tmp_path):
 
 def test_loop_overruns_are_counted_and_a_run_of_them_damps(params, tmp_path):
     """A policy that takes 25 ms (> the 20 ms tick) on ticks 3-4: two overruns, reported, no
-    fault; from tick 10 on every tick: the 5th in a row damps."""
-    calls = {"n": 0}
+    fault; from tick 10 on every tick: the 5th in a row damps. The tick's work is timed on
+    the session's work timer, here one that only the slow policy advances, so a loaded
+    machine's other ticks do not overrun."""
+    calls, work = {"n": 0}, {"s": 0.0}
 
     def slow(obs):
         calls["n"] += 1
         if calls["n"] in (3, 4) or calls["n"] >= 10:
-            time.sleep(0.025)
+            work["s"] += 0.025
         return np.zeros(12, np.float32)
 
     s, robot, lines = _session(params, tmp_path, policy=slow)
+    s.side.work_timer = lambda: work["s"]
     code, rec = _run(s)
     assert code == EXIT_FAULT and [f["rule"] for f in rec.faults] == ["overruns"]
     assert rec.summary["overruns"] == 7 and np.nansum(rec.steps["overrun"]) == 7

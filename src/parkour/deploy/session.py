@@ -132,6 +132,9 @@ class RobotSide:
     sport: SportMode
     clock: Callable[[], float] = time.monotonic
     """Time of the pose ages and the printed lines (the simulator's: its sim time)."""
+    work_timer: Callable[[], float] = time.perf_counter
+    """Wall time of a tick's work, for the overrun rule (a test's own, so that a loaded
+    machine's slow ticks do not count)."""
     close: Callable[[], None] = lambda: None
     """Release what ``connect`` and the pose source hold (sockets, threads) at the end."""
 
@@ -367,7 +370,7 @@ class DeploySession:
         """Poll the operator, read and check the robot state (and the pose), compute, send and
         log the command, check the timing, let ``control_dt`` pass."""
         assert self.robot is not None
-        t0 = time.perf_counter()
+        t0 = self.side.work_timer()
         self._row = {"t": self.now(), "phase": self.phase.value, "fault": ""}
         requests = self.side.operator.poll()
         if ESTOP in requests:
@@ -380,7 +383,7 @@ class DeploySession:
             self._check_pose()
         cmd = command(state, requests)
         self._send(cmd)
-        self._finish_tick(state, cmd, time.perf_counter() - t0)
+        self._finish_tick(state, cmd, self.side.work_timer() - t0)
         self.robot.step_time(self.params.control_dt)
         return requests
 
