@@ -91,8 +91,9 @@ def test_results_table_from_synthetic_runs(synthetic) -> None:
         {"mean": 450.0, "std": 50.0, "min": 400.0, "max": 500.0, "n": 2})}
     assert dr_rp["reach"]["0.95"]["reached"] == 1
     assert res["variants"]["rp"]["reach"]["0.1"]["reached"] == 0
-    # one ablate call's seeds only (another process may train seed 1 in the same root)
-    first = collect_results(synthetic, ["none", "dr_rp"], [0.1], 2, seeds=range(0, 1))
+    # one ablate call's runs only (another process may train seed 1 in the same root)
+    first = collect_results(synthetic, ["none", "dr_rp"], [0.1], 2,
+                            only={"none-s0", "dr_rp-s0"})
     assert {v: r["final_beta"]["n"] for v, r in first["variants"].items()} == {"none": 1,
                                                                               "dr_rp": 1}
     assert first["variants"]["none"]["final_beta"]["mean"] == pytest.approx(0.5)  # seed 0's

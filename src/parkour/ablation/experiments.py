@@ -271,8 +271,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
                     root / name, cfg.env.curriculum.variant, args, log)
     if not distributed.is_main():  # process 0 writes the results and figures
         return {"status": status}
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    res = collect_results(root, args.variants, args.thresholds, args.last_rows, seeds)
+    res = collect_results(root, args.variants, args.thresholds, args.last_rows, set(cfgs))
     md, _ = write_results(root, res)
     log(md.read_text())
     if not args.no_figures:

@@ -163,16 +163,16 @@ def relative_improvement(results: dict[str, Any], better: str = "dr_rp",
 
 def collect_results(
     root: str | Path, variants: Sequence[str], thresholds: Sequence[float], last_rows: int,
-    seeds: Collection[int] | None = None,
+    only: Collection[str] | None = None,
 ) -> dict[str, Any]:
     """Scan ``root/<variant>-s<seed>/`` and summarise every variant that has runs (with
-    ``seeds``, only those seeds: what one ``parkour ablate --seeds`` call covers, so a run
-    another process is training in the same root stays out of its table)."""
+    ``only``, the runs of those names: what one ``parkour ablate`` call covers, as its figures
+    do, so a run another process is training in the same root stays out of its table)."""
     root = Path(root)
     found: dict[str, dict[int, Path]] = {}
     for d in sorted(p for p in root.iterdir() if p.is_dir()) if root.is_dir() else []:
         parsed = parse_run_name(d.name)
-        if (parsed and parsed[0] in variants and (seeds is None or parsed[1] in seeds)
+        if (parsed and parsed[0] in variants and (only is None or d.name in only)
                 and run_files.has_metrics(d)):
             found.setdefault(parsed[0], {})[parsed[1]] = d
     res: dict[str, Any] = {
