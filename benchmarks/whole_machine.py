@@ -18,6 +18,8 @@ so the cases stay what they say whatever the preset's default):
                       work on this machine
     two_jobs_overlap  the same with ``--ppo.overlap --ppo.overlap-clip proximal`` in each (the
                       overlap fills a one-core run's physics waits with its update)
+    workers           ``--workers N`` (N = the cores this process may use): one run on N
+                      pinned processes, reducing through shared memory
 
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
@@ -38,7 +40,7 @@ SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
 CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
-         "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True)}
+         "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False)}
 """case: (loop flags, pinned to one core)."""
 
 
@@ -75,6 +77,8 @@ def main() -> None:
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
+                if case == "workers":
+                    cmd += ["--workers", str(len(cpus))]
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
                 sps[case].append(_sps([cmd], runs, [name], a.warmup))

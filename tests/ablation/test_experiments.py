@@ -236,7 +236,7 @@ def test_core_sets_split_the_allowed_cores() -> None:
     assert core_sets(1, [2, 3]) == [(2, 3)]
     with pytest.raises(ValueError, match="--jobs 3 exceeds the 2 cores"):
         core_sets(3, [0, 1])
-    with pytest.raises(ValueError, match="jobs must be >= 1"):
+    with pytest.raises(ValueError, match="--jobs must be >= 1"):
         core_sets(0, [0, 1])
 
 

@@ -1,6 +1,7 @@
 """Training over JAX's distributed runtime (parkour.common.distributed), with real processes on
-127.0.0.1 and JAX's CPU collectives (gloo): 2 processes x 1 device train the same numbers as
-1 process x 2 devices; flags are checked before anything starts."""
+127.0.0.1 (the trainer's reductions through shared memory, parkour.common.shm; the rest over
+JAX's CPU collectives, gloo): 2 processes x 1 device train the same numbers as 1 process x 2
+devices; flags are checked before anything starts."""
 
 from __future__ import annotations
 
@@ -31,6 +32,11 @@ def _env(devices: int) -> dict[str, str]:
     return env
 
 
+def _gloo() -> dict[str, str]:
+    """One device per process, the trainer on JAX's collectives (not the shared memory)."""
+    return {**_env(1), "PARKOUR_COLLECTIVES": "jax"}
+
+
 def _rows(run: Path) -> list[dict]:
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     return [{k: v for k, v in r.items() if not k.startswith(TIMING_KEYS)} for r in rows]
@@ -50,10 +56,19 @@ def _two_processes(run: Path, iterations: int, *extra: str,
     return out
 
 
+def _close_rows(a: list[dict], b: list[dict]) -> None:
+    assert [sorted(r) for r in a] == [sorted(r) for r in b]
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_allclose([ra[k] for k in sorted(ra)], [rb[k] for k in sorted(ra)],
+                                   rtol=1e-5, atol=1e-7, err_msg=str(ra["iteration"]))
+
+
 def test_two_processes_train_what_one_process_with_two_devices_trains(tmp_path) -> None:
     """2 iterations of the toy task: params, normalizer and metrics rows of 2 processes x 1
-    CPU device equal those of 1 process x 2 devices bit for bit (the same global mesh of two
-    devices, the same programs; the collectives sum two values either way). Process 0 alone
+    CPU device (reducing through shared memory) equal those of 1 process x 2 devices (JAX's
+    collectives) to float rounding: the same global mesh, the same sums of two values, but
+    two programs that XLA fuses differently around a host exchange and a collective, so the
+    last bits may part (measured: from the 3rd iteration on, 1e-7 relative). Process 0 alone
     wrote the run: one metrics row per iteration, one checkpoint per iteration."""
     single, multi = tmp_path / "single", tmp_path / "multi"
     ref = subprocess.run([sys.executable, WORKER, str(single), "2"], env=_env(2),
@@ -64,11 +79,15 @@ def test_two_processes_train_what_one_process_with_two_devices_trains(tmp_path) 
         assert p.returncode == 0, p.stderr[-3000:]
     assert [p.stdout.strip().splitlines()[-1] for p in procs] == [
         "process 0 of 2: done", "process 1 of 2: done"]
-    assert _rows(multi) == _rows(single) and len(_rows(multi)) == 2
+    # one host: the trainer's reductions went through shared memory, not gloo
+    assert "2 processes on this host: the trainer reduces through shared memory" in \
+        procs[0].stderr
+    _close_rows(_rows(multi), _rows(single))
+    assert len(_rows(multi)) == 2
     with np.load(single / "policy.npz") as a, np.load(multi / "policy.npz") as b:
         assert sorted(a.files) == sorted(b.files)
         for k in a.files:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-7, err_msg=k)
     cfg = json.loads((multi / "config.json").read_text())
     assert len(cfg["devices"]) == 2
     assert sorted(p.name for p in (multi / "checkpoints").iterdir()) == [
@@ -97,8 +116,9 @@ def test_processes_with_different_configs_stop_with_one_line_each(tmp_path) -> N
 def test_a_killed_peer_stops_the_other_and_the_run_resumes_bitwise(tmp_path) -> None:
     """Process 1 is killed (SIGKILL) once 3 checkpoints exist: process 0 exits with code 1 and
     one error line within seconds (its next collective fails; the runtime's heartbeat bounds it
-    at --dist-timeout-s otherwise); both started again with --resume finish the run, equal bit
-    for bit to 1 process x 2 devices run straight."""
+    at --dist-timeout-s otherwise; in the shared-memory exchange the peer's pid, looked at
+    every second); both started again with --resume finish the run, equal bit for bit to 2
+    processes run straight."""
     import signal
     import time
 
@@ -134,9 +154,8 @@ def test_a_killed_peer_stops_the_other_and_the_run_resumes_bitwise(tmp_path) -> 
     assert 3 <= done < iterations
     for p in _two_processes(run, iterations, "--resume"):
         assert p.returncode == 0, p.stderr[-3000:]
-    straight = subprocess.run([sys.executable, WORKER, str(ref), str(iterations)], env=_env(2),
-                              capture_output=True, text=True, timeout=600)
-    assert straight.returncode == 0, straight.stderr[-3000:]
+    for p in _two_processes(ref, iterations):
+        assert p.returncode == 0, p.stderr[-3000:]
     assert _rows(run) == _rows(ref)
     with np.load(ref / "policy.npz") as a, np.load(run / "policy.npz") as b:
         for k in a.files:
@@ -172,10 +191,11 @@ def test_the_box_task_on_mjx_trains_on_two_devices(tmp_path) -> None:
 @pytest.mark.parametrize("backend", ["mujoco", "jax"])
 def test_the_box_task_on_two_processes_equals_two_devices(tmp_path, backend) -> None:
     """``parkour train`` itself on the box task, 2 iterations of 8 envs with a checkpoint each:
-    2 processes x 1 device equal 1 process x 2 devices bit for bit, on MuJoCo C (each process
-    steps its own model pool) and on MJX (each process's model on its own device; MJX's default
-    device, process 0's, failed the compile, and the zero-size ``data.act``'s checkpoint
-    placeholder was refused as a process-local array)."""
+    2 processes x 1 device reducing over JAX's collectives (``PARKOUR_COLLECTIVES=jax``, gloo:
+    the programs are then the same) equal 1 process x 2 devices bit for bit, on MuJoCo C (each
+    process steps its own model pool) and on MJX (each process's model on its own device;
+    MJX's default device, process 0's, failed the compile, and the zero-size ``data.act``'s
+    checkpoint placeholder was refused as a process-local array)."""
     args = _box_task_args(backend, tmp_path) + ["--ppo.checkpoint-every", "1"]
     ref = subprocess.run(args + ["--run-name", "one"], env=_env(2), capture_output=True,
                          text=True, timeout=900)
@@ -183,7 +203,7 @@ def test_the_box_task_on_two_processes_equals_two_devices(tmp_path, backend) -> 
     port = _free_port()
     procs = [subprocess.Popen(args + ["--run-name", "two", "--coordinator-address",
                                       f"127.0.0.1:{port}", "--num-processes", "2",
-                                      "--process-id", str(i)], env=_env(1),
+                                      "--process-id", str(i)], env=_gloo(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     for p in procs:
@@ -208,8 +228,9 @@ def _ablate_args(runs: Path) -> list[str]:
 @pytest.mark.slow  # three processes compile the box task's train step and its evaluation
 @needs_two_cores
 def test_ablate_on_two_processes_equals_two_devices(tmp_path) -> None:
-    """``parkour ablate`` with the launch flags: every run trains over both processes, both
-    evaluate (process 0 writes), and the results equal a 1 process x 2 devices ablation; a
+    """``parkour ablate`` with the launch flags (JAX's collectives, as in the test above): every
+    run trains over both processes, both evaluate (process 0 writes), and the results equal a
+    1 process x 2 devices ablation; a
     second call skips the finished work in both processes."""
     one, two = tmp_path / "one", tmp_path / "two"
     ref = subprocess.run(_ablate_args(one), env=_env(2), capture_output=True, text=True,
@@ -220,7 +241,7 @@ def test_ablate_on_two_processes_equals_two_devices(tmp_path) -> None:
         procs = [subprocess.Popen(_ablate_args(two) + ["--coordinator-address",
                                                        f"127.0.0.1:{port}", "--num-processes",
                                                        "2", "--process-id", str(i)],
-                                  env=_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  env=_gloo(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                   text=True) for i in range(2)]
         outs = [p.communicate(timeout=1500) for p in procs]
         for p, (_out, err) in zip(procs, outs, strict=True):

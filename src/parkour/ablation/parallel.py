@@ -28,34 +28,10 @@ from typing import Any
 
 from parkour import cpu_dispatch_inline
 from parkour.common import runs as run_files
+from parkour.common.cores import allowed_cores, core_sets
 
 INTERRUPTED = 130
 """Exit code of a job stopped by a signal (its checkpoint saved)."""
-
-
-def allowed_cores() -> list[int]:
-    """The cores this process may run on (all of ``os.cpu_count()`` off Linux)."""
-    try:
-        return sorted(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return list(range(os.cpu_count() or 1))
-
-
-def core_sets(jobs: int, cores: Sequence[int]) -> list[tuple[int, ...]]:
-    """``cores`` split into ``jobs`` disjoint contiguous sets, sizes differing by at most one
-    (5 cores, 2 jobs: (0, 1, 2), (3, 4)); more jobs than cores is a ValueError."""
-    if jobs < 1:
-        raise ValueError(f"jobs must be >= 1, got {jobs}")
-    if jobs > len(cores):
-        raise ValueError(f"--jobs {jobs} exceeds the {len(cores)} cores this process may use "
-                         f"({list(cores)}): each job needs a core of its own")
-    base, extra = divmod(len(cores), jobs)
-    out, start = [], 0
-    for j in range(jobs):
-        n = base + (1 if j < extra else 0)
-        out.append(tuple(cores[start:start + n]))
-        start += n
-    return out
 
 
 class JobsFailedError(RuntimeError):

@@ -61,6 +61,10 @@ def train_main(argv: list[str]) -> int:
         policy, optimizer, normalizer, envs and curriculum levels and RNG, under the config
         given here (e.g. another learning-rate schedule or DR scale; shapes must agree), its
         metrics rows and clock continued. Ignored with --resume."""
+        workers: int = 1
+        """Train this one run on N local processes, each pinned to its share of the cores
+        (the processes reduce through shared memory; docs/distributed.md). 1: this process
+        alone, on every core it may use."""
 
     args = expand_shorthands(rest)
 
@@ -89,6 +93,18 @@ def train_main(argv: list[str]) -> int:
             return 2
         if saved is not None:
             cfg, flags, launch = parse(saved)
+    if flags.workers != 1:
+        if launch.coordinator_address is not None:
+            print("error: --workers starts its own processes; drop --coordinator-address "
+                  "(or --workers)", file=sys.stderr)
+            return 2
+        from parkour.cli.workers import run_workers
+
+        try:
+            return run_workers(argv, flags.workers)
+        except ValueError as err:
+            print(f"error: {first_line(err)}", file=sys.stderr)
+            return 2
     from parkour.common import distributed
 
     distributed.initialize(launch.config())  # before any JAX computation

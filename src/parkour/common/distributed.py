@@ -24,6 +24,13 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 
+_TIMEOUT_S = 120
+"""The run's ``--dist-timeout-s`` (set by :func:`initialize`): the bound of every wait."""
+
+COLLECTIVES_ENV = "PARKOUR_COLLECTIVES"
+"""Set to ``jax`` in the environment: the processes of one host reduce over JAX's collectives
+(gloo) instead of the shared-memory exchange (:func:`host_exchange`)."""
+
 AUTO = "auto"
 """``--coordinator-address auto``: let JAX detect the cluster (SLURM, Open MPI, Kubernetes...)."""
 
@@ -96,6 +103,8 @@ def initialize(cfg: DistributedConfig) -> None:
               f"{cfg.process_id} of {cfg.num_processes} (waiting up to {cfg.timeout_s} s for "
               "all to join)", file=sys.stderr, flush=True)
 
+    global _TIMEOUT_S
+    _TIMEOUT_S = cfg.timeout_s
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # CPU collectives
     auto = cfg.coordinator_address == AUTO
     try:
@@ -170,11 +179,9 @@ def agree(name: str, text: str) -> None:
     resolved config): a mismatch would train on diverging replicas or hang in a collective."""
     if process_count() == 1:
         return
-    import hashlib
-
     import numpy as np
 
-    digest = np.frombuffer(hashlib.sha256(text.encode()).digest()[:8], np.uint32)  # [2]
+    digest = np.frombuffer(_digest(text), np.uint32)  # [2]
     every = _gather(digest)  # [P, 2]
     if not (every == every[0]).all():
         bad = sorted({int(i) for i in np.nonzero((every != every[0]).any(axis=1))[0]})
@@ -201,6 +208,45 @@ def main_value(value: int) -> int:
     import numpy as np
 
     return int(_gather(np.asarray([value], np.int32))[0, 0])  # [P, 1] -> process 0's
+
+
+def host_exchange(capacity: int) -> Any:
+    """The shared-memory exchange of this process (:class:`parkour.common.shm.Exchange`, of
+    ``capacity`` floats a call) when the run's processes share one host, each with one CPU
+    device; None otherwise (one process, GPUs, several hosts, or ``PARKOUR_COLLECTIVES=jax``).
+    A collective: every process calls it at the same point, and all decide alike."""
+    if process_count() == 1:
+        return None
+    import os
+    import random
+    import socket
+
+    import jax
+    import numpy as np
+
+    from parkour.common.shm import Exchange
+
+    host = np.frombuffer(_digest(socket.gethostname()), np.uint32)  # [2]
+    fits = (jax.local_device_count() == 1 and jax.default_backend() == "cpu"
+            and os.environ.get(COLLECTIVES_ENV, "") != "jax")
+    every = _gather(np.concatenate([host, np.asarray([fits], np.uint32)]))  # [P, 3]
+    if not (every[:, 2].all() and (every[:, :2] == every[0, :2]).all()):
+        return None
+    tag = f"{main_value(random.SystemRandom().randrange(1 << 30)):09d}"
+    exchange = Exchange(tag, process_index(), process_count(), capacity, float(_TIMEOUT_S))
+    exchange.create()
+    barrier("parkour-shm-create")
+    exchange.attach()
+    barrier("parkour-shm-attach")
+    exchange.unlink()  # every process has it mapped: nothing is left behind, whatever happens
+    return exchange
+
+
+def _digest(text: str) -> bytes:
+    """The first 8 bytes of the SHA-256 of ``text``."""
+    import hashlib
+
+    return hashlib.sha256(text.encode()).digest()[:8]
 
 
 def _gather(values: Any) -> Any:
@@ -236,7 +282,7 @@ def run_or_exit(fn: Callable[[], T]) -> T:
             import traceback
 
             traceback.print_exc()
-        first = (str(err).strip().splitlines() or [type(err).__name__])[0][:300]
+        first = _first_line(err)[:300]
         lost_peer = _collective(err)
         if isinstance(err, KeyboardInterrupt):
             code = 130
@@ -253,10 +299,19 @@ def run_or_exit(fn: Callable[[], T]) -> T:
         os._exit(code)
 
 
+def _first_line(err: BaseException) -> str:
+    """The line that says what happened: the exception's first, or, for an error raised inside
+    a host callback (XLA wraps it with the traceback), the callback's own message."""
+    lines = str(err).strip().splitlines() or [type(err).__name__]
+    inner = [ln.split("ExchangeError: ", 1)[1] for ln in lines if "ExchangeError: " in ln]
+    return inner[-1].strip() if inner else lines[0]
+
+
 def _collective(err: BaseException) -> bool:
     """Whether ``err`` is the runtime's report of a failed collective / lost peer."""
     text = str(err)
-    return any(s in text for s in ("Gloo", "heartbeat", "Barrier", "coordination", "NCCL"))
+    return any(s in text for s in ("Gloo", "heartbeat", "Barrier", "coordination", "NCCL",
+                                   "ExchangeError"))
 
 
 def process_index() -> int:

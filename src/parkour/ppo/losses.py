@@ -40,6 +40,8 @@ KL(rollout policy || current policy) of the minibatch before its Adam step:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -87,14 +89,14 @@ def gae(
 
 
 def normalize_advantages(
-    adv: jax.Array, axis_name: str | None = None, eps: float = 1e-8
+    adv: jax.Array, pmean: Callable[[Any], Any] | None = None, eps: float = 1e-8
 ) -> jax.Array:
-    """(A - mean) / (std + eps) over all of ``adv`` (and over devices with ``axis_name``)."""
+    """(A - mean) / (std + eps) over all of ``adv`` [N] (and over devices with ``pmean``, the
+    trainer's mean over devices of a pytree: one reduction for both moments)."""
     mean = jnp.mean(adv)
     mean_sq = jnp.mean(jnp.square(adv))
-    if axis_name is not None:
-        mean = jax.lax.pmean(mean, axis_name)
-        mean_sq = jax.lax.pmean(mean_sq, axis_name)
+    if pmean is not None:
+        mean, mean_sq = pmean((mean, mean_sq))
     std = jnp.sqrt(jnp.maximum(mean_sq - jnp.square(mean), 0.0))
     return (adv - mean) / (std + eps)
 

@@ -46,36 +46,43 @@ def init_normalizer(obs_layout: dict[str, tuple[int, int]]) -> dict[str, Running
     return {name: init_stats(proprio) for name, (proprio, _) in obs_layout.items()}
 
 
-def batch_moments(x: jax.Array, axis_name: str | None = None) -> tuple[jax.Array, jax.Array]:
-    """Mean and population variance over all leading axes of ``x`` [..., P].
-
-    With ``axis_name`` the moments are over the union of all devices' equally-sized batches:
-    mean = pmean(mean_d), E[x^2] = pmean(E_d[x^2]), var = E[x^2] - mean^2 (computed around the
-    local mean for accuracy, then combined exactly as the merge above with equal weights).
-    """
+def batch_moments(x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Mean [P] and population variance [P] over all leading axes of ``x`` [..., P]."""
     x = x.reshape(-1, x.shape[-1]).astype(jnp.float32)  # [N, P]
     mean = jnp.mean(x, axis=0)  # [P]
     var = jnp.mean(jnp.square(x - mean), axis=0)  # [P]
-    if axis_name is not None:
-        g_mean = jax.lax.pmean(mean, axis_name)
-        # var_total = mean_d(var_d) + mean_d((mean_d - g_mean)^2)
-        var = jax.lax.pmean(var + jnp.square(mean - g_mean), axis_name)
-        mean = g_mean
     return mean, var
 
 
-def update_stats(
-    stats: RunningStats, x: jax.Array, axis_name: str | None = None, num_devices: int = 1
-) -> RunningStats:
-    """Merge the batch ``x`` [..., P] (the local one of ``num_devices`` equal shards)."""
-    n_b = jnp.float32(x.size // x.shape[-1] * num_devices)
-    mean_b, var_b = batch_moments(x, axis_name)
+def combine_moments(means: jax.Array, variances: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The moments of the union of D equally-sized batches from theirs [D, P] each:
+
+        mean = mean_d(mean_d)        var = mean_d(var_d) + mean_d((mean_d - mean)^2)
+
+    (each device's variance is taken around its own mean, for accuracy)."""
+    mean = jnp.mean(means, axis=0)  # [P]
+    return mean, jnp.mean(variances + jnp.square(means - mean), axis=0)
+
+
+def merge_batch(stats: RunningStats, mean_b: jax.Array, var_b: jax.Array,
+                n_b: jax.Array) -> RunningStats:
+    """Merge a batch of ``n_b`` samples with moments (``mean_b``, ``var_b``) [P] (Chan et al.):
+
+        n = n_0 + n_b,  w = n_b / n,  d = mean_b - mean_0
+        mean = mean_0 + w d,  var = (1 - w) var_0 + w var_b + w (1 - w) d^2
+    """
     n = stats.count + n_b
     w = n_b / n
     delta = mean_b - stats.mean
     mean = stats.mean + w * delta
     var = (1.0 - w) * stats.var + w * var_b + w * (1.0 - w) * jnp.square(delta)
     return RunningStats(mean=mean, var=var, count=n)
+
+
+def update_stats(stats: RunningStats, x: jax.Array) -> RunningStats:
+    """Merge the batch ``x`` [..., P] (:func:`merge_batch` of its :func:`batch_moments`)."""
+    mean_b, var_b = batch_moments(x)
+    return merge_batch(stats, mean_b, var_b, jnp.float32(x.size // x.shape[-1]))
 
 
 def normalize(stats: RunningStats, obs: jax.Array, std_eps: float,

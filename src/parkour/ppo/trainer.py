@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -57,8 +58,10 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from parkour.common import distributed
 from parkour.common.spec import OBS_CLIP_KEY
 from parkour.ppo import distribution as dist
+from parkour.ppo.collectives import AXIS, AxisCollectives, Collectives, HostCollectives
 from parkour.ppo.config import PPOConfig
 from parkour.ppo.losses import (
     adapt_learning_rate,
@@ -69,7 +72,14 @@ from parkour.ppo.losses import (
     ppo_loss_terms,
 )
 from parkour.ppo.networks import PPONetworks, make_networks
-from parkour.ppo.normalizer import RunningStats, init_normalizer, normalize, update_stats
+from parkour.ppo.normalizer import (
+    RunningStats,
+    batch_moments,
+    combine_moments,
+    init_normalizer,
+    merge_batch,
+    normalize,
+)
 from parkour.ppo.protocol import (
     CountMetricsEnv,
     Env,
@@ -78,8 +88,6 @@ from parkour.ppo.protocol import (
     check_obs_layout,
 )
 from parkour.ppo.rollout import policy_step
-
-AXIS = "data"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -214,6 +222,9 @@ class Trainer:
     networks: PPONetworks
     optimizer: optax.GradientTransformation
     mesh: Mesh
+    collectives: Collectives = AxisCollectives()
+    """How the devices reduce: JAX's collectives over the mesh, or a shared-memory exchange
+    between the one-device processes of one host (:mod:`parkour.ppo.collectives`)."""
 
     def adaptive(self) -> Trainer:
         """This trainer under the 'adaptive_kl' schedule (the second phase of
@@ -373,7 +384,7 @@ class Trainer:
         cfg = self.cfg
         adv = mb["advantages"]  # [n]
         if cfg.normalize_advantages:
-            adv = normalize_advantages(adv, AXIS)
+            adv = normalize_advantages(adv, self.collectives.pmean)
         noise = jax.random.normal(k_entropy, mb["raw_action"].shape)  # [n, A]
         obs_a = self._normalize(normalizer, "actor", mb["obs_actor"])
         obs_c = self._normalize(normalizer, "critic", mb["obs_critic"])
@@ -406,8 +417,7 @@ class Trainer:
         # w.r.t. a device-varying copy avoids the implicit psum of the broadcast's cotangent.
         local_params = _varying(params)
         (_, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(local_params)
-        grads = jax.lax.pmean(grads, AXIS)
-        metrics = jax.lax.pmean(metrics, AXIS)
+        grads, metrics = self.collectives.pmean((grads, metrics))
         metrics["losses/grad_norm"] = optax.tree.norm(grads)
         kl = metrics["losses/kl"]  # [] over the global minibatch, before this step
         if cfg.kl_early_stop > 0:
@@ -476,62 +486,58 @@ class Trainer:
             "returns": flat(returns),
         }
 
-    def _merged_normalizer(self, normalizer: dict[str, RunningStats],
-                           traj: Transition) -> dict[str, RunningStats]:
-        """``normalizer`` with the rollout's statistics merged over all devices (the first
-        ``p`` proprio columns of each observation [T, B_l, obs]); as it was when normalization
-        is off. Runs after the update, which must see the normalization the rollout used."""
-        if not self.cfg.normalize_observations:
-            return normalizer
-        merged = {}
-        for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
-            stats_ = normalizer[name]
-            p = stats_.mean.shape[0]
-            merged[name] = update_stats(stats_, obs[..., :p], AXIS, self.num_devices)
-        return merged
+    def _iteration_stats(self, normalizer: dict[str, RunningStats], traj: Transition,
+                         stats: dict[str, Any], env_state: Any, episode: EpisodeStats,
+                         after: Any = None) -> tuple[Any, ...]:
+        """The iteration's reductions over all devices, as ONE reduction point
+        (:mod:`parkour.ppo.collectives`). Returns
 
-    def _episode_means(self, stats: dict[str, Any],
-                       episode: EpisodeStats) -> tuple[jax.Array, jax.Array, jax.Array]:
-        """The episodes that ended this iteration [] and their mean return and length [], over
-        all devices; an iteration where none ended keeps the previous means."""
-        episodes = jax.lax.psum(jnp.sum(stats["episodes"]), AXIS)
-        ret_sum = jax.lax.psum(jnp.sum(stats["return_sum"]), AXIS)
-        len_sum = jax.lax.psum(jnp.sum(stats["length_sum"]), AXIS)
+        - ``normalizer`` with the rollout's statistics merged (the first ``p`` proprio columns
+          of each observation [T, B_l, obs]; as it was with normalization off). The update
+          must run on the normalization the rollout used, so this comes after it;
+        - (episodes [], mean return [], mean length []) of the episodes that ended this
+          iteration; an iteration where none ended keeps the previous means;
+        - the ``train/`` metrics {name: []} (those three and the mean step reward);
+        - the env's metrics {name: []}: the means of its per-step metrics, then the optional
+          hooks (see protocol.py): counts per iteration of per-step event flags, and summaries
+          over the whole env batch (e.g. min / max / histogram of the curriculum).
+
+        ``after``: values the host exchange waits for (the update's results)."""
+        cfg = self.cfg
+        moments: dict[str, tuple[jax.Array, jax.Array]] = {}  # {name: (mean [P], var [P])}
+        if cfg.normalize_observations:
+            for name, obs in (("actor", traj.obs_actor), ("critic", traj.obs_critic)):
+                moments[name] = batch_moments(obs[..., :normalizer[name].mean.shape[0]])
+        summary = (self.env.summary_fields(env_state) if isinstance(self.env, SummaryEnv)
+                   else {})  # {name: [B_l]}
+        red = self.collectives.reduce(
+            mean={"reward": jnp.mean(traj.reward), "env": jax.tree.map(jnp.mean, stats["env"])},
+            sum={k: jnp.sum(stats[k]) for k in ("episodes", "return_sum", "length_sum")},
+            stack=moments, tiled=summary, after=after)
+
+        merged = dict(normalizer)
+        n_b = jnp.float32(traj.obs_actor.shape[0] * traj.obs_actor.shape[1] * self.num_devices)
+        for name, (means, variances) in red["stack"].items():  # [D, P] each
+            merged[name] = merge_batch(normalizer[name], *combine_moments(means, variances), n_b)
+
+        sums = red["sum"]
+        episodes = sums["episodes"]
         any_done = episodes > 0
         denom = jnp.maximum(episodes, 1.0)
-        last_return = jnp.where(any_done, ret_sum / denom, episode.last_return)
-        last_length = jnp.where(any_done, len_sum / denom, episode.last_length)
-        return episodes, last_return, last_length
+        last_return = jnp.where(any_done, sums["return_sum"] / denom, episode.last_return)
+        last_length = jnp.where(any_done, sums["length_sum"] / denom, episode.last_length)
+        train = {"train/episode_return": last_return, "train/episode_length": last_length,
+                 "train/episodes": episodes, "train/reward": red["mean"]["reward"]}
 
-    def _rollout_metrics(self, episodes: jax.Array, last_return: jax.Array,
-                         last_length: jax.Array, traj: Transition) -> dict[str, jax.Array]:
-        """The ``train/`` metrics of a rollout {name: []}: the episodes that ended, their mean
-        return and length (:meth:`_episode_means`) and the mean step reward over all
-        devices."""
-        return {
-            "train/episode_return": last_return,
-            "train/episode_length": last_length,
-            "train/episodes": episodes,
-            "train/reward": jax.lax.pmean(jnp.mean(traj.reward), AXIS),
-        }
-
-    def _env_metrics(self, stats: dict[str, Any], env_state: Any) -> dict[str, jax.Array]:
-        """The env's metrics {name: []}: the means of its per-step metrics over all devices,
-        then the optional hooks (see protocol.py): counts per iteration of per-step event
-        flags, and summaries over the whole env batch (e.g. min / max / histogram of the
-        curriculum)."""
-        cfg = self.cfg
-        env_means = jax.lax.pmean(jax.tree.map(jnp.mean, stats["env"]), AXIS)
-        metrics = dict(env_means)
+        env_means = red["mean"]["env"]
+        env_metrics = dict(env_means)
         counted = self.env.count_metrics if isinstance(self.env, CountMetricsEnv) else ()
         for name in counted:
             if name in env_means:
-                metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
+                env_metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
         if isinstance(self.env, SummaryEnv):
-            fields = self.env.summary_fields(env_state)  # {name: [B_l]}
-            gathered = jax.tree.map(lambda x: jax.lax.all_gather(x, AXIS, tiled=True), fields)
-            metrics.update(self.env.summarize(gathered))  # {name: []} over all B envs
-        return metrics
+            env_metrics.update(self.env.summarize(red["tiled"]))  # {name: []} over all B envs
+        return merged, (episodes, last_return, last_length), train, env_metrics
 
     def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """One iteration on this device's envs (inside ``shard_map``): rollout, GAE, update,
@@ -547,7 +553,8 @@ class Trainer:
         params, opt_state, lr, loss_metrics = self._update(
             ts.params, ts.opt_state, ts.learning_rate, ts.normalizer, data, k_update
         )
-        normalizer = self._merged_normalizer(ts.normalizer, traj)
+        normalizer, (_, last_return, last_length), train, env_metrics = self._iteration_stats(
+            ts.normalizer, traj, stats, env_state, ts.episode, after=loss_metrics)
         # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
         # the returned state keeps the last good networks (the host loop saves them and stops).
         learner = (params, opt_state, lr, normalizer)
@@ -555,13 +562,7 @@ class Trainer:
         params, opt_state, lr, normalizer = _keep_if(
             finite, learner, (ts.params, ts.opt_state, ts.learning_rate, ts.normalizer))
 
-        episodes, last_return, last_length = self._episode_means(stats, ts.episode)
-        metrics = {
-            **self._rollout_metrics(episodes, last_return, last_length, traj),
-            "train/learning_rate": lr,
-            **loss_metrics,
-            **self._env_metrics(stats, env_state),
-        }
+        metrics = {**train, "train/learning_rate": lr, **loss_metrics, **env_metrics}
         new_state = TrainState(
             params=params,
             opt_state=opt_state,
@@ -588,14 +589,11 @@ class Trainer:
             params, normalizer, env_state, episode, k_roll)
         pending = Pending(data=self._batch(traj, last_value), normalizer=normalizer,
                           key=k_update)
-        merged = self._merged_normalizer(normalizer, traj)
+        merged, (_, last_return, last_length), train, env_metrics = self._iteration_stats(
+            normalizer, traj, stats, env_state, episode)
         finite = _all_finite(merged)
         merged = _keep_if(finite, merged, normalizer)
-        episodes, last_return, last_length = self._episode_means(stats, episode)
-        metrics = {
-            **self._rollout_metrics(episodes, last_return, last_length, traj),
-            **self._env_metrics(stats, env_state),
-        }
+        metrics = {**train, **env_metrics}
         episode = EpisodeStats(ret=ep_ret, length=ep_len, last_return=last_return,
                                last_length=last_length)
         return env_state, episode, merged, key, pending, finite, metrics
@@ -635,9 +633,9 @@ class Trainer:
         log_w = log_weight(logp, data["logp"], self.cfg.overlap_weight_max)  # [N_l]
         truncated = log_w < logp - data["logp"]  # [N_l] where the truncation cut w
         lag_kl = dist.kl_divergence(data["mu"], data["sigma"], mu, sigma)  # [N_l]
-        mean = lambda x: jax.lax.pmean(jnp.mean(x), AXIS)
-        metrics = {"losses/lag_kl": mean(lag_kl), "losses/is_weight_mean": mean(jnp.exp(log_w)),
-                   "losses/is_weight_truncated": mean(truncated.astype(jnp.float32))}
+        metrics = self.collectives.pmean({
+            "losses/lag_kl": jnp.mean(lag_kl), "losses/is_weight_mean": jnp.mean(jnp.exp(log_w)),
+            "losses/is_weight_truncated": jnp.mean(truncated.astype(jnp.float32))})
         return {**data, "logp": logp, "mu": mu, "sigma": sigma, LOGP_BEHAV: data["logp"]}, metrics
 
     def _sharded(self, fn: Callable, in_specs: tuple, out_specs: tuple) -> jax.stages.Wrapped:
@@ -706,7 +704,7 @@ class Trainer:
             env_state, _, _, traj, _, _ = self._rollout(
                 ts.params, ts.normalizer, ts.env_state, ts.episode, ts.key
             )
-            return env_state, jax.lax.pmean(jnp.mean(traj.reward), AXIS)
+            return env_state, self.collectives.pmean(jnp.mean(traj.reward))
 
         return jax.jit(
             jax.shard_map(
@@ -741,10 +739,34 @@ def make_optimizer(cfg: PPOConfig) -> optax.GradientTransformation:
 
 def make_trainer(env: Env, cfg: PPOConfig, devices: Sequence[jax.Device] | None = None) -> Trainer:
     """Check that ``cfg`` splits over ``devices`` (default: all devices, of every process when
-    several run: :mod:`parkour.common.distributed`) and build the Trainer."""
+    several run: :mod:`parkour.common.distributed`) and build the Trainer. The processes of one
+    host (one CPU device each, over all devices) reduce through shared memory
+    (:func:`parkour.common.distributed.host_exchange`); a collective then: every process
+    calls this at the same point."""
     devices = list(jax.devices() if devices is None else devices)
     cfg.check_devices(len(devices))
     layout = check_obs_layout(env.obs_layout)
     networks = make_networks(layout, int(env.action_size), cfg.network)
     mesh = Mesh(np.array(devices), (AXIS,))
-    return Trainer(env=env, cfg=cfg, networks=networks, optimizer=make_optimizer(cfg), mesh=mesh)
+    collectives: Collectives = AxisCollectives()
+    if (jax.process_count() > 1 and not cfg.overlap
+            and [d.process_index for d in devices] == list(range(jax.process_count()))):
+        # (device d of the mesh is process d's; the overlapped loop's two programs would reach
+        # their exchanges in either order, so it keeps JAX's collectives)
+        exchange = distributed.host_exchange(exchange_capacity(networks, cfg))
+        if exchange is not None:
+            collectives = HostCollectives(exchange)
+            if distributed.is_main():
+                print(f"{jax.process_count()} processes on this host: the trainer reduces "
+                      "through shared memory", file=sys.stderr, flush=True)
+    return Trainer(env=env, cfg=cfg, networks=networks, optimizer=make_optimizer(cfg), mesh=mesh,
+                   collectives=collectives)
+
+
+def exchange_capacity(networks: PPONetworks, cfg: PPOConfig) -> int:
+    """Floats a host exchange may carry: the gradient (one per parameter) and the metrics of a
+    minibatch step, or the iteration's statistics (the normalizer's moments, the env's metrics
+    and its per-env summary fields); 2^20 covers all but the gradient with room to spare."""
+    shapes = jax.eval_shape(networks.init, jax.random.PRNGKey(0))
+    return sum(int(np.prod(x.shape)) for x in jax.tree.leaves(shapes)) + (1 << 20) + \
+        64 * cfg.num_envs
