@@ -37,6 +37,22 @@ def resume_base(cfg: TrainConfig, argv: list[str]) -> TrainConfig | None:
     return dataclasses.replace(saved, runs_dir=cfg.runs_dir, run_name=cfg.resolved_run_name())
 
 
+def launch_workers(argv: list[str], workers: int, launch: DistFlags) -> int:
+    """``--workers N``: this run on N local processes (:mod:`parkour.cli.workers`); a bad
+    value, or the flag beside ``--coordinator-address``, is one error line (exit code 2)."""
+    if launch.coordinator_address is not None:
+        print("error: --workers starts its own processes; drop --coordinator-address "
+              "(or --workers)", file=sys.stderr)
+        return 2
+    from parkour.cli.workers import run_workers
+
+    try:
+        return run_workers(argv, workers)
+    except ValueError as err:
+        print(f"error: {first_line(err)}", file=sys.stderr)
+        return 2
+
+
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
     from parkour.training.config import PRESETS, TrainConfig, base_config, expand_shorthands
@@ -94,17 +110,7 @@ def train_main(argv: list[str]) -> int:
         if saved is not None:
             cfg, flags, launch = parse(saved)
     if flags.workers != 1:
-        if launch.coordinator_address is not None:
-            print("error: --workers starts its own processes; drop --coordinator-address "
-                  "(or --workers)", file=sys.stderr)
-            return 2
-        from parkour.cli.workers import run_workers
-
-        try:
-            return run_workers(argv, flags.workers)
-        except ValueError as err:
-            print(f"error: {first_line(err)}", file=sys.stderr)
-            return 2
+        return launch_workers(argv, flags.workers, launch)
     from parkour.common import distributed
 
     distributed.initialize(launch.config())  # before any JAX computation

@@ -22,10 +22,11 @@ Data parallelism (``jax.shard_map`` over a 1-D ``Mesh`` named ``"data"``):
     state and the per-env episode accumulators carries ``PartitionSpec("data")`` on axis 0;
     params, optimizer state, normalizer, key and counters are replicated (``PartitionSpec()``).
     Inside the ``shard_map`` each device rolls out its own envs, computes GAE and shuffles its
-    own transitions, and every minibatch step averages the per-device gradients with
-    ``lax.pmean`` (each device holds
-    ``minibatch_size / num_devices`` samples, so the mean of the device means is the mean over
-    the global minibatch). Advantage normalization and normalizer statistics are also computed
+    own transitions, and every minibatch step averages the per-device gradients
+    (``Trainer.collectives``: ``lax.pmean`` over the mesh, or one shared-memory exchange
+    between the one-device processes of one host, :mod:`parkour.ppo.collectives`; each device
+    holds ``minibatch_size / num_devices`` samples, so the mean of the device means is the mean
+    over the global minibatch). Advantage normalization and normalizer statistics are also computed
     over all devices. The replicated values stay bitwise identical across devices.
     Randomness: the action noise of env i at step t comes from ``fold_in(key_t, i)`` with the
     GLOBAL env index i, so a rollout does not depend on the device count (up to float
