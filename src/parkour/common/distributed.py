@@ -20,7 +20,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
+
+if TYPE_CHECKING:
+    from parkour.common.shm import Exchange
 
 T = TypeVar("T")
 
@@ -210,7 +213,7 @@ def main_value(value: int) -> int:
     return int(_gather(np.asarray([value], np.int32))[0, 0])  # [P, 1] -> process 0's
 
 
-def host_exchange(capacity: int) -> Any:
+def host_exchange(capacity: int) -> Exchange | None:
     """The shared-memory exchange of this process (:class:`parkour.common.shm.Exchange`, of
     ``capacity`` floats a call) when the run's processes share one host, each with one CPU
     device; None otherwise (one process, GPUs, several hosts, or ``PARKOUR_COLLECTIVES=jax``).

@@ -496,9 +496,10 @@ class Trainer:
         - ``normalizer`` with the rollout's statistics merged (the first ``p`` proprio columns
           of each observation [T, B_l, obs]; as it was with normalization off). The update
           must run on the normalization the rollout used, so this comes after it;
-        - (episodes [], mean return [], mean length []) of the episodes that ended this
-          iteration; an iteration where none ended keeps the previous means;
-        - the ``train/`` metrics {name: []} (those three and the mean step reward);
+        - (mean return [], mean length []) of the episodes that ended this iteration; an
+          iteration where none ended keeps the previous means;
+        - the ``train/`` metrics {name: []} (those two, the episodes that ended and the mean
+          step reward);
         - the env's metrics {name: []}: the means of its per-step metrics, then the optional
           hooks (see protocol.py): counts per iteration of per-step event flags, and summaries
           over the whole env batch (e.g. min / max / histogram of the curriculum).
@@ -538,7 +539,7 @@ class Trainer:
                 env_metrics[f"{name}_count"] = env_means[name] * (cfg.num_envs * cfg.unroll_length)
         if isinstance(self.env, SummaryEnv):
             env_metrics.update(self.env.summarize(red["tiled"]))  # {name: []} over all B envs
-        return merged, (episodes, last_return, last_length), train, env_metrics
+        return merged, (last_return, last_length), train, env_metrics
 
     def _local_train_step(self, ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         """One iteration on this device's envs (inside ``shard_map``): rollout, GAE, update,
@@ -554,7 +555,7 @@ class Trainer:
         params, opt_state, lr, loss_metrics = self._update(
             ts.params, ts.opt_state, ts.learning_rate, ts.normalizer, data, k_update
         )
-        normalizer, (_, last_return, last_length), train, env_metrics = self._iteration_stats(
+        normalizer, (last_return, last_length), train, env_metrics = self._iteration_stats(
             ts.normalizer, traj, stats, env_state, ts.episode, after=loss_metrics)
         # Non-finite guard: an update with a non-finite loss (or parameters) is not applied, so
         # the returned state keeps the last good networks (the host loop saves them and stops).
@@ -590,7 +591,7 @@ class Trainer:
             params, normalizer, env_state, episode, k_roll)
         pending = Pending(data=self._batch(traj, last_value), normalizer=normalizer,
                           key=k_update)
-        merged, (_, last_return, last_length), train, env_metrics = self._iteration_stats(
+        merged, (last_return, last_length), train, env_metrics = self._iteration_stats(
             normalizer, traj, stats, env_state, episode)
         finite = _all_finite(merged)
         merged = _keep_if(finite, merged, normalizer)
