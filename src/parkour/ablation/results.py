@@ -187,7 +187,7 @@ def collect_results(
     return res
 
 
-def _fmt_steps(x: float) -> str:
+def fmt_steps(x: float) -> str:
     for unit, scale in (("G", 1e9), ("M", 1e6), ("k", 1e3)):
         if abs(x) >= scale:
             return f"{x / scale:.3g}{unit}"
@@ -207,8 +207,8 @@ def _fmt_reach(r: dict[str, Any]) -> str:
     if r["reached"] == 0:
         return "not reached"
     s = r["steps"]
-    text = _fmt_steps(s["mean"]) if s["n"] == 1 else (
-        f"{_fmt_steps(s['mean'])} [{_fmt_steps(s['min'])}, {_fmt_steps(s['max'])}]")
+    text = fmt_steps(s["mean"]) if s["n"] == 1 else (
+        f"{fmt_steps(s['mean'])} [{fmt_steps(s['min'])}, {fmt_steps(s['max'])}]")
     return text if r["reached"] == r["of"] else f"{text} ({r['reached']}/{r['of']} seeds)"
 
 
@@ -227,7 +227,7 @@ def results_markdown(res: dict[str, Any]) -> str:
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for v, s in res["variants"].items():
         steps = [x["env_steps"] for x in s["seeds"].values()]
-        row = [v, str(len(s["seeds"])), _fmt_steps(max(steps)) if steps else "0",
+        row = [v, str(len(s["seeds"])), fmt_steps(max(steps)) if steps else "0",
                _fmt_spread(s["final_beta"]), f"{PAPER_FINAL_BETA.get(v, float('nan')):.2f}"]
         row.append(_fmt_reach(s["walk"]))
         row += [_fmt_reach(s["reach"][str(t)]) for t in th]
@@ -260,7 +260,7 @@ def _fmt_diff(d: dict[str, Any] | None) -> str:
     if d is None:
         return "n/a (needs 2 seeds each)"
     big = max(abs(d["diff"]), abs(d["low"]), abs(d["high"])) >= 1000
-    f = _fmt_steps if big else (lambda x: f"{x:+.3f}")
+    f = fmt_steps if big else (lambda x: f"{x:+.3f}")
     return f"{f(d['diff'])} [{f(d['low'])}, {f(d['high'])}]"
 
 

@@ -1,4 +1,4 @@
-"""The ``parkour`` command: train, eval, ablate, plot, plot-figures, export, sim2sim, play,
+"""The ``parkour`` command: train, eval, ablate, compare, plot, plot-figures, export, sim2sim, play,
 rewards, deploy. One module per command (``parkour.cli.<command>``) parses its argv and calls plain
 library functions; this one dispatches and turns user errors into one ``error:`` line.
 
@@ -34,6 +34,9 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "ablate": ("parkour.cli.ablate", "ablate_main",
                "Train + evaluate the four variants none / dr / rp / dr_rp over seeds; results "
                "table."),
+    "compare": ("parkour.cli.compare", "compare_main",
+                "Arms of runs side by side at an equal env-step budget, with intervals over "
+                "seeds."),
     "plot": ("parkour.cli.plot", "plot_main",
              "Plot a run's training curves (PNG in the run directory), or several runs overlaid."),
     "plot-figures": ("parkour.cli.figures", "plot_figures_main",

@@ -331,6 +331,17 @@ def _has(runs: Runs, stem: str, sub: str | None = None) -> bool:
     return any(run_files.sweep_file(d, stem, sub).is_file() for ds in runs.values() for d in ds)
 
 
+def plot_arms(arms: Runs, out: str | Path, files: dict[str, str]) -> list[Path]:
+    """``parkour compare``'s figures of arms ``{label: [run dirs]}``: beta vs env steps and vs
+    training minutes (``files['env_steps']``, ``files['time_s']``) and, when any run has one,
+    success vs box height at full DR (``files['height']``) in ``out``; returns the paths."""
+    out = Path(out)
+    written = [_save(fig5_curriculum(arms, x), out / files[x]) for x in ("env_steps", "time_s")]
+    if _has(arms, run_files.HEIGHT_SWEEP):
+        written.append(_save(fig5_success(arms), out / files["height"]))
+    return written
+
+
 def plot_figures(path: str | Path | None, out: str | Path | None = None,
                  only: Collection[str] | None = None) -> list[Path]:
     """Write Fig. 4 and, for the runs under ``path`` (named in ``only``, default all), every
