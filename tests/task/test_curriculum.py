@@ -446,3 +446,23 @@ def test_episode_diagnostics_by_hand() -> None:
     assert o["by_height/10-15cm/success"] == [0, 1, 0, 0, 0]
     assert o["by_height/25-45cm/done"] == [0, 0, 0, 1, 0]
     assert o["by_height/15-25cm/done"] == [0, 0, 0, 0, 0]
+
+
+def test_touched_episodes_do_not_promote_when_switched_off() -> None:
+    """``promote_touched=False``: I AND NOT c. A touched episode that would promote (all
+    waypoints, or d > 0.9 D without time-out) keeps its level; one that would demote still
+    demotes; untouched episodes and the default config follow eq. 4 / 5 as written."""
+    gated = CurriculumConfig(promote_touched=False)
+    # (w, d, t, touched) -> expected (level change) with the switch off; level 10, gate open
+    cases = [((3, 9.5, False, True), 0), ((3, 9.5, False, False), +1),
+             ((2, 9.5, False, True), 0), ((2, 9.5, False, False), +1),
+             ((1, 4.0, False, True), -1), ((1, 4.0, True, True), -1),
+             ((2, 9.0, True, True), 0)]
+    for (w, d, t, c), change in cases:
+        new, promoted, demoted = cur.update_level(10, w, d, PATH_LENGTH, t, 1.0, True, gated,
+                                                  touched=c)
+        assert int(new) == 10 + change, (w, d, t, c)
+        assert bool(promoted) == (change > 0) and bool(demoted) == (change < 0)
+        # the paper's rule ignores the touch
+        ref = reference_update(10, w, d, PATH_LENGTH, t, 1.0, True)[0]
+        assert int(cur.update_level(10, w, d, PATH_LENGTH, t, 1.0, True, CFG, touched=c)[0]) == ref

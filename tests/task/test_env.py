@@ -632,6 +632,26 @@ def test_curriculum_in_the_running_env() -> None:
     assert (np.asarray(s.box.height)[~new_max] <= (0.02 + 0.43 * beta)[~new_max] + 1e-6).all()
 
 
+def test_touched_episode_keeps_its_level_when_promotion_is_gated() -> None:
+    """``promote_touched=False`` in the env (scripted to each waypoint, real physics): of four
+    gated episodes at their level's max height that reach all 3 waypoints, the two whose
+    episode had touched the box keep their level, the two others are promoted."""
+    from tests.evaluation.test_evaluate import _Teleport
+
+    env = BoxClimbEnv(EnvConfig(curriculum=tc.CurriculumConfig(promote_touched=False)))
+    n, level = 4, 50
+    h_max = 0.02 + 0.43 * level / 200
+    keys = jax.random.split(jax.random.PRNGKey(3), n)
+    s = jax.vmap(lambda k: env.reset_with(k, level, h_max, -1, 0.6))(keys)
+    s = s.replace(episode=s.episode.replace(box_touched=jnp.asarray([True, True, False, False])))
+    step = jax.jit(jax.vmap(_Teleport(env, "walk").step))
+    for _ in range(3):
+        s = step(s, jnp.zeros((n, 12)))
+    np.testing.assert_array_equal(np.asarray(s.done), 1)
+    np.testing.assert_array_equal(np.asarray(s.carry.last_success), 1)
+    np.testing.assert_array_equal(np.asarray(s.carry.level), [level, level, level + 1, level + 1])
+
+
 @pytest.fixture(scope="module")
 def short_stay():
     """5-step episodes with the robot held at its start (8 envs, one compiled step)."""

@@ -301,6 +301,12 @@ class CurriculumConfig:
     Ignored for ``"linear"``."""
     success_fraction: float = 0.9
     """Fraction ``f`` of the path length ``D`` in eqs. 4/5 (``d > f D`` / ``d < f D``)."""
+    promote_touched: bool = True
+    """Eq. 4 as written (True, every preset): an episode whose trunk or lidar touched the box
+    promotes like any other, although the protocol counts the touch as a failure. False: a
+    touched episode never promotes (eq. 5 may still demote it), the curriculum's analogue of
+    gating promotion on no contact (Robot Parkour Learning's "soft dynamics" stage gates on
+    low penetration); the episode goes on, unlike ``EnvConfig.terminate_on_box_contact``."""
     variant: str = "dr_rp"
     """Experiment variant, one of :data:`VARIANTS` (see :func:`get_variant`)."""
 

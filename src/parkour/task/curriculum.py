@@ -16,7 +16,8 @@ most one step::
     I (promote): w = W  OR  (d > f * D  AND  NOT t)        (eq. 4)
     S (demote):  w < W  AND  d < f * D                     (eq. 5)
 
-with ``w`` the waypoints reached, ``W = 3`` the number of waypoints (``spec.NUM_WAYPOINTS``),
+(``CurriculumConfig.promote_touched`` False: I AND NOT c, c = the trunk / lidar touched the box
+during the episode) with ``w`` the waypoints reached, ``W = 3`` the number of waypoints (``spec.NUM_WAYPOINTS``),
 ``d`` the progress along the waypoint path, ``D`` the path length, ``f = 0.9`` and ``t`` the
 truncation (time-out) flag. The update is applied only when the episode's target speed
 ``v_t > 0`` and the environment was placed on a box of the current maximum height. All
@@ -121,8 +122,11 @@ def promotion_demotion(
     v_target: ArrayLike,
     at_max_height: ArrayLike,
     cfg: CurriculumConfig,
+    touched: ArrayLike = False,
 ) -> tuple[jax.Array, jax.Array]:
-    """Gated eq. 4 / eq. 5 outcomes ``(promote, demote)`` as booleans (never both true)."""
+    """Gated eq. 4 / eq. 5 outcomes ``(promote, demote)`` as booleans (never both true);
+    ``touched`` (the trunk / lidar touched the box) blocks the promotion unless
+    ``cfg.promote_touched``."""
     w = jnp.asarray(waypoints_reached, jnp.int32)
     d = jnp.asarray(progress, jnp.float32)
     threshold = jnp.float32(cfg.success_fraction) * jnp.asarray(path_length, jnp.float32)
@@ -132,6 +136,8 @@ def promotion_demotion(
     gate = curriculum_gate(v_target, at_max_height)
     # Eq. 4  I: w = 3 OR (d > 0.9 D AND NOT t)
     promote = all_waypoints | ((d > threshold) & ~t)
+    if not cfg.promote_touched:  # I AND NOT c
+        promote = promote & ~jnp.asarray(touched, jnp.bool_)
     # Eq. 5  S: w < 3 AND d < 0.9 D
     demote = ~all_waypoints & (d < threshold)
     return gate & promote, gate & demote
@@ -146,6 +152,7 @@ def update_level(
     v_target: ArrayLike,
     at_max_height: ArrayLike,
     cfg: CurriculumConfig,
+    touched: ArrayLike = False,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Level after one finished episode: ``(new_level, promoted, demoted)``.
 
@@ -156,7 +163,8 @@ def update_level(
     Elementwise: all arguments broadcast against each other.
     """
     promoted, demoted = promotion_demotion(
-        waypoints_reached, progress, path_length, truncated, v_target, at_max_height, cfg
+        waypoints_reached, progress, path_length, truncated, v_target, at_max_height, cfg,
+        touched,
     )
     lvl = jnp.asarray(level, jnp.int32)
     delta = promoted.astype(jnp.int32) - demoted.astype(jnp.int32)
@@ -174,13 +182,15 @@ def update_on_done(
     v_target: ArrayLike,
     at_max_height: ArrayLike,
     cfg: CurriculumConfig,
+    touched: ArrayLike = False,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """:func:`update_level` applied only where ``done``; other envs keep their level.
 
     The episode statistics must be those of the episode that just ended (before any reset).
     """
     new_level, promoted, demoted = update_level(
-        level, waypoints_reached, progress, path_length, truncated, v_target, at_max_height, cfg
+        level, waypoints_reached, progress, path_length, truncated, v_target, at_max_height, cfg,
+        touched,
     )
     done_b = jnp.asarray(done, jnp.bool_)
     lvl = jnp.broadcast_to(jnp.asarray(level, jnp.int32), new_level.shape)

@@ -499,9 +499,9 @@ class BoxClimbEnv:
         fell, box_fail, timeout, done = ends.fell, ends.box_fail, ends.timeout, ends.done
         reward = jnp.where(finite, reward, 0.0)
 
-        carry, promoted, demoted, ok_success = self._carry_after_step(
-            carry, key, ends, success, commands, box)
         touched = ep.box_touched | (box_hit & finite)
+        carry, promoted, demoted, ok_success = self._carry_after_step(
+            carry, key, ends, success, commands, box, touched)
         ep = ep.replace(step=step, last_action=action, qd_prev=qvel[6:], air_time=air,
                         foot_pos_prev=foot_pos, box_touched=touched)
         obs = self._observe(k_obs, qpos, qvel, box, commands, ep, feet_contact)
@@ -567,15 +567,17 @@ class BoxClimbEnv:
 
     def _carry_after_step(
         self, carry: Carry, key: jax.Array, ends: term.Ends, success: jax.Array,
-        commands: cmd.Commands, box: tr.Box,
+        commands: cmd.Commands, box: tr.Box, touched: jax.Array,
     ) -> tuple[Carry, jax.Array, jax.Array, jax.Array]:
-        """The carry after a step: the next key, the level moved by the curriculum (eq. 4 / 5)
-        where the episode ended (pinned levels never move), and the finished episode's record.
+        """The carry after a step: the next key, the level moved by the curriculum (eq. 4 / 5;
+        ``touched``: the episode's trunk / lidar touched the box, for
+        ``CurriculumConfig.promote_touched``) where the episode ended (pinned levels never move),
+        and the finished episode's record.
         Returns (carry, promoted [], demoted [], ok_success []: all waypoints, no termination)."""
         cfg, done = self.cfg, ends.done
         level, promoted, demoted = cur.update_on_done(
             carry.level, done, commands.index, commands.progress, commands.path_length,
-            ends.timeout, commands.v_target, box.at_max_height, cfg.curriculum,
+            ends.timeout, commands.v_target, box.at_max_height, cfg.curriculum, touched,
         )
         if cfg.fixed_level is not None:
             level = carry.level
