@@ -17,7 +17,8 @@ most one step::
     S (demote):  w < W  AND  d < f * D                     (eq. 5)
 
 (``CurriculumConfig.promote_touched`` False: I AND NOT c, c = the trunk / lidar touched the box
-during the episode) with ``w`` the waypoints reached, ``W = 3`` the number of waypoints (``spec.NUM_WAYPOINTS``),
+during the episode) with ``w`` the waypoints reached, ``W = 3`` the number of waypoints
+(``spec.NUM_WAYPOINTS``),
 ``d`` the progress along the waypoint path, ``D`` the path length, ``f = 0.9`` and ``t`` the
 truncation (time-out) flag. The update is applied only when the episode's target speed
 ``v_t > 0`` and the environment was placed on a box of the current maximum height. All
