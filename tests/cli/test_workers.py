@@ -77,6 +77,9 @@ def test_two_workers_train_the_box_task_through_shared_memory(tmp_path) -> None:
             for n in ("a", "b")]
     drop = lambda r: {k: v for k, v in r.items() if not k.startswith(("time_s", "perf/"))}
     assert len(rows[0]) == 3
+    for r in rows[0]:  # each process's wait for its peer: within the iteration's 64 / sps s
+        waits = [r[f"perf/exchange_wait_s/p{p}"] for p in (0, 1)]  # (p1's read while it runs)
+        assert all(0 <= w <= 1.5 * 64 / r["perf/sps"] for w in waits), (waits, r["perf/sps"])
     for ra, rb in zip(rows[0], rows[1], strict=True):
         a_, b_ = drop(ra), drop(rb)
         diff = {k: (a_[k], b_.get(k)) for k in a_ if a_[k] != b_.get(k)}

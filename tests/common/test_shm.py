@@ -97,3 +97,38 @@ def test_capacity_and_rank_are_checked(tmp_path) -> None:
     with pytest.raises(ValueError, match="5 floats exceeds the capacity 4"):
         ex.all_gather(np.ones(5, np.float32))
     ex.close()
+
+
+def _timed_member(directory: str, rank: int, size: int, sleep_s: float, calls: int,
+                  ready: mp.Barrier, out: mp.Queue) -> None:
+    ex = Exchange("w", rank, size, capacity=4, timeout_s=30, directory=Path(directory))
+    ex.create()
+    ready.wait()
+    ex.attach()
+    ready.wait()
+    ex.unlink()
+    for _ in range(calls):
+        time.sleep(sleep_s)  # this process's "work" before each exchange
+        ex.all_gather(np.ones(2, np.float32))
+    ready.wait()  # both done: every running total is final
+    out.put((rank, ex.waited_s().tolist()))
+    ex.close()
+
+
+def test_waited_counts_the_time_a_process_waits_for_its_peer(tmp_path) -> None:
+    """Process 1 works 0.2 s before each of 3 calls, process 0 0.0 s: process 0 waits ~0.6 s
+    in all (3 x 0.2), process 1 almost nothing, and both read the same two totals."""
+    ctx = mp.get_context("spawn")
+    ready, out = ctx.Barrier(2), ctx.Queue()
+    procs = [ctx.Process(target=_timed_member, args=(str(tmp_path), r, 2, 0.2 * r, 3, ready,
+                                                     out)) for r in range(2)]
+    for p in procs:
+        p.start()
+    got = dict(out.get(timeout=60) for _ in range(2))
+    for p in procs:
+        p.join(timeout=30)
+    for rank in (0, 1):
+        w0, w1 = got[rank]
+        assert 0.5 < w0 < 1.5, got  # 3 waits of ~0.2 s
+        assert w1 < 0.1, got
+    assert got[0] == got[1]

@@ -6,7 +6,7 @@ measured on the 2-core CI machine), and a PPO iteration makes tens of them: two 
 processes trained at 0.30x of one (docs/results.md). Here every process owns one file in
 ``/dev/shm`` (the system's temp dir where there is none), mapped by all of them:
 
-    file of process p:    [ pid: int64 | pad to 64 bytes | slot 0 | slot 1 ]
+    file of process p:    [ pid: int64 | waited: int64 | pad to 64 bytes | slot 0 | slot 1 ]
     slot s:               [ seq: int64 | bytes: int64 | data: float32 x capacity ]
     (call k uses slot k mod 2)
 
@@ -21,6 +21,11 @@ The files are removed as soon as every process has mapped them (between two barr
 run that dies leaves nothing behind. Waiting spins (each process usually owns a core) and then
 sleeps 50 us between looks; a peer whose process has exited (its pid, checked every second)
 ends the wait at once. The data are float32; the caller flattens and bit-casts.
+
+``waited`` is the nanoseconds process p has spent waiting for its peers in all its calls so far
+(written by p alone, read by any: :meth:`Exchange.waited_s`), the load imbalance a run on
+several processes pays: with equal halves it stays near 0, and a process that waits w seconds
+an iteration of t did t - w of work.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-_FILE_HEADER = 64  # int64 pid, padding
+_FILE_HEADER = 64  # int64 pid, int64 waited (ns), padding
 _HEADER = 16  # a slot's int64 seq, int64 length (bytes)
 _SPIN = 2000  # looks before the first sleep
 _SLEEP_S = 5e-5
@@ -72,6 +77,7 @@ class Exchange:
         self.slot_bytes = _HEADER + 4 * capacity
         self.file_bytes = _FILE_HEADER + 2 * self.slot_bytes
         self._pids: list[int] = []
+        self._waited: list[np.ndarray] = []  # [process] -> [1] int64, nanoseconds waited
         self.calls = 0
         self._maps: list[mmap.mmap] = []
         self._heads: list[list[np.ndarray]] = []  # [process][slot] -> [2] int64 (seq, bytes)
@@ -85,7 +91,7 @@ class Exchange:
         """Make this process's file: both slots at seq -1 (no call yet)."""
         with open(self.path(self.rank), "xb") as f:
             f.truncate(self.file_bytes)
-            f.write(np.asarray([os.getpid()], np.int64).tobytes())
+            f.write(np.asarray([os.getpid(), 0], np.int64).tobytes())
             for s in (0, 1):
                 f.seek(self._slot(s))
                 f.write(np.full(2, -1, np.int64).tobytes())
@@ -101,6 +107,7 @@ class Exchange:
                 m = mmap.mmap(f.fileno(), self.file_bytes)
             self._maps.append(m)
             self._pids.append(int(np.ndarray((1,), np.int64, m)[0]))
+            self._waited.append(np.ndarray((1,), np.int64, m, offset=8))
             self._heads.append([np.ndarray((2,), np.int64, m, offset=self._slot(s))
                                 for s in (0, 1)])
             self._data.append([np.ndarray((self.capacity,), np.float32, m,
@@ -112,10 +119,15 @@ class Exchange:
         self.path(self.rank).unlink(missing_ok=True)
 
     def close(self) -> None:
-        self._heads, self._data = [], []
+        self._heads, self._data, self._waited = [], [], []
         for m in self._maps:
             m.close()
         self._maps = []
+
+    def waited_s(self) -> np.ndarray:
+        """[P] float64: the seconds each process has waited for its peers in all its calls so
+        far (each process's own running total, read from its file)."""
+        return np.asarray([int(w[0]) for w in self._waited], np.float64) * 1e-9
 
     def _barrier(self) -> None:
         """A full memory barrier (a lock round trip) between the data and the seq."""
@@ -135,6 +147,7 @@ class Exchange:
         self._barrier()
         own_head[0] = k
         out = np.empty((self.size, n), np.float32)
+        t0 = time.perf_counter_ns()
         for r in range(self.size):
             head = self._heads[r][s]
             if r != self.rank:
@@ -146,6 +159,7 @@ class Exchange:
                         f"{int(head[1]) // 4} floats against {n}): the processes made different "
                         "calls")
             out[r] = self._data[r][s][:n]
+        self._waited[self.rank][0] += time.perf_counter_ns() - t0
         self.calls = k + 1
         return out
 

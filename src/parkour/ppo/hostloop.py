@@ -123,6 +123,7 @@ class HostLoop:
             self._program(min(per, total - self.start))  # compile before the clock starts
         interrupts.check()
         t_start = time.perf_counter() - self.time_offset  # time_s: the run's whole clock
+        waited = self._waited()
         with self.sinks.rows():
             it = self.start
             while it < total:
@@ -131,10 +132,11 @@ class HostLoop:
                 self.state, out = self._program(k)(self.state)
                 out = jax.device_get(out)
                 dt = (time.perf_counter() - t0) / k  # seconds per iteration
+                waits, waited = self._wait_row(waited, k)
                 for i, metrics in enumerate(_per_iteration(out, k)):
                     # row i of k ends dt * (k - 1 - i) before the dispatch does
-                    self._record(it + i + 1, metrics, i == k - 1, t_start, dt * (k - 1 - i),
-                                 batch / dt)
+                    self._record(it + i + 1, {**metrics, **waits}, i == k - 1, t_start,
+                                 dt * (k - 1 - i), batch / dt)
                 self.sinks.flush_rows()
                 it += k
                 self.bar.update(self.steps.env_steps(it), self.history[-1])
@@ -142,6 +144,24 @@ class HostLoop:
                     self.checkpoints.save(it, self.state)
                     self.sinks.flush()
                 interrupts.check()
+
+    def _waited(self) -> np.ndarray | None:
+        """[P] seconds each process has waited in the host exchange so far (None without
+        one: a single process, or JAX's collectives)."""
+        exchange = getattr(self.trainer.collectives, "exchange", None)
+        return None if exchange is None else exchange.waited_s()
+
+    def _wait_row(self, before: np.ndarray | None, k: int
+                  ) -> tuple[dict[str, float], np.ndarray | None]:
+        """The metrics ``perf/exchange_wait_s/p<r>``: the seconds process r waited for its
+        peers per iteration of the last dispatch of ``k``, (after - before) / k; and ``after``.
+        A process that waits w of an iteration's t seconds was idle for w (the halves'
+        imbalance)."""
+        after = self._waited()
+        if before is None or after is None:
+            return {}, after
+        per = (after - before) / k  # [P]
+        return {f"perf/exchange_wait_s/p{r}": float(w) for r, w in enumerate(per)}, after
 
     def _record(self, n_done: int, metrics: dict[str, Any], last: bool, t_start: float,
                 lag: float, sps: float) -> None:
