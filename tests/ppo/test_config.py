@@ -37,6 +37,8 @@ def test_round_trip_dict():
         (dict(num_envs=10, unroll_length=3, num_minibatches=4), "not divisible by num_min"),
         (dict(gamma=1.5), "gamma"),
         (dict(num_envs=0), r"num_envs must be an integer in \[1, "),
+        (dict(max_minutes=0.0), r"PPOConfig.max_minutes must be > 0, got 0.0"),
+        (dict(max_minutes=float("inf")), r"max_minutes must be finite"),
     ],
 )
 def test_an_invalid_config_cannot_be_built(changes, message):

@@ -86,6 +86,21 @@ def test_resume_across_a_drain_is_bitwise(straight, tmp_path):
     assert [r["iteration"] for r in rows] == [1, 2, 3]
 
 
+def test_a_time_budget_drains_keeps_a_checkpoint_and_resumes_bitwise(straight, tmp_path):
+    """``max_minutes`` under the overlap: past the budget (600 us) after iteration 1, the update
+    of the rollout in flight is drained (row 2), the state of iteration 2 is checkpointed, and
+    the run resumed without a budget ends as the straight run (a drain at a checkpoint, as at
+    a periodic one)."""
+    run = tmp_path / "run"
+    first = train(PointMassEnv(), _cfg(3, checkpoint_every=2, max_minutes=1e-5), run,
+                  progress=False)
+    assert first.iterations == 2 and [r["iteration"] for r in first.history] == [1, 2]
+    second = train(PointMassEnv(), _cfg(3, checkpoint_every=2), run, resume=True,
+                   progress=False)
+    assert _strip(first.history + second.history) == _strip(straight.history)
+    _assert_trees_equal(second.state, straight.state)
+
+
 def test_overlap_needs_one_iteration_per_dispatch():
     with pytest.raises(ValueError, match="overlap needs iterations_per_dispatch 1"):
         toy_ppo_config(overlap=True, iterations_per_dispatch=2)

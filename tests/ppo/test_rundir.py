@@ -102,6 +102,31 @@ def test_resumed_clock_continues_from_the_last_row(tmp_path):
     assert times == sorted(times) and times[2] > times[1] > 0
 
 
+def test_a_time_budget_stops_with_a_checkpoint_and_resumes_bitwise(straight, tmp_path):
+    """``max_minutes``: a budget of 600 us, which one toy iteration overruns, stops the run after
+    iteration 1 with its checkpoint and policy; --resume under the same budget trains nothing;
+    without a budget it goes on to 4 iterations, bit for bit the straight run."""
+    run = tmp_path / "run"
+    kw = dict(total_env_steps=4 * ITER, checkpoint_every=2, keep_checkpoints=0)
+    tight = toy_ppo_config(max_minutes=1e-5, **kw)
+    first = train(PointMassEnv(), tight, run, progress=False, extra_config={"note": "hello"})
+    assert first.iterations == 1 and len(first.history) == 1
+    assert [i for i, _ in list_checkpoints(run / "checkpoints")] == [1]
+    _, params, _ = load_policy(run)
+    _assert_tree_equal(params, first.state.params["actor"])  # the policy of iteration 1
+    again = train(PointMassEnv(), tight, run, resume=True, progress=False)
+    assert again.iterations == 1 and again.history == []
+    second = train(PointMassEnv(), toy_ppo_config(**kw), run, resume=True, progress=False)
+    assert second.iterations == 4
+    assert _strip(first.history + second.history) == _strip(straight.history)
+    _assert_tree_equal(second.state, straight.state)
+
+
+def _assert_tree_equal(a, b):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_fork_with_the_same_config_continues_the_parent_bitwise(straight, tmp_path):
     """--init-from a 2-iteration run under the same config gives the 4-iteration run's rows
     and state bit for bit (all of the state comes from the parent); the fork's config.json

@@ -142,6 +142,12 @@ class PPOConfig:
     """Normalize advantages to zero mean / unit std per minibatch (stats over all devices)."""
     total_env_steps: int = 3_000_000_000
     """Training budget in env steps; iterations = ceil(total_env_steps / batch_size)."""
+    max_minutes: float | None = None
+    """Training budget in minutes of the run's clock (``time_s`` of its metrics rows, which a
+    resumed run continues; compiling is not counted): the run stops at the first iteration
+    boundary at or past it, with a checkpoint and the policy, as at ``total_env_steps`` (the
+    earlier of the two ends it). None: no time budget. ``--resume`` with a larger value goes
+    on."""
     normalize_observations: bool = True
     """Running (Welford) normalization of the proprio part of the observations."""
     normalizer_std_eps: float = 1e-2
@@ -210,6 +216,8 @@ class PPOConfig:
         checks.int_between(self, "num_minibatches", 1, 1_000_000)
         checks.int_between(self, "num_updates_per_batch", 1, 1_000_000)
         checks.int_between(self, "total_env_steps", 1, 2**53)
+        if self.max_minutes is not None:
+            checks.positive(self, "max_minutes")
         checks.int_between(self, "seed", 0, 2**32 - 1)
         for name in ("checkpoint_every", "keep_checkpoints", "eval_every"):
             checks.int_between(self, name, 0, checks.INT32_MAX)
@@ -314,8 +322,8 @@ class PPOConfig:
 # Fields that may differ between a run and its resumption (they do not change the math of an
 # iteration).
 RESUMABLE_FIELDS = frozenset(
-    {"total_env_steps", "checkpoint_every", "keep_checkpoints", "eval_every", "warn_kl",
-     "warn_clip_frac", "iterations_per_dispatch"}
+    {"total_env_steps", "max_minutes", "checkpoint_every", "keep_checkpoints", "eval_every",
+     "warn_kl", "warn_clip_frac", "iterations_per_dispatch"}
 )
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from parkour.common import runs
+from parkour.common import distributed, runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import rundir
 from parkour.ppo.interrupts import DeferredInterrupts, save_interrupted
@@ -58,6 +58,7 @@ class HostLoop:
         self.sinks, self.bar = sinks, bar
         self.eval_fn = eval_fn
         self.history: list[dict[str, Any]] = []
+        self._timed_out = False  # cfg.max_minutes reached (said once)
         self.health = UpdateHealth(self.cfg)
         self.policy_spec = trainer.policy_spec()
         self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
@@ -116,17 +117,20 @@ class HostLoop:
     def _iterate(self, interrupts: DeferredInterrupts) -> None:
         """Dispatches of ``cfg.iterations_per_dispatch`` iterations (the last one shorter);
         after each: flush the rows, update the bar, checkpoint every ``cfg.checkpoint_every``
-        iterations and at the end, and stop here if a signal came."""
+        iterations and at the end, and stop here if a signal came or the time budget is
+        spent (``cfg.max_minutes``, checked after each dispatch; a checkpoint first)."""
         cfg = self.cfg
         total, per, batch = self.total, cfg.iterations_per_dispatch, cfg.batch_size
+        if self.out_of_time(time.perf_counter() - self.time_offset, self.start):
+            return  # a resumed run already past its budget
         if self.start < total:
             self._program(min(per, total - self.start))  # compile before the clock starts
         interrupts.check()
         t_start = time.perf_counter() - self.time_offset  # time_s: the run's whole clock
         waited = self._waited()
         with self.sinks.rows():
-            it = self.start
-            while it < total:
+            it, stop = self.start, False
+            while it < total and not stop:
                 k = min(per, total - it)
                 t0 = time.perf_counter()
                 self.state, out = self._program(k)(self.state)
@@ -140,10 +144,28 @@ class HostLoop:
                 self.sinks.flush_rows()
                 it += k
                 self.bar.update(self.steps.env_steps(it), self.history[-1])
-                if it == total or (cfg.checkpoint_every and it % cfg.checkpoint_every == 0):
+                stop = self.out_of_time(t_start, it)
+                if it == total or stop or (cfg.checkpoint_every
+                                           and it % cfg.checkpoint_every == 0):
                     self.checkpoints.save(it, self.state)
                     self.sinks.flush()
                 interrupts.check()
+
+    def out_of_time(self, t_start: float, it: int) -> bool:
+        """Whether the run's clock (``now - t_start``) has reached ``cfg.max_minutes`` after
+        ``it`` iterations; agreed by every process (a collective when a budget is set), and said
+        once on the bar."""
+        if self.cfg.max_minutes is None:
+            return False
+        limit_s = 60.0 * self.cfg.max_minutes
+        if not distributed.any_process(time.perf_counter() - t_start >= limit_s):
+            return False
+        if not self._timed_out:
+            self._timed_out = True
+            self.bar.log(f"--ppo.max-minutes {self.cfg.max_minutes:g} reached at iteration {it} "
+                         f"(env steps {self.steps.env_steps(it)}): stopping; a larger value "
+                         "with --resume goes on")
+        return True
 
     def _waited(self) -> np.ndarray | None:
         """[P] seconds each process has waited in the host exchange so far (None without

@@ -85,9 +85,11 @@ class OverlapLoop(HostLoop):
 
     def _iterate(self, interrupts: DeferredInterrupts) -> None:
         """Iterations with the next rollout beside each update, drained at the drain points
-        (checkpoints there); a stop signal drains first, so the saved state is whole."""
+        (checkpoints there); a stop signal drains first, so the saved state is whole, and so
+        does a spent time budget (``cfg.max_minutes``), which then keeps a checkpoint."""
         total = self.total
-        if self.start >= total:
+        if self.start >= total or self.out_of_time(time.perf_counter() - self.time_offset,
+                                                   self.start):
             return
         collect = self._compile()
         interrupts.check()
@@ -109,6 +111,12 @@ class OverlapLoop(HostLoop):
                     if ahead is not None:  # drain: update the batch in flight, write its row
                         self._advance(collect, pool, ahead, launch=False)
                     raise
+                if self.out_of_time(self._t_start, it):  # drain, keep a checkpoint, stop
+                    if ahead is not None:
+                        ahead = self._advance(collect, pool, ahead, launch=False)
+                        it += 1
+                    self._maybe_checkpoint(it, force=True)
+                    return
 
     def _advance(self, collect: Callable, pool: ThreadPoolExecutor,
                  ahead: Collected, launch: bool) -> Collected | None:
