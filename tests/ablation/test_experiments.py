@@ -196,6 +196,10 @@ def test_argv_handling(capsys) -> None:
         ablate_main(["--variants", "none", "bogus", "--no-eval"])
     assert stop.value.code == 2
     assert "unknown curriculum variant" in capsys.readouterr().err
+    assert ablate_main(["--ppo.max-minutes", "30", "--runs-dir", "/nonexistent/x"]) == 2
+    assert capsys.readouterr().err == ("error: --ppo.max-minutes is not an ablate option (the "
+                                       "variants are compared at one env-step budget: use "
+                                       "--total-env-steps)\n")
 
 
 TINY = ["--variants", "none", "dr_rp", "--num-envs", "8", "--unroll-length", "8",

@@ -50,6 +50,8 @@ def ablate_main(argv: list[str]) -> int:
         ("--ppo.seed", cfg.ppo.seed, base.ppo.seed, "use --first-seed and --seeds"),
         ("--env.curriculum.variant", cfg.env.curriculum.variant, base.env.curriculum.variant,
          "use --variants"),
+        ("--ppo.max-minutes", cfg.ppo.max_minutes, base.ppo.max_minutes,
+         "the variants are compared at one env-step budget: use --total-env-steps"),
     ):
         if given != default:
             print(f"error: {flag} is not an ablate option ({instead})", file=sys.stderr)
