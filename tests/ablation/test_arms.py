@@ -105,6 +105,13 @@ def test_command_writes_only_its_files(tmp_path, capsys):
     b = write_run(tmp_path / "runs", "b", [0.2, 0.3])
     out = tmp_path / "cmp"
     assert compare_main([f"A={a}", f"B={b}", "--out", str(out), "--minutes", "1"]) == 0
+    first = (out / JSON_FILE).read_text()
+    # the arms after a variadic flag, and an --out with '=' in it: the same comparison
+    assert compare_main(["--out", str(out), "--minutes", "1", f"A={a}", f"B={b}"]) == 0
+    assert (out / JSON_FILE).read_text() == first
+    odd = tmp_path / "x=y"
+    assert compare_main(["--minutes", "1", "--out", str(odd), f"A={a}", f"B={b}"]) == 0
+    assert (odd / JSON_FILE).read_text() == first
     assert sorted(p.name for p in out.iterdir()) == sorted([TABLE_FILE, JSON_FILE,
                                                             *FIGURES.values()])
     assert json.loads((out / JSON_FILE).read_text())["arms"]["B"]["final_beta"]["mean"] == \

@@ -49,6 +49,17 @@ class CompareArgs:
                 raise ValueError(f"--minutes: each must be > 0, got {m}")
 
 
+def arms_first(argv: list[str]) -> list[str]:
+    """``argv`` with the arm specs (a token with ``=`` that is no flag and not ``--out``'s
+    value) moved ahead of the flags, in their order: after a variadic flag (``--minutes 30 60
+    A=RUN``) the parser would otherwise take them as that flag's values."""
+    arms, rest = [], []
+    for i, a in enumerate(argv):
+        is_arm = "=" in a and not a.startswith("-") and not (i and argv[i - 1] == "--out")
+        (arms if is_arm else rest).append(a)
+    return arms + rest
+
+
 def compare_main(argv: list[str]) -> int:
     """Compare arms of runs: a table with intervals over seeds, and the beta / success figures."""
     from parkour.ablation.arms import compare_arms, compare_markdown, parse_arms
@@ -56,7 +67,7 @@ def compare_main(argv: list[str]) -> int:
     from parkour.figures.ablation import plot_arms
 
     try:
-        a = parse_cli(CompareArgs, args=argv, prog="parkour compare",
+        a = parse_cli(CompareArgs, args=arms_first(argv), prog="parkour compare",
                       description="Arms of runs (a lever and its baseline, level counts, ...) "
                       "side by side at an equal env-step budget: final beta, steps to "
                       "thresholds, beta at training minutes, full-DR success, each arm against "
