@@ -53,7 +53,8 @@ def arms_first(argv: list[str]) -> list[str]:
     """``argv`` with the arm specs (a token with ``=`` that is no flag and not ``--out``'s
     value) moved ahead of the flags, in their order: after a variadic flag (``--minutes 30 60
     A=RUN``) the parser would otherwise take them as that flag's values."""
-    arms, rest = [], []
+    arms: list[str] = []
+    rest: list[str] = []
     for i, a in enumerate(argv):
         is_arm = "=" in a and not a.startswith("-") and not (i and argv[i - 1] == "--out")
         (arms if is_arm else rest).append(a)
