@@ -15,6 +15,7 @@ import numpy as np
 from parkour.common import distributed, runs
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import rundir
+from parkour.ppo.collectives import HostCollectives
 from parkour.ppo.interrupts import DeferredInterrupts, save_interrupted
 from parkour.ppo.progress import ProgressBar, UpdateHealth
 from parkour.ppo.sinks import MetricsSinks, json_value
@@ -58,7 +59,6 @@ class HostLoop:
         self.sinks, self.bar = sinks, bar
         self.eval_fn = eval_fn
         self.history: list[dict[str, Any]] = []
-        self._timed_out = False  # cfg.max_minutes reached (said once)
         self.health = UpdateHealth(self.cfg)
         self.policy_spec = trainer.policy_spec()
         self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
@@ -154,24 +154,23 @@ class HostLoop:
     def out_of_time(self, t_start: float, it: int) -> bool:
         """Whether the run's clock (``now - t_start``) has reached ``cfg.max_minutes`` after
         ``it`` iterations; agreed by every process (a collective when a budget is set), and said
-        once on the bar."""
+        on the bar (once: every caller stops at the first True)."""
         if self.cfg.max_minutes is None:
             return False
         limit_s = 60.0 * self.cfg.max_minutes
         if not distributed.any_process(time.perf_counter() - t_start >= limit_s):
             return False
-        if not self._timed_out:
-            self._timed_out = True
-            self.bar.log(f"--ppo.max-minutes {self.cfg.max_minutes:g} reached at iteration {it} "
-                         f"(env steps {self.steps.env_steps(it)}): stopping; a larger value "
-                         "with --resume goes on")
+        self.bar.log(f"--ppo.max-minutes {self.cfg.max_minutes:g} reached at iteration {it} "
+                     f"(env steps {self.steps.env_steps(it)}): stopping; a larger value with "
+                     "--resume goes on")
         return True
 
     def _waited(self) -> np.ndarray | None:
         """[P] seconds each process has waited in the host exchange so far (None without
         one: a single process, or JAX's collectives)."""
-        exchange = getattr(self.trainer.collectives, "exchange", None)
-        return None if exchange is None else exchange.waited_s()
+        collectives = self.trainer.collectives
+        return collectives.exchange.waited_s() if isinstance(collectives, HostCollectives) \
+            else None
 
     def _wait_row(self, before: np.ndarray | None, k: int
                   ) -> tuple[dict[str, float], np.ndarray | None]:
