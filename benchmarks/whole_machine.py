@@ -20,6 +20,11 @@ so the cases stay what they say whatever the preset's default):
                       overlap fills a one-core run's physics waits with its update)
     workers           ``--workers N`` (N = the cores this process may use): one run on N
                       pinned processes, reducing through shared memory
+    workers_shared    the same N processes started by hand (``--coordinator-address
+                      --num-processes N --process-id i``), none pinned: each may run on every
+                      core, so the half that waits at a reduction leaves its core to the other
+    workers_shared_1t the same with ``--env.sim.threads 1`` (one physics thread a process, as
+                      when pinned, the kernel free to place it)
 
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
@@ -30,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import tempfile
 from pathlib import Path
@@ -40,7 +46,9 @@ SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
 CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
-         "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False)}
+         "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False),
+         "workers_shared": (SYNC, False), "workers_shared_1t": ([*SYNC, "--env.sim.threads", "1"],
+                                                              False)}
 """case: (loop flags, pinned to one core)."""
 
 
@@ -49,6 +57,16 @@ def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> fl
     wait_all([subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
               for c in cmds])
     return sum(run_sps(runs / n, warmup) for n in names)
+
+
+def _by_hand(cmd: list[str], n: int) -> list[list[str]]:
+    """``cmd`` as the ``n`` processes of one multi-process run on this host (a free port), none
+    pinned (``--workers`` pins each to its share of the cores)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    return [[*cmd, "--coordinator-address", f"127.0.0.1:{port}", "--num-processes", str(n),
+             "--process-id", str(i)] for i in range(n)]
 
 
 def main() -> None:
@@ -79,6 +97,9 @@ def main() -> None:
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
                 if case == "workers":
                     cmd += ["--workers", str(len(cpus))]
+                if case.startswith("workers_shared"):
+                    sps[case].append(_sps(_by_hand(cmd, len(cpus)), runs, [name], a.warmup))
+                    continue
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
                 sps[case].append(_sps([cmd], runs, [name], a.warmup))
