@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import tempfile
 from pathlib import Path
@@ -59,16 +58,6 @@ def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> fl
     return sum(run_sps(runs / n, warmup) for n in names)
 
 
-def _by_hand(cmd: list[str], n: int) -> list[list[str]]:
-    """``cmd`` as the ``n`` processes of one multi-process run on this host (a free port), none
-    pinned (``--workers`` pins each to its share of the cores)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    return [[*cmd, "--coordinator-address", f"127.0.0.1:{port}", "--num-processes", str(n),
-             "--process-id", str(i)] for i in range(n)]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", default="climb")
@@ -77,6 +66,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     a = ap.parse_args()
+    from parkour.cli.workers import peer_commands
     from parkour.training.config import preset
 
     cpus = sorted(os.sched_getaffinity(0))
@@ -98,7 +88,9 @@ def main() -> None:
                 if case == "workers":
                     cmd += ["--workers", str(len(cpus))]
                 if case.startswith("workers_shared"):
-                    sps[case].append(_sps(_by_hand(cmd, len(cpus)), runs, [name], a.warmup))
+                    # the processes --workers starts, without its pinning
+                    cmds = peer_commands(cmd, len(cpus))[1]
+                    sps[case].append(_sps(cmds, runs, [name], a.warmup))
                     continue
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]

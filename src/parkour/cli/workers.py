@@ -49,6 +49,15 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def peer_commands(cmd: Sequence[str], n: int) -> tuple[str, list[list[str]]]:
+    """``cmd`` (a ``parkour train`` command line) as the ``n`` processes of one run on this
+    host: (the coordinator address on a free local port, the n command lines, process i's
+    with ``--coordinator-address ADDRESS --num-processes n --process-id i``)."""
+    address = f"127.0.0.1:{_free_port()}"
+    return address, [[*cmd, "--coordinator-address", address, "--num-processes", str(n),
+                      "--process-id", str(i)] for i in range(n)]
+
+
 def _child_setup(cores: list[int]) -> Any:
     """What a child runs before exec: its cores, and SIGTERM when this command dies."""
 
@@ -74,14 +83,12 @@ def run_workers(argv: Sequence[str], workers: int) -> int:
     """Run ``parkour train argv`` (without ``--workers``) as ``workers`` pinned processes."""
     shares = [list(c) for c in core_sets(workers, allowed_cores(), FLAG)]
     args = strip_flag(argv)
-    address = f"127.0.0.1:{_free_port()}"
+    address, cmds = peer_commands([sys.executable, "-m", "parkour.cli", "train", *args], workers)
     print(f"{workers} processes, cores {' | '.join(','.join(map(str, s)) for s in shares)}, "
           f"coordinator {address}", file=sys.stderr, flush=True)
     procs: list[subprocess.Popen[str]] = []
     threads = []
-    for i, cores in enumerate(shares):
-        cmd = [sys.executable, "-m", "parkour.cli", "train", *args, "--coordinator-address",
-               address, "--num-processes", str(workers), "--process-id", str(i)]
+    for i, (cores, cmd) in enumerate(zip(shares, cmds, strict=True)):
         main = i == 0
         p = subprocess.Popen(cmd, preexec_fn=_child_setup(cores), start_new_session=True,
                              stdout=None if main else subprocess.DEVNULL,
