@@ -1,18 +1,13 @@
 """tools/diagnose.py: the episodes per env per 1M env steps of a fork that changed the unroll
 length, counted from the rows' own env steps (hand-computed)."""
 
-import importlib.util
 import json
-from pathlib import Path
+
+from tests.tools import load_tool
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "diagnose", Path(__file__).parents[2] / "tools" / "diagnose.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("diagnose")
 
 
 def _row(it: int, steps: int, done: float) -> dict:

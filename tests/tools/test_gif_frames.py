@@ -1,20 +1,14 @@
 """tools/gif_frames.py: the frame each time picks (round(t * fps), clipped) and where each tile
 lands, against a GIF whose frames are solid colours (frame k has red = 10 k)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 from PIL import Image
 
+from tests.tools import load_tool
+
 
 def _tool():
-    spec = importlib.util.spec_from_file_location(
-        "gif_frames", Path(__file__).parents[2] / "tools" / "gif_frames.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("gif_frames")
 
 
 def test_frame_indices_round_and_clip() -> None:
