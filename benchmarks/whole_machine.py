@@ -20,12 +20,17 @@ so the cases stay what they say whatever the preset's default):
                       overlap fills a one-core run's physics waits with its update)
     workers           ``--workers N`` (N = the cores this process may use): one run on N
                       pinned processes, reducing through shared memory
+    workers_untrimmed the same with ``PARKOUR_HEAP_TRIM_S=0``: no process trims its C heap
+                      (parkour.common.heap), as before the trims; process 0 still trims
+                      through protobuf when it frees a TensorBoard event
     workers_shared    the same N processes started by hand (``--coordinator-address
                       --num-processes N --process-id i``), none pinned: each may run on every
                       core, so the half that waits at a reduction leaves its core to the other
     workers_shared_1t the same with ``--env.sim.threads 1`` (one physics thread a process, as
                       when pinned, the kernel free to place it)
 
+``*_wait_s`` (workers cases): per process, the mean seconds an iteration it waited for the other
+in the exchange (``perf/exchange_wait_s/p<r>``): the halves' imbalance.
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
 """
@@ -41,19 +46,35 @@ from pathlib import Path
 
 from bench_timing import run_sps, train_cmd, wait_all
 
+from parkour.common.heap import TRIM_ENV
+
 SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
 CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
          "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False),
+         "workers_untrimmed": (SYNC, False),
          "workers_shared": (SYNC, False), "workers_shared_1t": ([*SYNC, "--env.sim.threads", "1"],
                                                               False)}
 """case: (loop flags, pinned to one core)."""
+CASE_ENV = {"workers_untrimmed": {TRIM_ENV: "0"}}
+"""case: environment variables set for its processes."""
 
 
-def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int) -> float:
-    """Run the trainings ``cmds`` at once (into ``runs / names``); their summed env-steps/s."""
-    wait_all([subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+def _waits(run_dir: Path, warmup: int) -> list[float]:
+    """[P] mean ``perf/exchange_wait_s/p<r>`` of the rows after ``warmup`` ([] without them)."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = rows[warmup:]
+    keys = sorted(k for k in rows[0] if k.startswith("perf/exchange_wait_s/")) if rows else []
+    return [round(sum(r[k] for r in rows) / len(rows), 4) for k in keys]
+
+
+def _sps(cmds: list[list[str]], runs: Path, names: list[str], warmup: int,
+         env: dict[str, str] | None = None) -> float:
+    """Run the trainings ``cmds`` at once (into ``runs / names``, with ``env`` added to the
+    environment); their summed env-steps/s."""
+    full = {**os.environ, **(env or {})}
+    wait_all([subprocess.Popen(c, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=full)
               for c in cmds])
     return sum(run_sps(runs / n, warmup) for n in names)
 
@@ -72,6 +93,7 @@ def main() -> None:
     cpus = sorted(os.sched_getaffinity(0))
     steps = a.iterations * preset(a.preset).ppo.batch_size
     sps: dict[str, list[float]] = {c: [] for c in a.cases}
+    waits: dict[str, list[list[float]]] = {c: [] for c in a.cases if c.startswith("workers")}
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp)
         for r in range(a.rounds):
@@ -85,20 +107,24 @@ def main() -> None:
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
-                if case == "workers":
+                if case in ("workers", "workers_untrimmed"):
                     cmd += ["--workers", str(len(cpus))]
                 if case.startswith("workers_shared"):
                     # the processes --workers starts, without its pinning
                     cmds = peer_commands(cmd, len(cpus))[1]
                     sps[case].append(_sps(cmds, runs, [name], a.warmup))
+                    waits[case].append(_waits(runs / name, a.warmup))
                     continue
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
-                sps[case].append(_sps([cmd], runs, [name], a.warmup))
+                sps[case].append(_sps([cmd], runs, [name], a.warmup, CASE_ENV.get(case)))
+                if case in waits:
+                    waits[case].append(_waits(runs / name, a.warmup))
     mean = {c: sum(v) / len(v) for c, v in sps.items()}
     out: dict[str, object] = {"bench": "whole_machine", "preset": a.preset,
                               "iterations": a.iterations, "cores": len(cpus)}
     out.update({f"{c}_sps": [round(v, 1) for v in vals] for c, vals in sps.items()})
+    out.update({f"{c}_wait_s": w for c, w in waits.items()})
     if "one_core" in mean:
         out.update({f"{c}_vs_one_core": round(m / mean["one_core"], 3)
                     for c, m in mean.items() if c != "one_core"})

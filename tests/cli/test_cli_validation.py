@@ -114,3 +114,16 @@ def test_bad_flag_is_one_line_and_writes_nothing(command, flags, named, box_run,
     assert "Traceback" not in err[0]
     assert list(cwd.iterdir()) == [] and not runs.exists()
     assert {p: _tree(p) for p in before} == before
+
+
+@pytest.mark.parametrize("flags", [[], ["--workers", "2"]], ids=["one process", "--workers 2"])
+def test_bad_heap_trim_period_is_one_line_and_writes_nothing(flags, tmp_path, monkeypatch,
+                                                             capsys) -> None:
+    """``PARKOUR_HEAP_TRIM_S`` (parkour.common.heap) is checked before any process starts."""
+    monkeypatch.setenv("PARKOUR_HEAP_TRIM_S", "-3")
+    monkeypatch.chdir(tmp_path)
+    runs = tmp_path / "runs"
+    code, err = _cli(["train", *flags, "--runs-dir", str(runs)], capsys)
+    assert code == 2 and len(err) == 1, (code, err)
+    assert err[0].startswith("error: PARKOUR_HEAP_TRIM_S='-3'"), err
+    assert list(tmp_path.iterdir()) == []

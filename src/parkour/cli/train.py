@@ -53,6 +53,19 @@ def launch_workers(argv: list[str], workers: int, launch: DistFlags) -> int:
         return 2
 
 
+def environment_ok() -> bool:
+    """Whether the environment variables a training reads are valid (``PARKOUR_HEAP_TRIM_S``);
+    else one ``error:`` line, before anything is compiled."""
+    from parkour.common.heap import trim_period_s
+
+    try:
+        trim_period_s()
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return False
+    return True
+
+
 def train_main(argv: list[str]) -> int:
     """Train PPO on the box-climbing task and write a run directory."""
     from parkour.training.config import PRESETS, TrainConfig, base_config, expand_shorthands
@@ -109,6 +122,8 @@ def train_main(argv: list[str]) -> int:
             return 2
         if saved is not None:
             cfg, flags, launch = parse(saved)
+    if not environment_ok():
+        return 2
     if flags.workers != 1:
         return launch_workers(argv, flags.workers, launch)
     from parkour.common import distributed

@@ -13,6 +13,7 @@ import jax
 import numpy as np
 
 from parkour.common import distributed, runs
+from parkour.common.heap import HeapTrimmer
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo import rundir
 from parkour.ppo.collectives import HostCollectives
@@ -60,6 +61,7 @@ class HostLoop:
         self.eval_fn = eval_fn
         self.history: list[dict[str, Any]] = []
         self.health = UpdateHealth(self.cfg)
+        self.heap_trim = HeapTrimmer()  # between dispatches (parkour.common.heap: why)
         self.policy_spec = trainer.policy_spec()
         self.checkpoints = rundir.Checkpoints(run_dir / runs.CHECKPOINT_DIR, self.policy_spec,
                                               self.steps, self.cfg.keep_checkpoints)
@@ -142,6 +144,7 @@ class HostLoop:
                     self._record(it + i + 1, {**metrics, **waits}, i == k - 1, t_start,
                                  dt * (k - 1 - i), batch / dt)
                 self.sinks.flush_rows()
+                self.heap_trim()
                 it += k
                 self.bar.update(self.steps.env_steps(it), self.history[-1])
                 stop = self.out_of_time(t_start, it)

@@ -140,6 +140,7 @@ class OverlapLoop(HostLoop):
                      self.cfg.batch_size / (now - self._t_prev))
         self._t_prev = now
         self.sinks.flush_rows()
+        self.heap_trim()
         self.bar.update(self.steps.env_steps(n), self.history[-1])
         return None if following is None else (self.state, following[1], following[2])
 

@@ -1,0 +1,81 @@
+"""Hand the C heap's free pages back every few seconds (glibc ``malloc_trim(0)``).
+
+Why (docs/results.md, "The slower half"): XLA's CPU worker threads allocate and free tens of
+thousands of blocks a second, up to a few MB each. In a ``--workers 2`` run, process 1 spent
+12-16 % of its time in glibc's ``_int_malloc`` and process 0 under 1 %; the difference was that
+process 0, which alone writes the run directory, called ``malloc_trim(0)`` ~7 times a minute
+without asking for it (protobuf's upb arena trims when a TensorBoard event is freed). A trim
+consolidates the free lists of every arena and returns their free pages, so the allocator's
+searches stay short. So every training process trims at most once every
+:data:`TRIM_EVERY_S` seconds, from the host loop between dispatches; a trim changes no number a
+run computes. ``PARKOUR_HEAP_TRIM_S`` (:data:`TRIM_ENV`) sets the period in seconds, ``0`` turns
+it off. Off glibc (macOS, musl) there is nothing to call and nothing happens.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+import time
+from collections.abc import Callable
+
+TRIM_EVERY_S = 10.0
+"""Seconds between two trims of one process (process 0 of a run trimmed every ~8.6 s)."""
+TRIM_ENV = "PARKOUR_HEAP_TRIM_S"
+
+
+def glibc_malloc_trim() -> Callable[[], int] | None:
+    """``malloc_trim(0)`` of this process's C library (returns 1 if memory was released), or
+    None where the library has none (not Linux, or not glibc)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    fn = getattr(ctypes.CDLL(None), "malloc_trim", None)
+    if fn is None:
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return lambda: int(fn(0))
+
+
+def trim_period_s(environ: dict[str, str] | os._Environ[str] = os.environ) -> float:
+    """The trim period: ``PARKOUR_HEAP_TRIM_S`` if set (seconds >= 0; 0 = never), else
+    :data:`TRIM_EVERY_S`. A value that is not a number >= 0 is a ValueError naming it."""
+    raw = environ.get(TRIM_ENV)
+    if raw is None or raw.strip() == "":
+        return TRIM_EVERY_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = -1.0
+    if not value >= 0.0:  # also NaN
+        raise ValueError(f"{TRIM_ENV}={raw!r}: expected seconds >= 0 between heap trims "
+                         "(0 turns them off)")
+    return value
+
+
+class HeapTrimmer:
+    """``trimmer()`` trims the heap when ``every_s`` seconds have passed since the last trim
+    (the first call only starts the clock) and says whether it did; never when ``every_s`` is
+    0 or there is no ``malloc_trim``."""
+
+    def __init__(self, every_s: float | None = None,
+                 trim: Callable[[], int] | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        self.every_s = trim_period_s() if every_s is None else every_s
+        self._trim = glibc_malloc_trim() if trim is None else trim
+        self._clock = clock
+        self._last: float | None = None
+        self.count = 0  # trims made
+
+    def __call__(self) -> bool:
+        if self.every_s <= 0 or self._trim is None:
+            return False
+        now = self._clock()
+        if self._last is None:
+            self._last = now
+            return False
+        if now - self._last < self.every_s:
+            return False
+        self._trim()
+        self._last, self.count = now, self.count + 1
+        return True
