@@ -20,9 +20,9 @@ so the cases stay what they say whatever the preset's default):
                       overlap fills a one-core run's physics waits with its update)
     workers           ``--workers N`` (N = the cores this process may use): one run on N
                       pinned processes, reducing through shared memory
-    workers_untrimmed the same with ``PARKOUR_HEAP_TRIM_S=0``: no process trims its C heap
-                      (parkour.common.heap), as before the trims; process 0 still trims
-                      through protobuf when it frees a TensorBoard event
+    workers_trimmed   the same with ``PARKOUR_HEAP_TRIM_S=10``: every process trims its C
+                      heap every 10 s (parkour.common.heap; off by default); process 0 trims
+                      through protobuf anyway when it frees a TensorBoard event
     workers_shared    the same N processes started by hand (``--coordinator-address
                       --num-processes N --process-id i``), none pinned: each may run on every
                       core, so the half that waits at a reduction leaves its core to the other
@@ -53,11 +53,11 @@ PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
 CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
          "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False),
-         "workers_untrimmed": (SYNC, False),
+         "workers_trimmed": (SYNC, False),
          "workers_shared": (SYNC, False), "workers_shared_1t": ([*SYNC, "--env.sim.threads", "1"],
                                                               False)}
 """case: (loop flags, pinned to one core)."""
-CASE_ENV = {"workers_untrimmed": {TRIM_ENV: "0"}}
+CASE_ENV = {"workers_trimmed": {TRIM_ENV: "10"}}
 """case: environment variables set for its processes."""
 
 
@@ -107,7 +107,7 @@ def main() -> None:
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
                 cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
-                if case in ("workers", "workers_untrimmed"):
+                if case in ("workers", "workers_trimmed"):
                     cmd += ["--workers", str(len(cpus))]
                 if case.startswith("workers_shared"):
                     # the processes --workers starts, without its pinning

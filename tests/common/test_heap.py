@@ -12,7 +12,7 @@ from parkour.common import heap
 
 
 def test_period_default_environment_and_bad_values() -> None:
-    assert heap.trim_period_s({}) == heap.TRIM_EVERY_S == 10.0
+    assert heap.trim_period_s({}) == heap.TRIM_EVERY_S == 0.0  # off unless asked for
     assert heap.trim_period_s({heap.TRIM_ENV: "2.5"}) == 2.5
     assert heap.trim_period_s({heap.TRIM_ENV: "0"}) == 0.0
     assert heap.trim_period_s({heap.TRIM_ENV: " "}) == heap.TRIM_EVERY_S

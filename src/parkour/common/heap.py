@@ -1,15 +1,17 @@
-"""Hand the C heap's free pages back every few seconds (glibc ``malloc_trim(0)``).
+"""Hand the C heap's free pages back every few seconds (glibc ``malloc_trim(0)``): an opt-in
+experiment, off by default.
 
-Why (docs/results.md, "The slower half"): XLA's CPU worker threads allocate and free tens of
-thousands of blocks a second, up to a few MB each. In a ``--workers 2`` run, process 1 spent
-12-16 % of its time in glibc's ``_int_malloc`` and process 0 under 1 %; the difference was that
-process 0, which alone writes the run directory, called ``malloc_trim(0)`` ~7 times a minute
-without asking for it (protobuf's upb arena trims when a TensorBoard event is freed). A trim
-consolidates the free lists of every arena and returns their free pages, so the allocator's
-searches stay short. So every training process trims at most once every
-:data:`TRIM_EVERY_S` seconds, from the host loop between dispatches; a trim changes no number a
-run computes. ``PARKOUR_HEAP_TRIM_S`` (:data:`TRIM_ENV`) sets the period in seconds, ``0`` turns
-it off. Off glibc (macOS, musl) there is nothing to call and nothing happens.
+Why it exists (docs/results.md, "The slower half"): in a ``--workers 2`` run process 1 spent
+12-16 % of its time in glibc's ``_int_malloc`` (XLA's CPU worker threads allocate and free tens
+of thousands of blocks a second) and process 0 under 1 %, and process 0, which alone writes
+TensorBoard events, called ``malloc_trim(0)`` ~7 times a minute (protobuf's upb arena trims
+when an event is freed), process 1 never. Whether the trims are the cause is not shown: one
+trim by hand in process 1 left its share unchanged, and in 100-iteration runs
+(``benchmarks/whole_machine.py --cases workers workers_trimmed``) trimming every 10 s was no
+faster (within this VM's round-to-round spread). So the period defaults to 0 (never);
+``PARKOUR_HEAP_TRIM_S=10`` (:data:`TRIM_ENV`) makes every training process trim at most once
+every 10 s, from the host loop between dispatches. A trim changes no number a run computes.
+Off glibc (macOS, musl) there is nothing to call and nothing happens.
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ import sys
 import time
 from collections.abc import Callable
 
-TRIM_EVERY_S = 10.0
-"""Seconds between two trims of one process (process 0 of a run trimmed every ~8.6 s)."""
+TRIM_EVERY_S = 0.0
+"""Default seconds between two trims of one process: 0, never (an experiment; see above)."""
 TRIM_ENV = "PARKOUR_HEAP_TRIM_S"
 
 
@@ -39,7 +41,7 @@ def glibc_malloc_trim() -> Callable[[], int] | None:
 
 def trim_period_s(environ: dict[str, str] | os._Environ[str] = os.environ) -> float:
     """The trim period: ``PARKOUR_HEAP_TRIM_S`` if set (seconds >= 0; 0 = never), else
-    :data:`TRIM_EVERY_S`. A value that is not a number >= 0 is a ValueError naming it."""
+    :data:`TRIM_EVERY_S` (0). A value that is not a number >= 0 is a ValueError naming it."""
     raw = environ.get(TRIM_ENV)
     if raw is None or raw.strip() == "":
         return TRIM_EVERY_S
