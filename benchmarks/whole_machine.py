@@ -47,6 +47,7 @@ from pathlib import Path
 from bench_timing import run_sps, train_cmd, wait_all
 
 from parkour.common.heap import TRIM_ENV
+from parkour.common.runs import read_metrics
 
 SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
@@ -63,8 +64,7 @@ CASE_ENV = {"workers_trimmed": {TRIM_ENV: "10"}}
 
 def _waits(run_dir: Path, warmup: int) -> list[float]:
     """[P] mean ``perf/exchange_wait_s/p<r>`` of the rows after ``warmup`` ([] without them)."""
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    rows = rows[warmup:]
+    rows = read_metrics(run_dir)[warmup:]
     keys = sorted(k for k in rows[0] if k.startswith("perf/exchange_wait_s/")) if rows else []
     return [round(sum(r[k] for r in rows) / len(rows), 4) for k in keys]
 
