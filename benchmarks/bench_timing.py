@@ -60,12 +60,15 @@ def run_sps(run_dir: Path, warmup: int) -> float:
     return sum(vals) / len(vals)
 
 
-def train_cmd(preset: str, steps: int, runs: Path, name: str) -> list[str]:
+def train_cmd(preset: str, steps: int, runs: Path, name: str,
+              workers: int | None = 1) -> list[str]:
     """``parkour train`` of ``steps`` env steps of ``preset`` into ``runs/name`` (overwritten),
-    without plot or progress bar: the run the process-level benchmarks time."""
+    without plot or progress bar: the run the process-level benchmarks time; on ``workers``
+    processes (None: no ``--workers`` flag, the preset's choice as a user gets it)."""
     return [sys.executable, "-m", "parkour.cli", "train", "--preset", preset, "--run-name", name,
             "--runs-dir", str(runs), "--total-env-steps", str(steps), "--no-plot",
-            "--no-progress", "--overwrite"]
+            "--no-progress", "--overwrite",
+            *([] if workers is None else ["--workers", str(workers)])]
 
 
 def wait_all(procs: list[subprocess.Popen]) -> None:

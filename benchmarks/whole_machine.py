@@ -5,12 +5,14 @@ Prints one JSON line.
 
     python benchmarks/whole_machine.py [--preset climb] [--iterations 60] [--rounds 2]
 
-Cases (each a plain ``parkour train``, flags as a user gives them; the loop named explicitly,
-so the cases stay what they say whatever the preset's default):
+Cases (each a plain ``parkour train``, flags as a user gives them; the loop and the process
+count named explicitly, ``--workers 1`` but where said, so the cases stay what they say
+whatever the preset's default):
 
     one_core          ``taskset -c CORE --ppo.no-overlap`` (the synchronous loop on one core)
-    default           the preset as a user runs it: no flag, every core
-    sync              ``--ppo.no-overlap`` on every core this process may use
+    default           the preset as a user runs it: no flag, every core (``climb``: 2
+                      processes, parkour.cli.workers.auto_workers)
+    sync              ``--ppo.no-overlap`` on every core this process may use, one process
     overlap           ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
     overlap_one_core  ``taskset -c CORE --ppo.overlap``
     two_jobs          two one-core synchronous trainings side by side, one per core (``--jobs
@@ -106,9 +108,9 @@ def main() -> None:
                              *extra] for c, n in zip(cpus[:2], names, strict=True)]
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
-                cmd = [*train_cmd(a.preset, steps, runs, name), *extra]
-                if case in ("workers", "workers_trimmed"):
-                    cmd += ["--workers", str(len(cpus))]
+                workers = (None if case == "default" else len(cpus)
+                           if case in ("workers", "workers_trimmed") else 1)
+                cmd = [*train_cmd(a.preset, steps, runs, name, workers), *extra]
                 if case.startswith("workers_shared"):
                     # the processes --workers starts, without its pinning
                     cmds = peer_commands(cmd, len(cpus))[1]

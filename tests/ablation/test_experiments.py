@@ -156,6 +156,34 @@ def test_finished_run_for_a_smaller_budget_is_never_deleted(tmp_path, capsys) ->
     assert (d / "policy.npz").read_bytes() == b"trained"
 
 
+def test_table_only_tabulates_the_trained_runs_and_names_the_rest(tmp_path, capsys) -> None:
+    """--table-only: the runs trained to the budget (policy.npz + 1 of 1 iterations) are in the
+    table with their hand-set final beta; a run without a policy and a missing one are named
+    and left out; nothing is trained, evaluated or deleted."""
+    root = tmp_path / "ablate"
+    for name, beta in (("none-s0", 0.2), ("none-s1", 0.4), ("dr_rp-s0", 0.6)):
+        write_run(root, name, [beta], step=64)
+        (root / name / "policy.npz").write_bytes(b"trained")
+    partial = write_run(root, "dr_rp-s1", [0.9], step=64)  # no policy.npz: still training
+    before = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    argv = ["--runs-dir", str(root), *TINY, "--seeds", "2", "--table-only", "--no-figures"]
+    assert ablate_main(argv) == 0
+    out = capsys.readouterr().out
+    assert "training " not in out and "evaluating " not in out
+    assert f"left out {partial}: not trained to the budget (restart)" in out
+    res = json.loads((root / "results.json").read_text())
+    assert res["variants"]["none"]["final_beta"]["mean"] == pytest.approx(0.3)
+    assert list(res["variants"]["dr_rp"]["seeds"]) == ["0"]
+    assert res["variants"]["dr_rp"]["final_beta"]["mean"] == pytest.approx(0.6)
+    assert res["left_out"] == ["dr_rp-s1"]
+    md = (root / "results.md").read_text()
+    assert "| none | 2 |" in md and "| dr_rp | 1 |" in md
+    assert "not trained to the budget yet): dr_rp-s1." in md
+    assert all(p.read_bytes() == b for p, b in before.items())
+    assert {p.name for p in root.iterdir()} == {"none-s0", "none-s1", "dr_rp-s0", "dr_rp-s1",
+                                                "results.md", "results.json"}
+
+
 def _strict_loads(text: str):
     def reject(name: str):
         raise ValueError(f"non-standard JSON constant {name}")

@@ -6,6 +6,7 @@ bit to a second one."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -16,13 +17,109 @@ import numpy as np
 import pytest
 
 from parkour import cli
-from parkour.cli.workers import strip_flag
+from parkour.cli.launch import DistFlags
+from parkour.cli.train import resolve_workers
+from parkour.cli.workers import (
+    AUTO_MAX,
+    accelerator_installed,
+    auto_workers,
+    first_failure,
+    strip_flag,
+)
+from parkour.common.runs import RunFileError
+from parkour.training.config import preset
+from parkour.training.resume import saved_processes
 
 
 def test_strip_flag_removes_both_spellings_and_nothing_else() -> None:
     argv = ["--preset", "climb", "--workers", "2", "--seed", "3", "--workers=4", "--resume"]
     assert strip_flag(argv) == ["--preset", "climb", "--seed", "3", "--resume"]
     assert strip_flag(["--workers-x", "1"]) == ["--workers-x", "1"]
+
+
+@pytest.mark.parametrize("preset_name, backend, envs, overlap, cores, accel, recorded, want", [
+    ("climb", "auto", 64, False, 2, False, None, 2),  # the default on the 2-core machine
+    ("climb", "mujoco", 64, False, 16, False, None, AUTO_MAX),  # at most the count measured
+    ("climb", "auto", 64, False, 1, False, None, 1),  # one core: one process
+    ("climb", "auto", 63, False, 2, False, None, 1),  # the envs do not split evenly
+    ("climb", "auto", 64, True, 2, False, None, 1),  # the overlap: JAX's collectives
+    ("climb", "jax", 64, False, 2, False, None, 1),  # MJX physics: not measured
+    ("climb", "auto", 64, False, 2, True, None, 1),  # a GPU plugin: one process owns it
+    ("cpu", "auto", 64, False, 2, False, None, 1),  # the README's 2-minute job
+    ("paper", "auto", 4096, False, 2, False, None, 1),
+    ("climb", "auto", 64, False, 2, False, 1, 1),  # a resumed run keeps its own count
+    ("cpu", "auto", 64, False, 2, False, 2, 2),
+])
+def test_auto_workers(preset_name, backend, envs, overlap, cores, accel, recorded, want) -> None:
+    assert auto_workers(preset_name, backend, envs, overlap, cores, accel, recorded) == want
+
+
+def test_an_installed_gpu_plugin_keeps_one_process(tmp_path, monkeypatch) -> None:
+    """A jax-cuda plugin's metadata on the path counts as an accelerator, unless
+    JAX_PLATFORMS=cpu says JAX will not use it."""
+    monkeypatch.delenv("JAX_PLATFORMS", raising=False)
+    assert not accelerator_installed()  # this machine: no plugin installed
+    info = tmp_path / "jax_cuda12_plugin-0.7.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: jax-cuda12-plugin\n"
+                                   "Version: 0.7.0\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert accelerator_installed()
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    assert not accelerator_installed()
+
+
+def test_resolve_workers_and_the_recorded_count(tmp_path, monkeypatch) -> None:
+    """--workers N as given; 0 picks by the preset (1 inside a launched run); --resume reads
+    the run's config.json (a run from before the field: 1; a bad value: one line)."""
+    climb = dataclasses.replace(preset("climb"), runs_dir=str(tmp_path), run_name="r")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("JAX_PLATFORMS", "cpu")
+    assert resolve_workers(3, climb, DistFlags(), False) == 3
+    assert resolve_workers(0, climb, DistFlags(), False) == 2
+    assert resolve_workers(0, preset("cpu"), DistFlags(), False) == 1
+    assert resolve_workers(0, climb, DistFlags("127.0.0.1:1", 2, 1), False) == 1
+    with pytest.raises(ValueError, match="--workers must be >= 0"):
+        resolve_workers(-1, climb, DistFlags(), False)
+    run = tmp_path / "r"
+    assert saved_processes(run) is None and resolve_workers(0, climb, DistFlags(), True) == 2
+    run.mkdir()
+    for doc, want in (({"devices": ["cpu:0"]}, 1), ({"processes": 1}, 1), ({"processes": 2}, 2)):
+        (run / "config.json").write_text(json.dumps(doc))
+        assert saved_processes(run) == want
+        assert resolve_workers(0, climb, DistFlags(), True) == want
+    (run / "config.json").write_text(json.dumps({"processes": "two"}))
+    with pytest.raises(RunFileError, match="'processes' must be a positive integer, got 'two'"):
+        saved_processes(run)
+
+
+def test_first_failure_is_the_first_to_exit_non_zero() -> None:
+    assert first_failure([0, 1], [0, 0]) is None
+    assert first_failure([0, 1], [2, 1]) == 0  # process 0 refused; 1 lost its peer after
+    assert first_failure([1, 0], [1, 3]) == 1  # process 1 died first; 0's error follows
+    assert first_failure([0, 1], [0, 1]) == 1  # 0 finished, then 1 failed
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_the_climb_default_starts_two_processes_and_a_refusal_is_one_line(tmp_path) -> None:
+    """``parkour train --preset climb`` with no --workers: 2 pinned processes on a CPU with 2
+    cores; a run dir that is not empty (no --resume / --overwrite) is refused by process 0 in
+    one line, its peer's lost connection not repeated, the folder untouched."""
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "notes.txt").write_text("mine")
+    out = subprocess.run(
+        [sys.executable, "-m", "parkour.cli", "train", "--preset", "climb", "--runs-dir",
+         str(tmp_path), "--run-name", "r", "--no-progress"],
+        capture_output=True, text=True, timeout=300, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert out.returncode == 2, out.stderr[-3000:]
+    cores = sorted(os.sched_getaffinity(0))
+    assert f"{AUTO_MAX} processes, cores " in out.stderr and str(cores[0]) in out.stderr
+    errors = [ln for ln in out.stderr.splitlines() if ln.startswith("error:")]
+    assert errors == [f"error: process 0 of 2: run dir {run} is not empty; pass resume=True "
+                      "(--resume) to continue that run or overwrite=True (--overwrite) to "
+                      "delete it and start over"], out.stderr[-3000:]
+    assert [p.name for p in run.iterdir()] == ["notes.txt"]
 
 
 def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, list[str]]:

@@ -89,7 +89,7 @@ def test_two_processes_train_what_one_process_with_two_devices_trains(tmp_path) 
         for k in a.files:
             np.testing.assert_allclose(a[k], b[k], rtol=1e-5, atol=1e-7, err_msg=k)
     cfg = json.loads((multi / "config.json").read_text())
-    assert len(cfg["devices"]) == 2
+    assert len(cfg["devices"]) == 2 and cfg["processes"] == 2  # what --resume starts again
     assert sorted(p.name for p in (multi / "checkpoints").iterdir()) == [
         "step_000000001", "step_000000002"]
 

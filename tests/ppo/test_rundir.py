@@ -33,7 +33,7 @@ def test_run_dir_contents(straight):
     run = straight.run_dir
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["ppo"]["num_envs"] == 64 and cfg["ppo"]["derived"]["batch_size"] == ITER
-    assert cfg["extra"] == {"note": "hello"}
+    assert cfg["extra"] == {"note": "hello"} and cfg["processes"] == 1
     assert cfg["env"]["obs_layout"] == {"actor": [4, 9], "critic": [6, 9]}
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["env_steps"] for r in rows] == [1024, 2048, 3072, 4096]

@@ -13,7 +13,8 @@ budget (its iteration count) is skipped; a run with a checkpoint continues with
 is deleted and starts over (logged). Finished work is never deleted: a run with ``policy.npz``
 trained to a smaller budget and without a checkpoint stops ``ablate`` with an error. An
 evaluation is skipped when its files exist and were written with the same settings for the same
-number of trained env steps.
+number of trained env steps. ``--table-only`` trains and evaluates nothing and tabulates the runs
+already trained (an ablation in progress), naming the others.
 
 The numbers and the table come from :mod:`parkour.ablation.results`.
 """
@@ -67,6 +68,10 @@ class AblateArgs:
     """Seed of the evaluations."""
     no_eval: bool = False
     """Skip the evaluations."""
+    table_only: bool = False
+    """Train and evaluate nothing: write the table and figures from the runs of --variants x
+    --seeds already trained to the budget; each other run is named in one line and left out
+    (the state of an ablation in progress, e.g. runs another process is still training)."""
     no_figures: bool = False
     """Skip the figures."""
     no_progress: bool = False
@@ -256,6 +261,9 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     status: dict[str, dict[str, str]] = {}
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants
             for seed in range(args.first_seed, args.first_seed + args.seeds)}
+    if args.table_only:  # process 0 reads the runs and writes the table
+        return (report(root, args, table_only_runs(root, cfgs, log), log)
+                if distributed.is_main() else {})
     if args.jobs > 1:  # train everything first, N at a time, then evaluate in this process
         from parkour.ablation.parallel import train_parallel
 
@@ -271,13 +279,37 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
                     root / name, cfg.env.curriculum.variant, args, log)
     if not distributed.is_main():  # process 0 writes the results and figures
         return {"status": status}
-    res = collect_results(root, args.variants, args.thresholds, args.last_rows, set(cfgs))
+    res = report(root, args, set(cfgs), log)
+    res["status"] = status
+    return res
+
+
+def table_only_runs(root: Path, cfgs: dict[str, Any], log: Callable[[str], None]) -> set[str]:
+    """The names of ``cfgs`` whose runs are trained to their budget (``--table-only``); each
+    other one is logged as left out."""
+    done = set()
+    for name, cfg in cfgs.items():
+        state = run_status(root / name, cfg.ppo.num_iterations)
+        if state == "done":
+            done.add(name)
+        else:
+            log(f"left out {root / name}: not trained to the budget ({state})")
+    return done
+
+
+def report(root: Path, args: AblateArgs, names: set[str], log: Callable[[str], None],
+           ) -> dict[str, Any]:
+    """Write ``root``'s results.md / results.json (and the figures) for the runs ``names``;
+    the results dict."""
+    res = collect_results(root, args.variants, args.thresholds, args.last_rows, names)
+    wanted = [run_name(v, s) for v in args.variants
+              for s in range(args.first_seed, args.first_seed + args.seeds)]
+    res["left_out"] = [n for n in wanted if n not in names]
     md, _ = write_results(root, res)
     log(md.read_text())
     if not args.no_figures:
         from parkour.figures.ablation import plot_figures
 
-        for p in plot_figures(root, root / "figures", set(cfgs)):
+        for p in plot_figures(root, root / "figures", names):
             log(f"figure: {p}")
-    res["status"] = status
     return res

@@ -247,6 +247,9 @@ def results_markdown(res: dict[str, Any]) -> str:
         lines.append(f"Relative improvement of dr_rp over none: {b:.3f} vs {a:.3f} = "
                      f"{100 * imp:+.1f} %{band} (paper: 0.93 vs 0.71 = +31 %).")
     lines += _conclusion_lines(res.get("conclusions", {}))
+    if res.get("left_out"):
+        lines += ["", "Not in this table (not trained to the budget yet): "
+                  + ", ".join(res["left_out"]) + "."]
     return "\n".join(lines) + "\n"
 
 

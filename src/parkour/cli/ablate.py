@@ -82,5 +82,6 @@ def ablate_main(argv: list[str]) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 1
     if main:
-        print(f"ablate: wrote {cfg.runs_dir}/results.md, results.json and the run directories")
+        what = "" if args.table_only else " and the run directories"
+        print(f"ablate: wrote {cfg.runs_dir}/results.md, results.json{what}")
     return 0

@@ -53,6 +53,30 @@ def launch_workers(argv: list[str], workers: int, launch: DistFlags) -> int:
         return 2
 
 
+def resolve_workers(given: int, cfg: TrainConfig, launch: DistFlags, resume: bool) -> int:
+    """The process count of this call: ``--workers N`` as given, or for 0 (the default)
+    :func:`parkour.cli.workers.auto_workers` (1 inside a run launched with
+    ``--coordinator-address``, e.g. a ``--workers`` child). A RunFileError / ValueError for a
+    bad value or a resumed run's unreadable config.json."""
+    if given < 0:
+        raise ValueError(f"--workers must be >= 0 (0: the preset's choice), got {given}")
+    if given:
+        return given
+    if launch.coordinator_address is not None:
+        return 1
+    from parkour.cli.workers import accelerator_installed, auto_workers
+    from parkour.common.cores import allowed_cores
+
+    recorded = None
+    if resume:
+        from parkour.training.resume import saved_processes
+        from parkour.training.run import run_dir_for
+
+        recorded = saved_processes(run_dir_for(cfg))
+    return auto_workers(cfg.preset, cfg.env.sim.backend, cfg.ppo.num_envs, cfg.ppo.overlap,
+                        len(allowed_cores()), accelerator_installed(), recorded)
+
+
 def environment_ok() -> bool:
     """Whether the environment variables a training reads are valid (``PARKOUR_HEAP_TRIM_S``);
     else one ``error:`` line, before anything is compiled."""
@@ -90,10 +114,13 @@ def train_main(argv: list[str]) -> int:
         policy, optimizer, normalizer, envs and curriculum levels and RNG, under the config
         given here (e.g. another learning-rate schedule or DR scale; shapes must agree), its
         metrics rows and clock continued. Ignored with --resume."""
-        workers: int = 1
+        workers: int = 0
         """Train this one run on N local processes, each pinned to its share of the cores
         (the processes reduce through shared memory; docs/distributed.md). 1: this process
-        alone, on every core it may use."""
+        alone, on every core it may use. 0 (default): the preset's choice: 2 for ``climb``
+        on a CPU with >= 2 cores this process may use (1.26-1.5x one core's env-steps/s,
+        docs/results.md; a seed's numbers depend on the count), else 1; with --resume, as
+        many as the run trained on."""
 
     args = expand_shorthands(rest)
 
@@ -124,8 +151,13 @@ def train_main(argv: list[str]) -> int:
             cfg, flags, launch = parse(saved)
     if not environment_ok():
         return 2
-    if flags.workers != 1:
-        return launch_workers(argv, flags.workers, launch)
+    try:
+        workers = resolve_workers(flags.workers, cfg, launch, flags.resume)
+    except ValueError as err:
+        print(f"error: {first_line(err)}", file=sys.stderr)
+        return 2
+    if workers != 1:
+        return launch_workers(argv, workers, launch)
     from parkour.common import distributed
 
     distributed.initialize(launch.config())  # before any JAX computation

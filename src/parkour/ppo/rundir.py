@@ -206,7 +206,8 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
 
 def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str, Any]:
     """What ``config.json`` holds: the resolved PPO config, the env's type and shapes, the
-    devices, the JAX version, the policy spec and the caller's ``extra``."""
+    devices and the processes they span (``parkour train --resume`` starts as many), the JAX
+    version, the policy spec and the caller's ``extra``."""
     env = trainer.env
     return {
         "ppo": trainer.cfg.to_dict(),
@@ -216,6 +217,7 @@ def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str,
             "obs_layout": {k: list(v) for k, v in trainer.networks.obs_layout.items()},
         },
         "devices": [str(d) for d in trainer.mesh.devices.flat],
+        "processes": jax.process_count(),
         "jax_version": jax.__version__,
         "policy_spec": trainer.policy_spec(),
         "extra": extra,

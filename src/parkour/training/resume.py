@@ -45,6 +45,18 @@ def saved_config(run_dir: str | Path) -> TrainConfig | None:
         raise RunFileError(path, f"does not hold a valid training config: {err}") from None
 
 
+def saved_processes(run_dir: str | Path) -> int | None:
+    """The number of processes the run in ``run_dir`` trained on (``config.json``'s
+    ``processes``; 1 for a run that predates the field); None without ``config.json``."""
+    path = Path(run_dir) / CONFIG_FILE
+    if not path.is_file():
+        return None
+    n = read_json(path).get("processes", 1)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise RunFileError(path, f"'processes' must be a positive integer, got {n!r}")
+    return n
+
+
 def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
     """{dotted path: leaf} of a nested dict (lists compared whole)."""
     if not isinstance(d, dict):
