@@ -77,6 +77,18 @@ def resolve_workers(given: int, cfg: TrainConfig, launch: DistFlags, resume: boo
                         len(allowed_cores()), accelerator_installed(), recorded)
 
 
+def preflight(cfg: TrainConfig, workers: int, resume: bool, launch: DistFlags) -> int | None:
+    """The environment checked (:func:`environment_ok`) and the process count of this call
+    (:func:`resolve_workers`); None after one ``error:`` line."""
+    if not environment_ok():
+        return None
+    try:
+        return resolve_workers(workers, cfg, launch, resume)
+    except ValueError as err:
+        print(f"error: {first_line(err)}", file=sys.stderr)
+        return None
+
+
 def environment_ok() -> bool:
     """Whether the environment variables a training reads are valid (``PARKOUR_HEAP_TRIM_S``);
     else one ``error:`` line, before anything is compiled."""
@@ -115,12 +127,10 @@ def train_main(argv: list[str]) -> int:
         given here (e.g. another learning-rate schedule or DR scale; shapes must agree), its
         metrics rows and clock continued. Ignored with --resume."""
         workers: int = 0
-        """Train this one run on N local processes, each pinned to its share of the cores
-        (the processes reduce through shared memory; docs/distributed.md). 1: this process
-        alone, on every core it may use. 0 (default): the preset's choice: 2 for ``climb``
-        on a CPU with >= 2 cores this process may use (1.26-1.5x one core's env-steps/s,
-        docs/results.md; a seed's numbers depend on the count), else 1; with --resume, as
-        many as the run trained on."""
+        """Train this run on N local processes, each pinned to its share of the cores
+        (docs/distributed.md). 1: this process alone, on every core. 0 (default): 2 for
+        ``climb`` on a CPU with >= 2 cores (1.59x one core), else 1; with --resume, as many
+        as the run trained on (a seed's numbers depend on the count)."""
 
     args = expand_shorthands(rest)
 
@@ -149,12 +159,8 @@ def train_main(argv: list[str]) -> int:
             return 2
         if saved is not None:
             cfg, flags, launch = parse(saved)
-    if not environment_ok():
-        return 2
-    try:
-        workers = resolve_workers(flags.workers, cfg, launch, flags.resume)
-    except ValueError as err:
-        print(f"error: {first_line(err)}", file=sys.stderr)
+    workers = preflight(cfg, flags.workers, flags.resume, launch)
+    if workers is None:
         return 2
     if workers != 1:
         return launch_workers(argv, workers, launch)
