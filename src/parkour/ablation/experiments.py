@@ -262,7 +262,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
     cfgs = {run_name(v, seed): run_config(base, root, v, seed) for v in args.variants
             for seed in range(args.first_seed, args.first_seed + args.seeds)}
     if args.table_only:  # process 0 reads the runs and writes the table
-        return (report(root, args, table_only_runs(root, cfgs, log), log)
+        return (report(root, args, list(cfgs), table_only_runs(root, cfgs, log), log)
                 if distributed.is_main() else {})
     if args.jobs > 1:  # train everything first, N at a time, then evaluate in this process
         from parkour.ablation.parallel import train_parallel
@@ -279,7 +279,7 @@ def ablate(base: Any, args: AblateArgs, log: Callable[[str], None] = print) -> d
                     root / name, cfg.env.curriculum.variant, args, log)
     if not distributed.is_main():  # process 0 writes the results and figures
         return {"status": status}
-    res = report(root, args, set(cfgs), log)
+    res = report(root, args, list(cfgs), set(cfgs), log)
     res["status"] = status
     return res
 
@@ -297,13 +297,11 @@ def table_only_runs(root: Path, cfgs: dict[str, Any], log: Callable[[str], None]
     return done
 
 
-def report(root: Path, args: AblateArgs, names: set[str], log: Callable[[str], None],
-           ) -> dict[str, Any]:
-    """Write ``root``'s results.md / results.json (and the figures) for the runs ``names``;
-    the results dict."""
+def report(root: Path, args: AblateArgs, wanted: list[str], names: set[str],
+           log: Callable[[str], None]) -> dict[str, Any]:
+    """Write ``root``'s results.md / results.json (and the figures) for the runs ``names`` of
+    the call's runs ``wanted`` (the others named as left out); the results dict."""
     res = collect_results(root, args.variants, args.thresholds, args.last_rows, names)
-    wanted = [run_name(v, s) for v in args.variants
-              for s in range(args.first_seed, args.first_seed + args.seeds)]
     res["left_out"] = [n for n in wanted if n not in names]
     md, _ = write_results(root, res)
     log(md.read_text())

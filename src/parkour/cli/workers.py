@@ -28,15 +28,13 @@ from typing import IO, Any
 from parkour.common.cores import allowed_cores, core_sets
 
 FLAG = "--workers"
-AUTO = 0
-"""``--workers 0`` (the default): the process count :func:`auto_workers` picks."""
 AUTO_PRESETS = ("climb",)
 """Presets that train on one process per core by default (at most :data:`AUTO_MAX`): the
 CPU preset whose runs are long. ``cpu`` (the README's 2-minute job) and ``paper`` (a GPU) keep
 one process."""
 AUTO_MAX = 2
-"""The most processes the default starts: the count measured (docs/results.md, "One run on
-two processes through shared memory": 1.26-1.5x one core's env-steps/s on 2 cores)."""
+"""The most processes the default starts: the count measured (docs/results.md, "The default:
+one process per core": 1.59x one core's env-steps/s on 2 cores)."""
 ACCELERATOR_PLUGINS = ("jax-cuda", "jax_cuda", "jax-rocm", "jax_rocm", "libtpu")
 """Distribution-name prefixes of JAX's GPU / TPU plugins: with one installed (and
 ``JAX_PLATFORMS`` not ``cpu``) the default stays one process, which owns the accelerator."""
