@@ -12,6 +12,11 @@ whatever the preset's default):
     one_core          ``taskset -c CORE --ppo.no-overlap`` (the synchronous loop on one core)
     default           the preset as a user runs it: no flag, every core (``climb``: 2
                       processes, parkour.cli.workers.auto_workers)
+    default_preloaded the same with ``LD_PRELOAD=--preload`` in its processes: another C
+                      allocator (e.g. the ``cmeel-mimalloc`` wheel's libmimalloc.so.3; glibc's
+                      large-bin walks cost process 1 12-14 % of its time, docs/results.md "The
+                      slower half"). The heap fragments over minutes: give ``--iterations`` for
+                      >= 5 minutes a run (~1,100 of ``climb``) to see the difference.
     sync              ``--ppo.no-overlap`` on every core this process may use, one process
     overlap           ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
     overlap_one_core  ``taskset -c CORE --ppo.overlap``
@@ -31,8 +36,8 @@ whatever the preset's default):
     workers_shared_1t the same with ``--env.sim.threads 1`` (one physics thread a process, as
                       when pinned, the kernel free to place it)
 
-``*_wait_s`` (workers cases): per process, the mean seconds an iteration it waited for the other
-in the exchange (``perf/exchange_wait_s/p<r>``): the halves' imbalance.
+``*_wait_s`` (workers and default cases): per process, the mean seconds an iteration it
+waited for the other in the exchange (``perf/exchange_wait_s/p<r>``): the halves' imbalance.
 ``*_vs_one_core`` are the ratios of the mean env-steps/s (``perf/sps`` of the rows after
 ``--warmup``, compilation excluded) to the one-core case's, measured in this run.
 """
@@ -53,7 +58,8 @@ from parkour.common.runs import read_metrics
 
 SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
-CASES = {"one_core": (SYNC, True), "default": ([], False), "sync": (SYNC, False),
+CASES = {"one_core": (SYNC, True), "default": ([], False), "default_preloaded": ([], False),
+         "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
          "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False),
          "workers_trimmed": (SYNC, False),
@@ -87,15 +93,23 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--cases", nargs="+", default=[c for c in CASES if c != "default_preloaded"],
+                    choices=list(CASES))
+    ap.add_argument("--preload", type=Path, default=None,
+                    help="shared library preloaded into the default_preloaded case's processes")
     a = ap.parse_args()
+    if "default_preloaded" in a.cases and (a.preload is None or not a.preload.is_file()):
+        ap.error(f"--cases default_preloaded needs --preload FILE (a shared library; got "
+                 f"{a.preload})")
+    case_env = {**CASE_ENV, "default_preloaded": {"LD_PRELOAD": str(a.preload)}}
     from parkour.cli.workers import peer_commands
     from parkour.training.config import preset
 
     cpus = sorted(os.sched_getaffinity(0))
     steps = a.iterations * preset(a.preset).ppo.batch_size
     sps: dict[str, list[float]] = {c: [] for c in a.cases}
-    waits: dict[str, list[list[float]]] = {c: [] for c in a.cases if c.startswith("workers")}
+    waits: dict[str, list[list[float]]] = {c: [] for c in a.cases
+                                           if c.startswith(("workers", "default"))}
     with tempfile.TemporaryDirectory() as tmp:
         runs = Path(tmp)
         for r in range(a.rounds):
@@ -108,7 +122,7 @@ def main() -> None:
                              *extra] for c, n in zip(cpus[:2], names, strict=True)]
                     sps[case].append(_sps(cmds, runs, names, a.warmup))
                     continue
-                workers = (None if case == "default" else len(cpus)
+                workers = (None if case.startswith("default") else len(cpus)
                            if case in ("workers", "workers_trimmed") else 1)
                 cmd = [*train_cmd(a.preset, steps, runs, name, workers), *extra]
                 if case.startswith("workers_shared"):
@@ -119,7 +133,7 @@ def main() -> None:
                     continue
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
-                sps[case].append(_sps([cmd], runs, [name], a.warmup, CASE_ENV.get(case)))
+                sps[case].append(_sps([cmd], runs, [name], a.warmup, case_env.get(case)))
                 if case in waits:
                     waits[case].append(_waits(runs / name, a.warmup))
     mean = {c: sum(v) / len(v) for c, v in sps.items()}
