@@ -12,11 +12,12 @@ whatever the preset's default):
     one_core          ``taskset -c CORE --ppo.no-overlap`` (the synchronous loop on one core)
     default           the preset as a user runs it: no flag, every core (``climb``: 2
                       processes, parkour.cli.workers.auto_workers)
-    default_preloaded the same with ``LD_PRELOAD=--preload`` in its processes: another C
-                      allocator (e.g. the ``cmeel-mimalloc`` wheel's libmimalloc.so.3; glibc's
-                      large-bin walks cost process 1 12-14 % of its time, docs/results.md "The
-                      slower half"). The heap fragments over minutes: give ``--iterations`` for
-                      >= 5 minutes a run (~1,100 of ``climb``) to see the difference.
+                      (its processes on mimalloc where installed: parkour.common.allocator)
+    default_system    the same with ``PARKOUR_ALLOCATOR=system``: the C library's allocator
+                      (glibc's large-bin walks cost process 1 12-14 % of its time,
+                      docs/results.md "The slower half"). The heap fragments over minutes:
+                      give ``--iterations`` for >= 5 minutes a run (~1,100 of ``climb``) to
+                      see the difference.
     sync              ``--ppo.no-overlap`` on every core this process may use, one process
     overlap           ``--ppo.overlap``: the rollout of iteration k + 1 beside the update of k
     overlap_one_core  ``taskset -c CORE --ppo.overlap``
@@ -53,12 +54,13 @@ from pathlib import Path
 
 from bench_timing import run_sps, train_cmd, wait_all
 
+from parkour.common.allocator import ALLOCATOR_ENV
 from parkour.common.heap import TRIM_ENV
 from parkour.common.runs import read_metrics
 
 SYNC, OVERLAP = ["--ppo.no-overlap"], ["--ppo.overlap"]
 PROXIMAL = [*OVERLAP, "--ppo.overlap-clip", "proximal"]
-CASES = {"one_core": (SYNC, True), "default": ([], False), "default_preloaded": ([], False),
+CASES = {"one_core": (SYNC, True), "default": ([], False), "default_system": ([], False),
          "sync": (SYNC, False),
          "overlap": (OVERLAP, False), "overlap_one_core": (OVERLAP, True),
          "two_jobs": (SYNC, True), "two_jobs_overlap": (PROXIMAL, True), "workers": (SYNC, False),
@@ -66,7 +68,7 @@ CASES = {"one_core": (SYNC, True), "default": ([], False), "default_preloaded": 
          "workers_shared": (SYNC, False), "workers_shared_1t": ([*SYNC, "--env.sim.threads", "1"],
                                                               False)}
 """case: (loop flags, pinned to one core)."""
-CASE_ENV = {"workers_trimmed": {TRIM_ENV: "10"}}
+CASE_ENV = {"workers_trimmed": {TRIM_ENV: "10"}, "default_system": {ALLOCATOR_ENV: "system"}}
 """case: environment variables set for its processes."""
 
 
@@ -93,15 +95,8 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=5)
-    ap.add_argument("--cases", nargs="+", default=[c for c in CASES if c != "default_preloaded"],
-                    choices=list(CASES))
-    ap.add_argument("--preload", type=Path, default=None,
-                    help="shared library preloaded into the default_preloaded case's processes")
+    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
     a = ap.parse_args()
-    if "default_preloaded" in a.cases and (a.preload is None or not a.preload.is_file()):
-        ap.error(f"--cases default_preloaded needs --preload FILE (a shared library; got "
-                 f"{a.preload})")
-    case_env = {**CASE_ENV, "default_preloaded": {"LD_PRELOAD": str(a.preload)}}
     from parkour.cli.workers import peer_commands
     from parkour.training.config import preset
 
@@ -133,7 +128,7 @@ def main() -> None:
                     continue
                 if one:
                     cmd = ["taskset", "-c", str(cpus[0]), *cmd]
-                sps[case].append(_sps([cmd], runs, [name], a.warmup, case_env.get(case)))
+                sps[case].append(_sps([cmd], runs, [name], a.warmup, CASE_ENV.get(case)))
                 if case in waits:
                     waits[case].append(_waits(runs / name, a.warmup))
     mean = {c: sum(v) / len(v) for c, v in sps.items()}

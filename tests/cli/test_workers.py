@@ -26,6 +26,7 @@ from parkour.cli.workers import (
     first_failure,
     strip_flag,
 )
+from parkour.common.allocator import ALLOCATOR_ENV, mimalloc_library
 from parkour.common.runs import RunFileError
 from parkour.training.config import preset
 from parkour.training.resume import saved_processes
@@ -147,14 +148,15 @@ def test_bad_workers_are_one_line(tmp_path, capsys) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
-def _train(runs: Path, name: str) -> subprocess.CompletedProcess[str]:
+def _train(runs: Path, name: str, allocator: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "parkour.cli", "train", "--preset", "cpu", "--num-envs", "8",
          "--unroll-length", "8", "--num-minibatches", "2", "--num-updates-per-batch", "1",
          "--total-env-steps", "192", "--episode-length-s", "1", "--no-plot", "--no-progress",
          "--env.sim.backend", "mujoco", "--runs-dir", str(runs), "--run-name", name,
          "--workers", "2"],
-        capture_output=True, text=True, timeout=900, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+        capture_output=True, text=True, timeout=900,
+        env={**os.environ, "JAX_PLATFORMS": "cpu", ALLOCATOR_ENV: allocator})
 
 
 @pytest.mark.slow  # two runs of two processes compile the box task (~3-5 min on 2 cores)
@@ -162,9 +164,10 @@ def _train(runs: Path, name: str) -> subprocess.CompletedProcess[str]:
 def test_two_workers_train_the_box_task_through_shared_memory(tmp_path) -> None:
     """3 iterations of 8 envs on 2 pinned processes: one run directory (process 0's), the
     trainer on the shared-memory exchange, nothing left in /dev/shm, and a second run of the
-    same command equal bit for bit (a seed fixes a multi-process run too)."""
+    same command on the C library's allocator (the first on mimalloc, where installed) equal
+    bit for bit (a seed fixes a multi-process run too; the allocator no number)."""
     before = set(Path("/dev/shm").glob("parkour-*")) if Path("/dev/shm").is_dir() else set()
-    outs = [_train(tmp_path, name) for name in ("a", "b")]
+    outs = [_train(tmp_path, name, alloc) for name, alloc in (("a", "auto"), ("b", "system"))]
     for out in outs:
         assert out.returncode == 0, out.stderr[-3000:]
         assert "2 processes on this host: the trainer reduces through shared memory" in out.stderr
@@ -181,7 +184,11 @@ def test_two_workers_train_the_box_task_through_shared_memory(tmp_path) -> None:
         a_, b_ = drop(ra), drop(rb)
         diff = {k: (a_[k], b_.get(k)) for k in a_ if a_[k] != b_.get(k)}
         assert not diff, (ra["iteration"], diff)
-    assert len(json.loads((tmp_path / "a" / "config.json").read_text())["devices"]) == 2
+    configs = [json.loads((tmp_path / n / "config.json").read_text()) for n in ("a", "b")]
+    assert len(configs[0]["devices"]) == 2
+    want = "mimalloc" if mimalloc_library() is not None else "system"
+    assert [c["allocator"] for c in configs] == [want, "system"]
+    assert f"allocator {'mimalloc' if want == 'mimalloc' else 'the C library'}" in outs[0].stderr
     with np.load(tmp_path / "a" / "policy.npz") as a, np.load(tmp_path / "b" / "policy.npz") as b:
         for k in a.files:
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -90,12 +90,14 @@ def preflight(cfg: TrainConfig, workers: int, resume: bool, launch: DistFlags) -
 
 
 def environment_ok() -> bool:
-    """Whether the environment variables a training reads are valid (``PARKOUR_HEAP_TRIM_S``);
-    else one ``error:`` line, before anything is compiled."""
+    """Whether the environment variables a training reads are valid (``PARKOUR_HEAP_TRIM_S``,
+    ``PARKOUR_ALLOCATOR``); else one ``error:`` line, before anything is compiled."""
+    from parkour.common.allocator import preload
     from parkour.common.heap import trim_period_s
 
     try:
         trim_period_s()
+        preload()
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return False

@@ -25,6 +25,7 @@ import time
 from collections.abc import Sequence
 from typing import IO, Any
 
+from parkour.common.allocator import child_environment, preload
 from parkour.common.cores import allowed_cores, core_sets
 
 FLAG = "--workers"
@@ -138,18 +139,22 @@ def _wait_in_order(procs: Sequence[subprocess.Popen[str]]) -> list[int]:
 
 
 def run_workers(argv: Sequence[str], workers: int) -> int:
-    """Run ``parkour train argv`` (without ``--workers``) as ``workers`` pinned processes."""
+    """Run ``parkour train argv`` (without ``--workers``) as ``workers`` pinned processes,
+    with the C allocator of :mod:`parkour.common.allocator` preloaded."""
     shares = [list(c) for c in core_sets(workers, allowed_cores(), FLAG)]
     args = strip_flag(argv)
     address, cmds = peer_commands([sys.executable, "-m", "parkour.cli", "train", *args], workers)
+    lib = preload()
+    env = child_environment(lib)
+    allocator = "mimalloc" if lib else "the C library's"
     print(f"{workers} processes, cores {' | '.join(','.join(map(str, s)) for s in shares)}, "
-          f"coordinator {address}", file=sys.stderr, flush=True)
+          f"coordinator {address}, allocator {allocator}", file=sys.stderr, flush=True)
     procs: list[subprocess.Popen[str]] = []
     threads = []
     errors: list[list[str]] = [[] for _ in cmds]  # [process] -> its error lines (not 0's)
     for i, (cores, cmd) in enumerate(zip(shares, cmds, strict=True)):
         main = i == 0
-        p = subprocess.Popen(cmd, preexec_fn=_child_setup(cores), start_new_session=True,
+        p = subprocess.Popen(cmd, preexec_fn=_child_setup(cores), start_new_session=True, env=env,
                              stdout=None if main else subprocess.DEVNULL,
                              stderr=None if main else subprocess.PIPE, text=True)
         procs.append(p)

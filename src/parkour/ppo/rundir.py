@@ -19,6 +19,7 @@ from typing import Any
 import jax
 
 from parkour.common import distributed, runs
+from parkour.common.allocator import allocator_in_use
 from parkour.ppo import checkpoint as ckpt
 from parkour.ppo.config import RESUMABLE_FIELDS, PPOConfig
 from parkour.ppo.trainer import Trainer, TrainState
@@ -206,7 +207,8 @@ def fork(parent: Path, run_dir: Path, like: TrainState,
 
 def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str, Any]:
     """What ``config.json`` holds: the resolved PPO config, the env's type and shapes, the
-    devices and the processes they span (``parkour train --resume`` starts as many), the JAX
+    devices and the processes they span (``parkour train --resume`` starts as many), the C
+    allocator (:mod:`parkour.common.allocator`: the speed depends on it, no number), the JAX
     version, the policy spec and the caller's ``extra``."""
     env = trainer.env
     return {
@@ -218,6 +220,7 @@ def config_document(trainer: Trainer, extra: dict[str, Any] | None) -> dict[str,
         },
         "devices": [str(d) for d in trainer.mesh.devices.flat],
         "processes": jax.process_count(),
+        "allocator": allocator_in_use(),
         "jax_version": jax.__version__,
         "policy_spec": trainer.policy_spec(),
         "extra": extra,
