@@ -131,7 +131,7 @@ def train_main(argv: list[str]) -> int:
         workers: int = 0
         """Train this run on N local processes, each pinned to its share of the cores
         (docs/distributed.md). 1: this process alone, on every core. 0 (default): 2 for
-        ``climb`` on a CPU with >= 2 cores (1.59x one core), else 1; with --resume, as many
+        ``climb`` on a CPU with >= 2 cores (1.4x one core), else 1; with --resume, as many
         as the run trained on (a seed's numbers depend on the count)."""
 
     args = expand_shorthands(rest)

@@ -35,7 +35,8 @@ CPU preset whose runs are long. ``cpu`` (the README's 2-minute job) and ``paper`
 one process."""
 AUTO_MAX = 2
 """The most processes the default starts: the count measured (docs/results.md, "The default:
-one process per core": 1.59x one core's env-steps/s on 2 cores)."""
+one process per core": 1.59x one core's env-steps/s on 2 cores in 100-iteration rounds,
+1.40x in ~6-minute runs on mimalloc)."""
 ACCELERATOR_PLUGINS = ("jax-cuda", "jax_cuda", "jax-rocm", "jax_rocm", "libtpu")
 """Distribution-name prefixes of JAX's GPU / TPU plugins: with one installed (and
 ``JAX_PLATFORMS`` not ``cpu``) the default stays one process, which owns the accelerator."""
