@@ -44,13 +44,13 @@ def test_the_choice_is_read_case_blind_and_a_bad_value_names_itself() -> None:
 ])
 def test_preload(value, installed, want) -> None:
     env = {} if value is None else {ALLOCATOR_ENV: value}
-    assert preload(env, installed) == want
+    assert preload(env, lambda: installed) == want
 
 
 def test_asking_for_mimalloc_where_it_is_missing_is_an_error() -> None:
     with pytest.raises(ValueError, match="PARKOUR_ALLOCATOR=mimalloc: cmeel-mimalloc is not "
                                          "installed"):
-        preload({ALLOCATOR_ENV: "mimalloc"}, None)
+        preload({ALLOCATOR_ENV: "mimalloc"}, lambda: None)
 
 
 def test_the_library_goes_first_and_a_users_preload_stays() -> None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from importlib import metadata
 from pathlib import Path
 
@@ -60,15 +60,15 @@ def allocator_choice(environ: Mapping[str, str] = os.environ) -> str:
 
 
 def preload(environ: Mapping[str, str] = os.environ,
-            installed: Path | None | bool = True) -> Path | None:
+            find: Callable[[], Path | None] = mimalloc_library) -> Path | None:
     """The library the launcher preloads into its processes: mimalloc for ``auto`` (where
-    installed) and ``mimalloc``, None for ``system`` and for ``auto`` without it.
-    ``installed``: where mimalloc is (None: not installed; True, the default: look it up,
-    :func:`mimalloc_library`). ``mimalloc`` without it is a ValueError saying what to do."""
+    installed) and ``mimalloc``, None for ``system`` and for ``auto`` without it. ``find``
+    says where mimalloc is (None: not installed), asked only when it matters. ``mimalloc``
+    without it is a ValueError saying what to do."""
     choice = allocator_choice(environ)
     if choice == "system":
         return None
-    lib = mimalloc_library() if installed is True else installed or None
+    lib = find()
     if lib is None and choice == "mimalloc":
         raise ValueError(f"{ALLOCATOR_ENV}=mimalloc: {DISTRIBUTION} is not installed (pip install "
                          f"'curriculum-parkour[train]' brings it on Linux x86_64; "
